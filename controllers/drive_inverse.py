@@ -1,0 +1,51 @@
+"""The two inverse hardware models of Sec. 3.3: force-to-current (N -> A) and current-to-voltage (A -> V).
+
+``ForceToCurrent`` equalizes push and pull (Sec. 3.2): i = F / Kf(x, sign F) from the controller's own
+force-constant table. The position x is the *measured* head position: Kf depends on where the coil
+actually is, the encoder gives that to 10 nm, and at the micrometre tracking errors of interest the
+reference and the measurement pick the same Kf to better than 1e-6. Disabled (the ablation of
+Fig. 6b), it uses one average constant (13.5 N/A).
+
+``CurrentToVoltage`` inverts the drive's I = T*V + I0 (Sec. 3.1: T = 0.4217 A/V, I0 = -0.005 A) with the
+controller's own estimate. The drive's offset I0 belongs once to the summed drive voltage, so the
+electronic-coil path, whose voltage is added to the main path's by the summing amplifier, uses the
+incremental inverse V = I / T (``include_offset=False``): two offset corrections would double it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from controllers.errors import check_positive
+from controllers.force_constant import ForceConstantTable
+
+
+@dataclass(frozen=True)
+class ForceToCurrent:
+    """Commanded current (A) for a force (N) at a measured position (m)."""
+
+    table: ForceConstantTable
+    enabled: bool = True
+    average_N_per_A: float = 13.5  # measured average, Sec. 3.2
+
+    def __post_init__(self) -> None:
+        check_positive("average_N_per_A", self.average_N_per_A, unit="N/A")
+
+    def current(self, force_N: float, position_m: float) -> float:
+        if not self.enabled:
+            return force_N / self.average_N_per_A
+        return force_N / self.table.constant(position_m, force_N)
+
+
+@dataclass(frozen=True)
+class CurrentToVoltage:
+    """Drive input voltage (V) for a current (A): the inverse of I = T*V + I0."""
+
+    transconductance_A_per_V: float = 0.4217  # Sec. 3.1
+    offset_A: float = -0.005  # Sec. 3.1
+
+    def __post_init__(self) -> None:
+        check_positive("transconductance_A_per_V", self.transconductance_A_per_V, unit="A/V")
+
+    def voltage(self, current_A: float, *, include_offset: bool = True) -> float:
+        offset = self.offset_A if include_offset else 0.0
+        return (current_A - offset) / self.transconductance_A_per_V

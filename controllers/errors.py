@@ -1,0 +1,36 @@
+"""The error raised for a bad configuration or input, shared by the controllers and the twin.
+
+A ``ConfigError`` is a user's mistake (a value out of range, a malformed file): the CLI prints its
+message and exits non-zero without a traceback. Its message names the parameter, the value given
+and the allowed range.
+"""
+
+
+class ConfigError(ValueError):
+    """A parameter or input outside what the stage, the controller or the twin accepts."""
+
+
+def check_range(name: str, value: float, low: float, high: float, *, unit: str = "", hint: str = "") -> float:
+    """Return ``value`` as float if ``low <= value <= high`` (and finite), else raise ``ConfigError``."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name} must be a number, got {value!r}") from None
+    if not (low <= v <= high):  # also false for NaN
+        u = f" {unit}" if unit else ""
+        msg = f"{name} must be in [{low:g}, {high:g}]{u}, got {v:g}{u}"
+        raise ConfigError(msg + (f"; {hint}" if hint else ""))
+    return v
+
+
+def check_positive(name: str, value: float, *, unit: str = "", hint: str = "") -> float:
+    """Return ``value`` as float if it is finite and > 0, else raise ``ConfigError``."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name} must be a number, got {value!r}") from None
+    if not (v > 0 and v < float("inf")):
+        u = f" {unit}" if unit else ""
+        msg = f"{name} must be positive and finite, got {v:g}{u}"
+        raise ConfigError(msg + (f"; {hint}" if hint else ""))
+    return v

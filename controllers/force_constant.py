@@ -1,0 +1,124 @@
+"""Force-constant table of the voice-coil actuator: Kf (N/A) against head position (m), push and pull.
+
+The paper (Sec. 2.4, 3.2, Fig. 6a) measures a pushing constant (current > 0, force toward +x) and a
+pulling constant (current < 0) that differ and vary along the stroke. ``ForceConstantTable`` holds
+such a table, validates it (covers the +-5 mm stroke, strictly increasing positions, positive
+constants) and interpolates it linearly. The CSV format is three columns with a header:
+``position_m,push_N_per_A,pull_N_per_A``.
+
+This module imports no MuJoCo: the same table is the plant's "true" actuator (the twin writes it
+into the MJCF model) and the controller's own copy in its force-to-current block.
+"""
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from controllers.errors import ConfigError
+
+STROKE_M = 5e-3  # one-sided stroke, Sec. 5.3
+
+
+@dataclass(frozen=True, eq=False)
+class ForceConstantTable:
+    """Push/pull force constants (N/A) at strictly increasing head positions (m).
+
+    Arrays have shape (n,), n >= 2. ``push`` applies to a positive current, ``pull`` to a negative one;
+    both are magnitudes (positive numbers).
+    """
+
+    position_m: np.ndarray
+    push_N_per_A: np.ndarray
+    pull_N_per_A: np.ndarray
+    source: str = "in memory"
+
+    def __post_init__(self) -> None:
+        x = np.asarray(self.position_m, dtype=float)
+        push = np.asarray(self.push_N_per_A, dtype=float)
+        pull = np.asarray(self.pull_N_per_A, dtype=float)
+        where = f"force-constant table ({self.source})"
+        if x.ndim != 1 or x.shape != push.shape or x.shape != pull.shape or x.size < 2:
+            raise ConfigError(f"{where}: position, push and pull must be 1-D of equal length >= 2, "
+                              f"got shapes {x.shape}, {push.shape}, {pull.shape}")
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(push)) and np.all(np.isfinite(pull))):
+            raise ConfigError(f"{where}: contains NaN or infinite values")
+        if np.any(np.diff(x) <= 0):
+            i = int(np.argmax(np.diff(x) <= 0))
+            raise ConfigError(f"{where}: position_m must be strictly increasing, but row {i + 2} "
+                              f"({x[i + 1]:g} m) does not exceed row {i + 1} ({x[i]:g} m)")
+        if x[0] > -STROKE_M or x[-1] < STROKE_M:
+            raise ConfigError(f"{where}: positions must cover the stroke [-0.005, 0.005] m, "
+                              f"got [{x[0]:g}, {x[-1]:g}] m; extend the table")
+        for name, col in (("push_N_per_A", push), ("pull_N_per_A", pull)):
+            if np.any(col <= 0):
+                raise ConfigError(f"{where}: {name} must be positive (a magnitude), got min {col.min():g}")
+        object.__setattr__(self, "position_m", x)
+        object.__setattr__(self, "push_N_per_A", push)
+        object.__setattr__(self, "pull_N_per_A", pull)
+
+    @classmethod
+    def from_csv(cls, path: str | Path) -> "ForceConstantTable":
+        """Read ``position_m,push_N_per_A,pull_N_per_A`` rows from ``path``."""
+        path = Path(path)
+        if not path.is_file():
+            raise ConfigError(f"force-constant table file not found: {path}; "
+                              "give an existing CSV with columns position_m,push_N_per_A,pull_N_per_A")
+        rows = []
+        with path.open(newline="") as fh:
+            reader = csv.DictReader(line for line in fh if not line.startswith("#"))
+            need = {"position_m", "push_N_per_A", "pull_N_per_A"}
+            if reader.fieldnames is None or not need <= set(reader.fieldnames):
+                raise ConfigError(f"{path}: header must contain {sorted(need)}, got {reader.fieldnames}")
+            for n, row in enumerate(reader, start=2):
+                try:
+                    rows.append([float(row[k]) for k in ("position_m", "push_N_per_A", "pull_N_per_A")])
+                except (TypeError, ValueError):
+                    raise ConfigError(f"{path}: line {n} is not three numbers: {row}") from None
+        a = np.array(rows, dtype=float).reshape(-1, 3)
+        return cls(a[:, 0], a[:, 1], a[:, 2], source=str(path))
+
+    def to_csv(self, path: str | Path, *, header_comment: str = "") -> None:
+        """Write the table as CSV (comment lines start with '#')."""
+        path = Path(path)
+        lines = [f"# {c}" for c in header_comment.splitlines() if c] + ["position_m,push_N_per_A,pull_N_per_A"]
+        lines += [f"{x:.6e},{p:.6f},{q:.6f}" for x, p, q in zip(self.position_m, self.push_N_per_A, self.pull_N_per_A)]
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        tmp.write_text("\n".join(lines) + "\n")
+        tmp.replace(path)
+
+    def constant(self, position_m: float, force_sign: float) -> float:
+        """Kf (N/A) at ``position_m`` for a positive (push) or negative (pull) force or current.
+
+        Zero takes the push constant; the choice does not matter there because current = force / Kf = 0.
+        """
+        col = self.push_N_per_A if force_sign >= 0 else self.pull_N_per_A
+        return float(np.interp(position_m, self.position_m, col))
+
+    def average(self) -> float:
+        """Mean of push and pull over the +-5 mm stroke (N/A): the single constant used without the block."""
+        xs = np.linspace(-STROKE_M, STROKE_M, 1001)
+        return float(0.5 * (np.interp(xs, self.position_m, self.push_N_per_A).mean()
+                            + np.interp(xs, self.position_m, self.pull_N_per_A).mean()))
+
+    def scaled(self, factor: float) -> "ForceConstantTable":
+        """The same table with both constants multiplied by ``factor`` (a force-constant error, d4)."""
+        return ForceConstantTable(self.position_m, self.push_N_per_A * factor, self.pull_N_per_A * factor,
+                                  source=f"{self.source} x {factor:g}")
+
+
+def shaped_table(*, average_N_per_A: float, half_gap_fraction: float, gap_slope: float = 0.4,
+                 end_droop: float = 0.03, span_m: float = 6e-3, points: int = 49) -> ForceConstantTable:
+    """A table of the shape Sec. 2.4/3.2 describe, for when no measured table is at hand.
+
+    Push and pull are mirror images about a common curve that averages ``average_N_per_A`` over the
+    stroke and droops by ``end_droop`` (fraction) at +-5 mm (fringing at the gap's ends). The back plate
+    lowers push and raises pull: pull - push = 2 * half_gap_fraction * average * (1 + gap_slope * x / 5 mm).
+    """
+    x = np.linspace(-span_m, span_m, points)
+    u = x / STROKE_M
+    common = average_N_per_A * (1.0 - end_droop * (u * u - 1.0 / 3.0))  # mean of u^2 over [-1, 1] is 1/3
+    half_gap = half_gap_fraction * average_N_per_A * (1.0 + gap_slope * u)
+    return ForceConstantTable(x, common - half_gap, common + half_gap, source="shaped_table")

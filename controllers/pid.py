@@ -1,0 +1,85 @@
+"""Discrete PID (and PI) controller with a filtered derivative, sample time Ts; output in the caller's units.
+
+Forms (DESIGN.md item 1), both with forward-Euler integrator and derivative filter as printed in Sec. 3.3:
+
+- ``printed`` (default, the paper's and Simulink's "ideal" form):
+  u = Kp * (1 + Ki*Ts/(z-1) + Kd*N/(1 + N*Ts/(z-1))) e  -- Kp multiplies every term.
+- ``parallel``: u = (Kp + Ki*Ts/(z-1) + Kd*N/(1 + N*Ts/(z-1))) e.
+
+Difference equations (I and D are the integrator and filtered-derivative states):
+  u_k = P * e_k + I_k + D_k
+  I_{k+1} = I_k + Ki' * Ts * e_k
+  D_k = (1 - N*Ts) * D_{k-1} + Kd' * N * (e_k - e_{k-1})
+with P = Kp, Ki' = Kp*Ki, Kd' = Kp*Kd for the printed form and P, Ki', Kd' = Kp, Ki, Kd for the parallel one.
+The derivative filter is stable for 0 <= N*Ts < 2.
+
+N is not given in the paper. Default N = 100 1/s: Simulink's PID block default, which the printed
+form (Simulink's ideal form with forward-Euler integrator and filter) suggests the authors used.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from controllers.errors import ConfigError
+
+FORMS = ("printed", "parallel")
+
+
+@dataclass(frozen=True)
+class PIDGains:
+    """Kp, Ki (1/s), Kd (s), derivative filter N (1/s) and the form; units of u per unit of e."""
+
+    kp: float
+    ki: float
+    kd: float = 0.0
+    derivative_filter_per_s: float = 100.0  # assumed: Simulink default, see module docstring
+    form: str = "printed"
+
+    def __post_init__(self) -> None:
+        if self.form not in FORMS:
+            raise ConfigError(f"PID form must be one of {FORMS}, got {self.form!r}")
+        for name in ("kp", "ki", "kd", "derivative_filter_per_s"):
+            v = getattr(self, name)
+            if not (v >= 0 and v < float("inf")):
+                raise ConfigError(f"PID gain {name} must be finite and >= 0 (the sign convention keeps "
+                                  f"gains positive), got {v!r}")
+
+    def effective(self) -> tuple[float, float, float]:
+        """(P, Ki', Kd') of the difference equations."""
+        if self.form == "printed":
+            return self.kp, self.kp * self.ki, self.kp * self.kd
+        return self.kp, self.ki, self.kd
+
+
+@dataclass
+class PID:
+    """A PID (a PI when kd = 0) with explicit, resettable state."""
+
+    gains: PIDGains
+    sample_time_s: float
+    integral: float = field(default=0.0, init=False)
+    derivative: float = field(default=0.0, init=False)
+    previous_error: float | None = field(default=None, init=False)
+
+    def __post_init__(self) -> None:
+        n_ts = self.gains.derivative_filter_per_s * self.sample_time_s
+        if self.gains.kd > 0 and not n_ts < 2.0:
+            raise ConfigError(f"derivative filter N*Ts must be < 2 for a stable filter, got "
+                              f"N={self.gains.derivative_filter_per_s:g} 1/s with Ts={self.sample_time_s:g} s")
+        self._p, self._ki, self._kd = self.gains.effective()
+        self._decay = 1.0 - n_ts
+        self._kdn = self._kd * self.gains.derivative_filter_per_s
+
+    def reset(self) -> None:
+        self.integral = 0.0
+        self.derivative = 0.0
+        self.previous_error = None
+
+    def step(self, error: float) -> float:
+        """Output u_k for error e_k; advances the state to k+1."""
+        prev = error if self.previous_error is None else self.previous_error
+        self.derivative = self._decay * self.derivative + self._kdn * (error - prev)
+        u = self._p * error + self.integral + self.derivative
+        self.integral += self._ki * self.sample_time_s * error
+        self.previous_error = error
+        return u

@@ -1,0 +1,71 @@
+"""Plant inverse m*x'' + c*x' + k*x of a sampled position signal, in newtons.
+
+One operator serves twice (Sec. 3.3, DESIGN.md item 3): as the feedforward on the reference r and as
+G^-1 on the measured position y for the electronic-coil loop. The paper's printed
+``m (z-2)/(Ts z)`` is not a second difference; we use proper discrete derivatives:
+
+- ``backward`` (default, causal): x'_k = (x_k - x_{k-1})/Ts, x''_k = (x_k - 2 x_{k-1} + x_{k-2})/Ts^2.
+- ``central`` (needs the next sample, so only for a reference known ahead):
+  x'_k = (x_{k+1} - x_{k-1})/(2 Ts), x''_k = (x_{k+1} - 2 x_k + x_{k-1})/Ts^2.
+
+State: the last two samples. Before any sample the signal is taken to have rested at its first value.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from controllers.errors import ConfigError, check_positive
+
+SCHEMES = ("backward", "central")
+
+
+@dataclass(frozen=True)
+class MassSpringDamper:
+    """The controller's model of the stage: mass (kg), damping (N s/m), stiffness (N/m)."""
+
+    mass_kg: float = 0.085  # identified, Sec. 4.1
+    damping_N_s_per_m: float = 9.243  # identified, Sec. 4.1
+    stiffness_N_per_m: float = 1691.0  # identified, Sec. 4.1
+
+    def __post_init__(self) -> None:
+        check_positive("mass_kg", self.mass_kg, unit="kg")
+        if not self.damping_N_s_per_m >= 0:
+            raise ConfigError(f"damping_N_s_per_m must be >= 0, got {self.damping_N_s_per_m:g}")
+        check_positive("stiffness_N_per_m", self.stiffness_N_per_m, unit="N/m")
+
+
+@dataclass
+class PlantInverse:
+    """Sampled m x'' + c x' + k x (N) with explicit, resettable state (the last two inputs, m)."""
+
+    model: MassSpringDamper
+    sample_time_s: float
+    scheme: str = "backward"
+    previous: float | None = field(default=None, init=False)
+    before_previous: float | None = field(default=None, init=False)
+
+    def __post_init__(self) -> None:
+        check_positive("sample_time_s", self.sample_time_s, unit="s")
+        if self.scheme not in SCHEMES:
+            raise ConfigError(f"derivative scheme must be one of {SCHEMES}, got {self.scheme!r}")
+
+    def reset(self) -> None:
+        self.previous = None
+        self.before_previous = None
+
+    def step(self, x: float, x_next: float | None = None) -> float:
+        """Force (N) for sample x_k (m); ``x_next`` = x_{k+1} is required by the central scheme."""
+        if self.previous is None:
+            self.previous = self.before_previous = x
+        ts = self.sample_time_s
+        m = self.model
+        if self.scheme == "central":
+            if x_next is None:
+                raise ConfigError("the central derivative scheme needs the next reference sample")
+            vel = (x_next - self.previous) / (2.0 * ts)
+            acc = (x_next - 2.0 * x + self.previous) / (ts * ts)
+        else:
+            vel = (x - self.previous) / ts
+            acc = (x - 2.0 * self.previous + self.before_previous) / (ts * ts)
+        self.before_previous, self.previous = self.previous, x
+        return m.mass_kg * acc + m.damping_N_s_per_m * vel + m.stiffness_N_per_m * x

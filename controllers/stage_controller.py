@@ -1,0 +1,146 @@
+"""The stage controller of Sec. 3.3 / Fig. 7 at 1 kHz: encoder count in, two DAC codes out.
+
+Signal flow per sample k (SI units; tracking error e = y - r as in the paper, the feedback acts on
+r - y so that all gains stay positive, DESIGN.md item 4):
+
+  main coil:  F_cmd = FF(r) + PID(r - y)
+              V1 = -CurrentToVoltage(ForceToCurrent(F_cmd, y))            -> DAC1 code
+  e-coil:     F_meas = G^-1(y);  F_e = PI(F_cmd - F_meas)
+              V2 = -A * CurrentToVoltage(ForceToCurrent(F_e, y), no offset) -> DAC2 code
+
+The negations undo the inverting summer of Eq. 4, so V_drive = V_main + V_e. With ``ecoil=False`` DAC2
+stays at code 0. This package never imports MuJoCo: the same object could drive the real stage
+through a DAQ card that reads the encoder counter and writes two analog outputs.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+from controllers.daq import DacScale
+from controllers.drive_inverse import CurrentToVoltage, ForceToCurrent
+from controllers.errors import check_positive
+from controllers.force_constant import ForceConstantTable
+from controllers.pid import PID, PIDGains
+from controllers.plant_inverse import MassSpringDamper, PlantInverse
+
+PAPER_KP_BY_FREQUENCY_HZ = {1.0: 15.0, 5.0: 125.0, 10.0: 175.0}  # Sec. 4.2
+
+
+def paper_kp(frequency_hz: float) -> float:
+    """Kp the paper used for a sine of this frequency (15 at 1 Hz, 125 at 5 Hz, 175 at 10 Hz, Sec. 4.2).
+
+    Between the listed frequencies the next higher listed value applies; other trajectories use 15.
+    """
+    for f in sorted(PAPER_KP_BY_FREQUENCY_HZ):
+        if frequency_hz <= f + 1e-9:
+            return PAPER_KP_BY_FREQUENCY_HZ[f]
+    return PAPER_KP_BY_FREQUENCY_HZ[10.0]
+
+
+@dataclass(frozen=True)
+class StageControllerConfig:
+    """Everything the controller software knows: gains, models of the hardware, rates."""
+
+    sample_time_s: float = 1e-3  # 1 kHz, Sec. 3.1
+    pid: PIDGains = PIDGains(kp=15.0, ki=11500.0, kd=1.0)  # Sec. 4.2 (1 Hz runs)
+    ecoil_pi: PIDGains = PIDGains(kp=1.0, ki=19.0, kd=0.0)  # Sec. 4.2
+    ecoil: bool = True
+    gain_A: float = 47.0  # Sec. 2.3 / 4.2
+    model: MassSpringDamper = MassSpringDamper()  # identified m, c, k, Sec. 4.1
+    feedforward_scheme: str = "backward"
+    force_to_current: bool = True
+    average_N_per_A: float = 13.5  # Sec. 3.2
+    drive: CurrentToVoltage = CurrentToVoltage()  # Sec. 3.1
+    dac: DacScale = DacScale()
+    encoder_resolution_m: float = 10e-9  # RGH240, Sec. 3.3
+
+    def __post_init__(self) -> None:
+        check_positive("sample_time_s", self.sample_time_s, unit="s")
+        check_positive("gain_A", self.gain_A, hint="A is the e-coil's amplification, 1 to 100 in Sec. 4.4")
+        check_positive("encoder_resolution_m", self.encoder_resolution_m, unit="m")
+
+
+class ControllerSignals(NamedTuple):
+    """What the controller computed at one sample (N, A, V, codes)."""
+
+    force_feedforward_N: float
+    force_feedback_N: float
+    force_command_N: float
+    force_measured_N: float
+    force_ecoil_N: float
+    current_main_A: float
+    current_ecoil_A: float
+    dac1_code: int
+    dac2_code: int
+
+
+@dataclass
+class ElectronicCoil:
+    """The e-coil loop: PI on (F_cmd - G^-1 y), through the same inverse blocks, scaled by A (Sec. 3.3)."""
+
+    config: StageControllerConfig
+    inverse: PlantInverse = field(init=False)
+    pi: PID = field(init=False)
+
+    def __post_init__(self) -> None:
+        c = self.config
+        self.inverse = PlantInverse(c.model, c.sample_time_s, "backward")
+        self.pi = PID(c.ecoil_pi, c.sample_time_s)
+
+    def reset(self) -> None:
+        self.inverse.reset()
+        self.pi.reset()
+
+    def step(self, position_m: float, force_command_N: float) -> tuple[float, float]:
+        """(measured force N, e-coil force N) for this sample."""
+        measured = self.inverse.step(position_m)
+        return measured, self.pi.step(force_command_N - measured)
+
+
+@dataclass
+class StageController:
+    """FF + PID on the main coil, optional electronic coil; explicit state, ``reset()`` to start over."""
+
+    config: StageControllerConfig
+    table: ForceConstantTable
+    feedforward: PlantInverse = field(init=False)
+    feedback: PID = field(init=False)
+    electronic_coil: ElectronicCoil = field(init=False)
+    to_current: ForceToCurrent = field(init=False)
+    last: ControllerSignals | None = field(default=None, init=False)
+
+    def __post_init__(self) -> None:
+        c = self.config
+        self.feedforward = PlantInverse(c.model, c.sample_time_s, c.feedforward_scheme)
+        self.feedback = PID(c.pid, c.sample_time_s)
+        self.electronic_coil = ElectronicCoil(c)
+        self.to_current = ForceToCurrent(self.table, c.force_to_current, c.average_N_per_A)
+
+    def reset(self) -> None:
+        self.feedforward.reset()
+        self.feedback.reset()
+        self.electronic_coil.reset()
+        self.last = None
+
+    def step(self, encoder_count: int, reference_m: float, next_reference_m: float | None = None) -> tuple[int, int]:
+        """DAC1 and DAC2 codes for this sample, from the encoder count and the reference r_k (m).
+
+        ``next_reference_m`` (r_{k+1}) is used only by the ``central`` feedforward scheme.
+        """
+        c = self.config
+        y = encoder_count * c.encoder_resolution_m
+        f_ff = self.feedforward.step(reference_m, next_reference_m)
+        f_fb = self.feedback.step(reference_m - y)
+        f_cmd = f_ff + f_fb
+        i_main = self.to_current.current(f_cmd, y)
+        code1 = c.dac.code(-c.drive.voltage(i_main))
+        if c.ecoil:
+            f_meas, f_e = self.electronic_coil.step(y, f_cmd)
+            i_e = self.to_current.current(f_e, y)
+            code2 = c.dac.code(-c.gain_A * c.drive.voltage(i_e, include_offset=False))
+        else:
+            f_meas = f_e = i_e = 0.0
+            code2 = 0
+        self.last = ControllerSignals(f_ff, f_fb, f_cmd, f_meas, f_e, i_main, i_e, code1, code2)
+        return code1, code2

@@ -1,0 +1,145 @@
+"""The Python API: ``Twin(...).run(trajectory, duration=..., ecoil=...)`` -> ``RunResult``.
+
+A ``Twin`` holds one parameter set (``TwinParams.default()`` plus overrides by keyword or TOML file),
+the plant's force-constant table and the compiled MuJoCo model. ``run`` builds fresh hardware (one seeded
+generator) and a fresh controller, runs the sampled loop inside ``lorentz_gain_installed()`` and returns
+the trace with RMSE/MAXE over the window after the start-up transient.
+
+    >>> from twin import Twin, Sine
+    >>> result = Twin().run(Sine(amplitude=0.5e-3, frequency=1.0), duration=3.0, ecoil=True)
+    >>> result.rmse, result.maxe            # metres
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import mujoco
+import numpy as np
+
+from controllers import (CurrentToVoltage, DacScale, ForceConstantTable, MassSpringDamper, PIDGains,
+                         StageController, StageControllerConfig)
+from controllers.errors import ConfigError, check_range
+from twin.actuator import lorentz_gain_installed
+from twin.hardware import Event, StageHardware
+from twin.loop import Metrics, Observer, Trace, metrics, run_closed_loop
+from twin.model import build_model
+from twin.params import TwinParams
+from twin.trajectories import Trajectory
+
+DEFAULT_TRANSIENT_S = 1.0  # s excluded from the metrics: the integrator's start-up (the 1 Hz sines' first period)
+
+
+@dataclass
+class RunResult:
+    """One run: the trace, the metrics window, the events and what was run."""
+
+    trace: Trace
+    metrics: Metrics
+    events: list[Event]
+    trajectory: dict
+    ecoil: bool
+    seed: int
+    controller: StageControllerConfig
+
+    @property
+    def rmse(self) -> float:
+        return self.metrics.rmse_m
+
+    @property
+    def maxe(self) -> float:
+        return self.metrics.maxe_m
+
+    def to_json(self) -> dict[str, Any]:
+        c = self.controller
+        return {
+            "trajectory": self.trajectory, "ecoil": self.ecoil, "seed": self.seed,
+            "kp": c.pid.kp, "ki": c.pid.ki, "kd": c.pid.kd, "gain_A": c.gain_A,
+            "force_to_current": c.force_to_current,
+            "rmse_m": self.rmse, "maxe_m": self.maxe,
+            "window_start_s": self.metrics.window_start_s, "window_end_s": self.metrics.window_end_s,
+            "final_position_m": float(self.trace.true_position_m[-1]) if len(self.trace) else None,
+            "samples": len(self.trace),
+            "events": [e.to_json() for e in self.events],
+        }
+
+
+class Twin:
+    """The digital twin of the stage: parameters, plant model, and runs of the closed loop."""
+
+    def __init__(self, params: TwinParams | None = None, *, toml: str | Path | None = None, **overrides: Any) -> None:
+        base = params if params is not None else (TwinParams.from_toml(toml) if toml else TwinParams.default())
+        self.params = base.with_overrides(**overrides) if overrides else base
+        self.plant_table = ForceConstantTable.from_csv(self.params.resolve(self.params.coil.force_table))
+        ct = self.params.control.force_table
+        self.controller_table = ForceConstantTable.from_csv(self.params.resolve(ct)) if ct else self.plant_table
+        self.model: mujoco.MjModel = build_model(self.params, self.plant_table)
+
+    def with_overrides(self, **overrides: Any) -> "Twin":
+        return Twin(self.params.with_overrides(**overrides))
+
+    def controller_config(self, *, ecoil: bool = True, kp: float | None = None, ki: float | None = None,
+                          kd: float | None = None, gain_A: float | None = None,
+                          force_to_current: bool | None = None) -> StageControllerConfig:
+        """The controller's configuration from the parameters, with per-run gain choices."""
+        c, p = self.params.control, self.params
+        pick = lambda v, default: default if v is None else v  # noqa: E731
+        return StageControllerConfig(
+            sample_time_s=c.sample_time_s,
+            pid=PIDGains(pick(kp, c.kp), pick(ki, c.ki), pick(kd, c.kd), c.derivative_filter_per_s, c.pid_form),
+            ecoil_pi=PIDGains(c.ecoil_kp, c.ecoil_ki, 0.0, c.derivative_filter_per_s, c.pid_form),
+            ecoil=ecoil, gain_A=pick(gain_A, c.gain_A),
+            model=MassSpringDamper(pick(c.model_mass_kg, p.mechanics.mass_kg),
+                                   pick(c.model_damping_N_s_per_m, p.mechanics.damping_N_s_per_m),
+                                   pick(c.model_stiffness_N_per_m, p.mechanics.stiffness_N_per_m)),
+            feedforward_scheme=c.feedforward_scheme,
+            force_to_current=pick(force_to_current, c.force_to_current),
+            average_N_per_A=c.average_N_per_A,
+            drive=CurrentToVoltage(pick(c.transconductance_A_per_V, p.drive.transconductance_A_per_V),
+                                   pick(c.drive_offset_A, p.drive.offset_A)),
+            dac=DacScale(p.dac.bits, p.dac.half_range_V),
+            encoder_resolution_m=p.encoder.resolution_m,
+        )
+
+    def hardware(self, *, seed: int = 0, gain_A: float | None = None) -> StageHardware:
+        """Fresh simulated hardware; the summing amplifier's R2 follows ``gain_A`` unless summing.r2_ohm is set."""
+        params = self.params
+        if gain_A is not None and gain_A != params.control.gain_A:
+            params = params.with_overrides(**{"control.gain_A": gain_A})
+        return StageHardware(params, self.model, seed=seed)
+
+    def run(self, trajectory: Trajectory, *, duration: float, ecoil: bool = True, seed: int = 0,
+            kp: float | None = None, ki: float | None = None, kd: float | None = None,
+            gain_A: float | None = None, force_to_current: bool | None = None,
+            transient_s: float | None = None, observers: tuple[Observer, ...] = (),
+            progress: Callable[[float], None] | None = None) -> RunResult:
+        """Run the closed loop for ``duration`` seconds (s) and measure the tracking error.
+
+        ``transient_s`` (default 1 s, or 0 for runs shorter than 2 s) is excluded from RMSE/MAXE.
+        """
+        if not isinstance(trajectory, Trajectory):
+            raise ConfigError(f"trajectory must be a twin.trajectories.Trajectory, got {type(trajectory).__name__}")
+        ts = self.params.control.sample_time_s
+        check_range("duration", duration, ts, 3600.0, unit="s", hint="give a duration of at least one sample")
+        trajectory.validate(duration)
+        if transient_s is None:
+            transient_s = DEFAULT_TRANSIENT_S if duration >= 2 * DEFAULT_TRANSIENT_S else 0.0
+        check_range("transient_s", transient_s, 0.0, duration, unit="s")
+        if not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ConfigError(f"seed must be a non-negative integer, got {seed!r}")
+        n = int(math.floor(duration / ts + 1e-9))
+        reference = trajectory.position(np.arange(n) * ts)
+        config = self.controller_config(ecoil=ecoil, kp=kp, ki=ki, kd=kd, gain_A=gain_A,
+                                        force_to_current=force_to_current)
+        controller = StageController(config, self.controller_table)
+        hardware = self.hardware(seed=int(seed), gain_A=config.gain_A)
+        with lorentz_gain_installed():
+            trace = run_closed_loop(hardware, controller, reference, observers=observers, progress=progress)
+        return RunResult(trace, metrics(trace, transient_s), list(hardware.events.events), trajectory.describe(),
+                         ecoil, int(seed), config)
+
+    def describe(self) -> list[tuple[str, Any, str]]:
+        return list(self.params.describe())
+

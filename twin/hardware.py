@@ -1,0 +1,147 @@
+"""The hardware behind the DAQ card: what a controller talks to, and all the physics it cannot see.
+
+``StageHardware`` offers exactly what the NI 6229 offers the real controller:
+
+- ``read_encoder()`` -> the encoder counter (int, 10 nm counts) at the present sample time t_k;
+- ``write_dacs(code1, code2)`` -> the two analog-output codes; they take effect at once, at t_k, and are
+  held (zero-order hold) until the next write: the computation delay is taken as zero;
+- ``advance()`` -> one controller sample (Ts = 1 ms): the physics runs ``substeps`` MuJoCo steps.
+
+Behind it: DACs -> summing amplifier -> current drive -> coil current (MuJoCo activation, 5 kHz filter)
+-> Lorentz force (``mjcb_act_gain``) -> flexure mechanics -> encoder. Disturbances d1-d7 (Sec. 3.3) are
+drawn from the run's one ``numpy.random.Generator``; the same seed gives bit-identical runs. Saturations
+and encoder overspeed are recorded as events (onset time and number of samples).
+"""
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from controllers.errors import ConfigError
+from twin.actuator import TABLE_NAME, force_constant
+from twin.electronics import CurrentDriveModel, Dac, SummingAmplifierModel
+from twin.encoder import EncoderModel
+from twin.model import StagePhysics
+from twin.params import TwinParams
+
+NOISE_COLUMNS = ("d1", "d2_u1", "d2_u2", "d3", "d5", "d6", "d7")
+_CHUNK = 4096  # samples of noise drawn at a time
+
+
+@dataclass
+class Event:
+    """A saturation or overspeed episode: when it began, how many samples it lasted so far."""
+
+    kind: str
+    start_s: float
+    samples: int = 1
+
+    def to_json(self) -> dict:
+        return {"kind": self.kind, "start_s": round(self.start_s, 6), "samples": self.samples}
+
+
+@dataclass
+class EventLog:
+    """Episodes per kind; consecutive samples of the same kind extend one episode."""
+
+    events: list[Event] = field(default_factory=list)
+    _open: dict[str, Event] = field(default_factory=dict)
+
+    def mark(self, kind: str, active: bool, time_s: float) -> None:
+        ev = self._open.get(kind)
+        if active:
+            if ev is None:
+                ev = Event(kind, time_s)
+                self.events.append(ev)
+                self._open[kind] = ev
+            else:
+                ev.samples += 1
+        elif ev is not None:
+            del self._open[kind]
+
+    def counts(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for ev in self.events:
+            out[ev.kind] = out.get(ev.kind, 0) + ev.samples
+        return out
+
+
+class StageHardware:
+    """The simulated stage and electronics for one run (one seed)."""
+
+    def __init__(self, params: TwinParams, model: mujoco.MjModel, *, seed: int = 0) -> None:
+        self.params = params
+        self.rng = np.random.default_rng(seed)
+        ts = params.control.sample_time_s
+        self.substeps = int(round(ts / model.opt.timestep))
+        if self.substeps < 1 or abs(self.substeps * model.opt.timestep - ts) > 1e-12:
+            raise ConfigError(f"mechanics.physics_timestep_s ({model.opt.timestep:g} s) must divide the controller "
+                              f"period {ts:g} s")
+        self.sample_time_s = ts
+        model = copy.copy(model)
+        d4 = params.disturbances.d4
+        if d4.enabled and (d4.level or d4.offset):
+            t = model.numeric(TABLE_NAME).data
+            n = int(t[0])
+            t[2 + n:] *= 1.0 + d4.offset + d4.level * self.rng.standard_normal()
+        self.physics = StagePhysics(model)
+        self.dac1 = Dac(params.dac, self.rng)
+        self.dac2 = Dac(params.dac, self.rng)
+        self.summer = SummingAmplifierModel(params.summing, params.control.gain_A, self.rng)
+        self.drive = CurrentDriveModel(params.drive, params.coil.resistance_ohm)
+        self.encoder = EncoderModel(params.encoder)
+        dist = params.disturbances
+        specs = [getattr(dist, c.split("_")[0]) for c in NOISE_COLUMNS]
+        self._noise_level = np.array([d.level if d.enabled else 0.0 for d in specs])
+        self._noise_offset = np.array([d.offset if d.enabled else 0.0 for d in specs])
+        self.events = EventLog()
+        self.sample = 0
+        self.codes = (0, 0)
+        self.drive_voltage_V = 0.0
+        self.commanded_current_A = 0.0
+        self._noise = np.empty((0, len(NOISE_COLUMNS)))
+
+    @property
+    def time_s(self) -> float:
+        return self.sample * self.sample_time_s
+
+    def read_encoder(self) -> int:
+        """Encoder count at the present sample."""
+        return self.encoder.count(self.physics.scale_position_m)
+
+    def write_dacs(self, code1: int, code2: int) -> None:
+        """Set both analog outputs (held until the next write)."""
+        self.codes = (code1, code2)
+
+    def _noise_row(self) -> np.ndarray:
+        i = self.sample % _CHUNK
+        if i == 0 or self._noise.shape[0] == 0:
+            self._noise = self._noise_offset + self._noise_level * self.rng.standard_normal((_CHUNK, len(NOISE_COLUMNS)))
+        return self._noise[i]
+
+    def advance(self) -> None:
+        """Run the electronics on the held codes and the physics for one controller sample."""
+        d1, d2a, d2b, d3, d5, d6, d7 = self._noise_row()
+        t = self.time_s
+        v1, clip1 = self.dac1.volts(self.codes[0])
+        v2, clip2 = self.dac2.volts(self.codes[1])
+        vd, rail = self.summer.drive_voltage(v1 + d1, v2 + d6, d2a, d2b, d7)
+        ph = self.physics
+        x, v, i = ph.head_position_m, ph.head_velocity_m_per_s, ph.coil_current_A
+        back_emf = force_constant(ph.model, x, i) * v
+        current, limited = self.drive.current(vd, d3, back_emf)
+        ph.data.ctrl[ph.actuator] = current
+        ph.data.xfrc_applied[ph.head_body, 0] = d5
+        mujoco.mj_step(ph.model, ph.data, self.substeps)
+        ph.sync()
+        self.drive_voltage_V, self.commanded_current_A = vd, current
+        self.sample += 1
+        ev = self.events
+        ev.mark("dac1_clip", clip1, t)
+        ev.mark("dac2_clip", clip2, t)
+        ev.mark("summer_rail", rail, t)
+        ev.mark("drive_limit", limited, t)
+        ev.mark("encoder_overspeed", self.encoder.overspeed(ph.head_velocity_m_per_s), self.time_s)

@@ -1,0 +1,159 @@
+"""The MJCF model of the stage: load ``models/stage.xml``, apply the parameters through ``mujoco.MjSpec``,
+and read it back (modal frequencies, low-frequency m, c, k) from the compiled model.
+
+``build_model(params, table)`` sets the masses and stiffnesses of ``twin.mechanics.derive_chain``, the
+drive's time constant and current limit, the physics timestep and the force-constant table (numeric
+``kf_table``), then compiles. ``StagePhysics`` is a thin wrapper with named read-outs (head position,
+velocity, coil current, Lorentz force, encoder-scale position) instead of raw indices.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+import scipy.linalg
+
+from controllers.errors import ConfigError
+from controllers.force_constant import ForceConstantTable
+from twin.actuator import TABLE_NAME, table_vector
+from twin.mechanics import derive_chain
+from twin.params import MODEL_PATH, TwinParams
+
+
+def build_model(params: TwinParams, table: ForceConstantTable, *, path=MODEL_PATH) -> mujoco.MjModel:
+    """Compile ``models/stage.xml`` with ``params`` and the plant's (true) force-constant ``table``."""
+    if not path.is_file():
+        raise ConfigError(f"model file not found: {path}")
+    spec = mujoco.MjSpec.from_file(str(path))
+    mech = params.mechanics
+    chain = derive_chain(mech)
+    spec.option.timestep = mech.physics_timestep_s
+    outer, head = spec.body("flexure_stage"), spec.body("head")
+    outer.mass = chain.intermediate_mass_kg
+    head.mass = chain.head_mass_kg
+    head.inertia = [chain.head_inertia_x_kg_m2, chain.head_inertia_yz_kg_m2, chain.head_inertia_yz_kg_m2]
+    for name, k in (("flexure_outer", chain.outer_stiffness_N_per_m), ("flexure_inner", chain.inner_stiffness_N_per_m),
+                    ("head_torsion", chain.torsion_stiffness_N_m_per_rad),
+                    ("head_tilt_y", chain.tilt_y_stiffness_N_m_per_rad),
+                    ("head_tilt_z", chain.tilt_z_stiffness_N_m_per_rad)):
+        spec.joint(name).stiffness[0] = k
+    spec.tendon("head_x").damping[0] = chain.damping_N_s_per_m
+    coil = spec.actuator("coil")
+    coil.dynprm[0] = params.drive.time_constant_s
+    coil.ctrlrange = [-params.drive.current_limit_A, params.drive.current_limit_A]
+    numeric = spec.numeric(TABLE_NAME)
+    data = table_vector(table.position_m, table.push_N_per_A, table.pull_N_per_A, params.coil.gap_widening_per_A)
+    numeric.size = len(data)
+    numeric.data = data
+    try:
+        return spec.compile()
+    except ValueError as exc:
+        raise ConfigError(f"{path}: MuJoCo could not compile the model: {exc}") from None
+
+
+def tendon_jacobian(model: mujoco.MjModel, tendon: int = 0) -> np.ndarray:
+    """d(length)/d(qvel) of a fixed tendon, shape (nv,)."""
+    jac = np.zeros(model.nv)
+    adr, num = model.tendon_adr[tendon], model.tendon_num[tendon]
+    for w in range(adr, adr + num):
+        if model.wrap_type[w] != mujoco.mjtWrap.mjWRAP_JOINT:
+            raise ConfigError("tendon_jacobian handles fixed (joint) tendons only")
+        jac[model.jnt_dofadr[model.wrap_objid[w]]] += model.wrap_prm[w]
+    return jac
+
+
+def _matrices(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mass, stiffness and damping matrices (nv x nv) at the home configuration."""
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    mass = np.zeros((model.nv, model.nv))
+    mujoco.mj_fullM(model, data, mass)
+    stiff = np.zeros(model.nv)
+    stiff[model.jnt_dofadr] = model.jnt_stiffness
+    damp = np.diag(model.dof_damping.copy())
+    for t in range(model.ntendon):
+        j = tendon_jacobian(model, t)
+        damp += model.tendon_damping[t] * np.outer(j, j)
+    return mass, np.diag(stiff), damp
+
+
+def modal_frequencies_hz(model: mujoco.MjModel) -> np.ndarray:
+    """Undamped natural frequencies (Hz), ascending: eigenvalues of K v = w^2 M v of the compiled model."""
+    mass, stiff, _ = _matrices(model)
+    return np.sqrt(np.abs(scipy.linalg.eigh(stiff, mass, eigvals_only=True))) / (2.0 * math.pi)
+
+
+@dataclass(frozen=True)
+class LowFrequencyPlant:
+    """The compiled model seen from the coil at low frequency: F = m x'' + c x' + k x."""
+
+    mass_kg: float
+    damping_N_s_per_m: float
+    stiffness_N_per_m: float
+
+
+def low_frequency_plant(model: mujoco.MjModel) -> LowFrequencyPlant:
+    """m, c, k of the force-to-head-position compliance J (K + s C + s^2 M)^-1 J^T expanded in s."""
+    mass, stiff, damp = _matrices(model)
+    j = tendon_jacobian(model, model.actuator_trnid[0, 0])
+    kinv_j = np.linalg.solve(stiff, j)
+    g0 = j @ kinv_j
+    return LowFrequencyPlant(float(kinv_j @ mass @ kinv_j / g0 ** 2), float(kinv_j @ damp @ kinv_j / g0 ** 2),
+                             float(1.0 / g0))
+
+
+class StagePhysics:
+    """Named read-outs of one MuJoCo model and data of the stage (SI units)."""
+
+    def __init__(self, model: mujoco.MjModel) -> None:
+        self.model = model
+        self.data = mujoco.MjData(model)
+        self.actuator = model.actuator("coil").id
+        self.tendon = model.actuator_trnid[self.actuator, 0]
+        self.act_adr = model.actuator_actadr[self.actuator]
+        self.encoder_site = model.site("encoder_scale").id
+        self.head_body = model.body("head").id
+        jac = tendon_jacobian(model, self.tendon)
+        self._dofs = np.flatnonzero(jac)  # slide joints: qpos and qvel share these indices
+        self._jacobian = jac[self._dofs]
+        self.reset()
+
+    def reset(self) -> None:
+        mujoco.mj_resetDataKeyframe(self.model, self.data, self.model.key("home").id)
+        mujoco.mj_forward(self.model, self.data)
+        self.encoder_home_m = float(self.data.site_xpos[self.encoder_site, 0])
+
+    @property
+    def head_position_m(self) -> float:
+        """Head position along x relative to the stator: tendon head_x = q_outer + q_inner, from qpos.
+
+        Read from qpos, not ``ten_length``: after ``mj_step`` the derived quantities are one step old.
+        """
+        return float(self._jacobian @ self.data.qpos[self._dofs])
+
+    @property
+    def head_velocity_m_per_s(self) -> float:
+        return float(self._jacobian @ self.data.qvel[self._dofs])
+
+    def sync(self) -> None:
+        """Recompute positions (sites, tendons) for the present qpos after stepping."""
+        mujoco.mj_kinematics(self.model, self.data)
+
+    @property
+    def scale_position_m(self) -> float:
+        """Where the encoder reads the ruler: the scale site's x, includes the head's tilt (Abbe error)."""
+        return float(self.data.site_xpos[self.encoder_site, 0]) - self.encoder_home_m
+
+    @property
+    def coil_current_A(self) -> float:
+        return float(self.data.act[self.act_adr])
+
+    @property
+    def lorentz_force_N(self) -> float:
+        return float(self.data.actuator_force[self.actuator])
+
+    def warnings(self) -> list[str]:
+        """Names of MuJoCo warnings raised so far."""
+        return [mujoco.mjtWarning(i).name for i, w in enumerate(self.data.warning) if w.number > 0]

@@ -1,0 +1,314 @@
+"""The twin's one parameter set: frozen dataclasses with the paper's values and a provenance per value.
+
+Every field carries ``metadata["source"]`` (paper section, or "assumed: why", or "calibrated").
+Values calibrated by ``scripts/calibrate.py`` live in ``assets/calibrated.toml`` and are applied on top
+of the dataclass defaults by ``TwinParams.default()``; nothing else is tuned. Overrides come from a TOML
+file or keyword arguments with dotted keys (``{"mechanics.stiffness_N_per_m": 1700}``).
+SI units throughout; a field's name carries its unit.
+"""
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, Iterator
+
+from controllers.errors import ConfigError, check_positive, check_range
+
+ROOT = Path(__file__).resolve().parent.parent
+ASSETS = ROOT / "assets"
+MODEL_PATH = ROOT / "models" / "stage.xml"
+CALIBRATED_PATH = ASSETS / "calibrated.toml"
+CALIBRATED = "calibrated: assets/calibrated.toml, written by scripts/calibrate.py"
+
+
+def _v(default: Any, source: str) -> Any:
+    return field(default=default, metadata={"source": source})
+
+
+@dataclass(frozen=True)
+class Mechanics:
+    """Head on flexures: low-frequency m, c, k and the FEA modes 2-5 (Sec. 2.5, 4.1)."""
+
+    mass_kg: float = _v(0.085, "identified, Sec. 4.1 (actual 0.089 kg)")
+    damping_N_s_per_m: float = _v(9.243, "identified, Sec. 4.1")
+    stiffness_N_per_m: float = _v(1691.0, "identified, Sec. 4.1 (measured 1650-1655, FEA 1781, Eq. 1 1836)")
+    mode2_hz: float = _v(117.47, "FEA, Sec. 2.5: second axial mode")
+    mode3_hz: float = _v(122.14, "FEA, Sec. 2.5: assigned to the head's torsion about x")
+    mode4_hz: float = _v(203.5, "FEA, Sec. 2.5: assigned to the head's tilt about y")
+    mode5_hz: float = _v(203.5, "FEA, Sec. 2.5: assigned to the head's tilt about z")
+    intermediate_travel_ratio: float = _v(0.5, "assumed: a compound parallelogram's secondary stage travels "
+                                               "half the head's stroke (equal inner and outer beams)")
+    head_inertia_x_kg_m2: float = _v(1.6e-5, "assumed: coil ring + head plate about the axis, from the meshes' "
+                                           "dimensions (r ~ 15-20 mm)")
+    head_inertia_yz_kg_m2: float = _v(1.1e-5, "assumed: same assembly about a diameter")
+    physics_timestep_s: float = _v(1e-4, "assumed: Ts/10, 49 steps per period of the 203.5 Hz modes")
+
+    def __post_init__(self) -> None:
+        check_positive("mechanics.mass_kg", self.mass_kg, unit="kg")
+        check_range("mechanics.damping_N_s_per_m", self.damping_N_s_per_m, 0.0, 1e4, unit="N s/m")
+        check_positive("mechanics.stiffness_N_per_m", self.stiffness_N_per_m, unit="N/m",
+                       hint="the flexures' stiffness is ~1691 N/m")
+        for name in ("mode2_hz", "mode3_hz", "mode4_hz", "mode5_hz", "head_inertia_x_kg_m2",
+                     "head_inertia_yz_kg_m2"):
+            check_positive(f"mechanics.{name}", getattr(self, name))
+        check_range("mechanics.intermediate_travel_ratio", self.intermediate_travel_ratio, 0.01, 0.99)
+        check_range("mechanics.physics_timestep_s", self.physics_timestep_s, 1e-6, 1e-3, unit="s",
+                    hint="it must divide the 1 ms controller period")
+
+
+@dataclass(frozen=True)
+class Coil:
+    """The voice coil and its force constant (Sec. 2.2, 2.4, 3.1, 3.2)."""
+
+    turns: int = _v(480, "Sec. 2.2")
+    resistance_ohm: float = _v(11.9, "Sec. 3.1")
+    inductance_H: float = _v(1.060e-3, "Sec. 3.1")
+    gap_field_T: float = _v(0.27, "Sec. 2.2")
+    mean_circumference_m: float = _v(30.5e-3, "Sec. 2.2 ('averaged circumference'; only a mean diameter "
+                                              "of 30.5 mm gives N ~ 393, DESIGN.md item 9)")
+    force_table: str = _v("assets/force_constant.csv", "shaped as Sec. 2.4/3.2 describe; asymmetry calibrated "
+                                                       "on the ablation (DESIGN.md item 7)")
+    gap_widening_per_A: float = _v(0.0, "option (Sec. 2.4: saturation widens the push/pull gap at high "
+                                        "current); off by default: the paper gives no number")
+
+    def __post_init__(self) -> None:
+        check_range("coil.gap_widening_per_A", self.gap_widening_per_A, 0.0, 1.0, unit="1/A")
+        check_positive("coil.resistance_ohm", self.resistance_ohm, unit="ohm")
+
+
+@dataclass(frozen=True)
+class CurrentDrive:
+    """The TA115 linear current drive (Sec. 3.1, 3.3)."""
+
+    transconductance_A_per_V: float = _v(0.4217, "Sec. 3.1")
+    offset_A: float = _v(-0.005, "Sec. 3.1")
+    bandwidth_hz: float = _v(5000.0, "Sec. 3.1")
+    current_limit_A: float = _v(4.0, "Sec. 3.3")
+    compliance_voltage_V: float = _v(24.0, "assumed: TA115 fed by the 0-30 V UTP8305B at 24 V; the coil "
+                                           "voltage R*i + Kf*v must stay inside it")
+
+    def __post_init__(self) -> None:
+        check_positive("drive.transconductance_A_per_V", self.transconductance_A_per_V, unit="A/V")
+        check_positive("drive.bandwidth_hz", self.bandwidth_hz, unit="Hz")
+        check_range("drive.current_limit_A", self.current_limit_A, 1e-3, 4.0, unit="A",
+                    hint="the TA115 delivers at most 4 A")
+        check_positive("drive.compliance_voltage_V", self.compliance_voltage_V, unit="V")
+
+    @property
+    def time_constant_s(self) -> float:
+        """First-order time constant of the drive, 1/(2 pi f_bw) = 31.8 us at 5 kHz."""
+        import math
+        return 1.0 / (2.0 * math.pi * self.bandwidth_hz)
+
+
+@dataclass(frozen=True)
+class Dacs:
+    """The two DAC channels of the NI 6229 (Sec. 2.2, 3.3)."""
+
+    bits: int = _v(16, "Sec. 2.2")
+    half_range_V: float = _v(10.0, "Sec. 2.2")
+    inl_lsb: float = _v(0.0, "option: peak integral nonlinearity (bow), LSB; off by default")
+    dnl_lsb: float = _v(0.0, "option: rms differential nonlinearity per code, LSB; off by default")
+
+    def __post_init__(self) -> None:
+        check_range("dac.bits", self.bits, 2, 24)
+        check_range("dac.inl_lsb", self.inl_lsb, 0.0, 16.0, unit="LSB")
+        check_range("dac.dnl_lsb", self.dnl_lsb, 0.0, 4.0, unit="LSB")
+
+
+@dataclass(frozen=True)
+class SummingAmplifier:
+    """U1/U2 buffers and the U3 inverting summer, Eq. 4 (Sec. 2.3)."""
+
+    r1_ohm: float = _v(10e3, "Sec. 2.3")
+    rf_ohm: float = _v(10e3, "Sec. 2.3")
+    r2_ohm: float | None = _v(None, "Sec. 2.3: 470 kOhm for A = 47; None means R2 = A * RF so that the "
+                                    "attenuation equals the software gain (DESIGN.md item 5)")
+    resistor_tolerance: float = _v(0.0, "option: 1 % parts (Sec. 2.3) drawn uniformly per run; off by default")
+    rail_V: float = _v(15.0, "Sec. 2.3: +-15 V supplies")
+
+    def __post_init__(self) -> None:
+        for n in ("r1_ohm", "rf_ohm"):
+            check_positive(f"summing.{n}", getattr(self, n), unit="ohm")
+        if self.r2_ohm is not None:
+            check_positive("summing.r2_ohm", self.r2_ohm, unit="ohm")
+        check_range("summing.resistor_tolerance", self.resistor_tolerance, 0.0, 0.1)
+        check_positive("summing.rail_V", self.rail_V, unit="V")
+
+
+@dataclass(frozen=True)
+class Encoder:
+    """Renishaw RGH240 (Sec. 3.3, 4.3)."""
+
+    resolution_m: float = _v(10e-9, "Sec. 3.3")
+    max_speed_m_per_s: float = _v(0.065, "Sec. 4.3")
+
+    def __post_init__(self) -> None:
+        check_positive("encoder.resolution_m", self.resolution_m, unit="m")
+        check_positive("encoder.max_speed_m_per_s", self.max_speed_m_per_s, unit="m/s")
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    """One disturbance: white noise of rms ``level`` held per controller sample, plus a constant ``offset``."""
+
+    enabled: bool = True
+    level: float = 0.0
+    offset: float = 0.0
+
+    def __post_init__(self) -> None:
+        check_range("disturbance level", self.level, 0.0, 1e3)
+
+
+@dataclass(frozen=True)
+class Disturbances:
+    """d1-d7 where Sec. 3.3 puts them; units per entry."""
+
+    d1: Disturbance = _v(Disturbance(), "DAC1 output noise (V rms) beyond its quantization; none known")
+    d2: Disturbance = _v(Disturbance(), f"U1/U2 buffer noise and offset (V); {CALIBRATED}")
+    d3: Disturbance = _v(Disturbance(), f"current-drive output noise (A rms); {CALIBRATED}")
+    d4: Disturbance = _v(Disturbance(), "relative force-constant error of the plant vs its table; "
+                                        "level = rms drawn once per run, offset = fixed")
+    d5: Disturbance = _v(Disturbance(), f"environmental force on the head (N rms); {CALIBRATED}")
+    d6: Disturbance = _v(Disturbance(), "DAC2 output noise (V rms) beyond its quantization; none known")
+    d7: Disturbance = _v(Disturbance(), f"U3 summer output noise and offset (V); {CALIBRATED}")
+
+
+@dataclass(frozen=True)
+class Control:
+    """The controller software's settings (Sec. 3.3, 4.2); see ``controllers.StageControllerConfig``."""
+
+    kp: float = _v(15.0, "Sec. 4.2 (125 at 5 Hz, 175 at 10 Hz)")
+    ki: float = _v(11500.0, "Sec. 4.2")
+    kd: float = _v(1.0, "Sec. 4.2")
+    derivative_filter_per_s: float = _v(100.0, "assumed: Simulink PID default N (DESIGN.md item 2)")
+    pid_form: str = _v("printed", "Sec. 3.3 as printed (DESIGN.md item 1); 'parallel' optional")
+    ecoil_kp: float = _v(1.0, "Sec. 4.2")
+    ecoil_ki: float = _v(19.0, "Sec. 4.2")
+    gain_A: float = _v(47.0, "Sec. 2.3, 4.2")
+    feedforward_scheme: str = _v("backward", "DESIGN.md item 3; 'central' uses the next reference sample")
+    force_to_current: bool = _v(True, "Sec. 3.2")
+    average_N_per_A: float = _v(13.5, "Sec. 3.2: measured average")
+    force_table: str | None = _v(None, "the controller's own table; None = the plant's table (DESIGN.md item 7)")
+    model_mass_kg: float | None = _v(None, "None = mechanics.mass_kg (identified)")
+    model_damping_N_s_per_m: float | None = _v(None, "None = mechanics.damping_N_s_per_m")
+    model_stiffness_N_per_m: float | None = _v(None, "None = mechanics.stiffness_N_per_m")
+    transconductance_A_per_V: float | None = _v(None, "None = drive.transconductance_A_per_V")
+    drive_offset_A: float | None = _v(None, "None = drive.offset_A")
+    sample_time_s: float = _v(1e-3, "Sec. 3.1: 1 kHz")
+
+
+SECTIONS = {"mechanics": Mechanics, "coil": Coil, "drive": CurrentDrive, "dac": Dacs,
+            "summing": SummingAmplifier, "encoder": Encoder, "disturbances": Disturbances, "control": Control}
+
+
+@dataclass(frozen=True)
+class TwinParams:
+    """All parameters of one twin; ``TwinParams.default()`` includes the calibrated values."""
+
+    mechanics: Mechanics = Mechanics()
+    coil: Coil = Coil()
+    drive: CurrentDrive = CurrentDrive()
+    dac: Dacs = Dacs()
+    summing: SummingAmplifier = SummingAmplifier()
+    encoder: Encoder = Encoder()
+    disturbances: Disturbances = Disturbances()
+    control: Control = Control()
+
+    @classmethod
+    def default(cls) -> "TwinParams":
+        """Paper values plus ``assets/calibrated.toml`` (if present)."""
+        base = cls()
+        if CALIBRATED_PATH.is_file():
+            base = base.with_overrides(_read_toml(CALIBRATED_PATH))
+        return base
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> "TwinParams":
+        """Defaults overridden by the TOML file at ``path`` (tables named like the sections)."""
+        return cls.default().with_overrides(_read_toml(Path(path)))
+
+    def with_overrides(self, overrides: dict[str, Any] | None = None, **dotted: Any) -> "TwinParams":
+        """A copy with values replaced; keys are nested tables or dotted ('control.kp', 'disturbances.d3.level')."""
+        flat = dict(_flatten(overrides or {}))
+        flat.update({k.replace("__", "."): v for k, v in dotted.items()})
+        result = self
+        for key, value in flat.items():
+            result = _replace_path(result, key.split("."), value, key)
+        return result
+
+    def describe(self) -> Iterator[tuple[str, Any, str]]:
+        """(dotted key, value, source) for every parameter."""
+        yield from _describe(self, "")
+
+    def resolve(self, relative: str) -> Path:
+        """An asset path relative to the repository root (absolute paths pass through)."""
+        p = Path(relative)
+        return p if p.is_absolute() else ROOT / p
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise ConfigError(f"parameter file not found: {path}")
+    try:
+        return tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+
+
+def _flatten(d: dict[str, Any], prefix: str = "") -> Iterator[tuple[str, Any]]:
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            yield from _flatten(v, key + ".")
+        else:
+            yield key, v
+
+
+def _replace_path(obj: Any, parts: list[str], value: Any, full: str) -> Any:
+    names = {f.name: f for f in fields(obj)}
+    head = parts[0]
+    if head not in names:
+        raise ConfigError(f"unknown parameter {full!r}: {head!r} is not one of {sorted(names)}")
+    current = getattr(obj, head)
+    if len(parts) == 1:
+        if dataclasses.is_dataclass(current):
+            raise ConfigError(f"parameter {full!r} is a group; set one of its fields "
+                              f"{[f.name for f in fields(current)]}")
+        new = _coerce(value, current, full)
+    else:
+        if not dataclasses.is_dataclass(current):
+            raise ConfigError(f"unknown parameter {full!r}: {head!r} has no sub-fields")
+        new = _replace_path(current, parts[1:], value, full)
+    return dataclasses.replace(obj, **{head: new})
+
+
+def _coerce(value: Any, current: Any, key: str) -> Any:
+    if current is None or value is None:
+        return value
+    try:
+        if isinstance(current, bool):
+            if isinstance(value, str):
+                return value.strip().lower() in ("1", "true", "yes", "on")
+            return bool(value)
+        if isinstance(current, int):
+            if float(value) != int(float(value)):
+                raise ValueError
+            return int(float(value))
+        if isinstance(current, float):
+            return float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"parameter {key!r} must be a {type(current).__name__}, got {value!r}") from None
+    return value
+
+
+def _describe(obj: Any, prefix: str) -> Iterator[tuple[str, Any, str]]:
+    for f in fields(obj):
+        value = getattr(obj, f.name)
+        key = f"{prefix}{f.name}"
+        if dataclasses.is_dataclass(value) and not isinstance(value, Disturbance):
+            yield from _describe(value, key + ".")
+        else:
+            yield key, value, f.metadata.get("source", "")

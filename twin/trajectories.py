@@ -1,0 +1,189 @@
+"""Reference trajectories r(t) in metres: sine, the 5 mm step as a ramp, a staircase, a seeded random path,
+and a CSV file. Each checks that it stays inside the +-5 mm stroke and below the encoder's 0.065 m/s.
+
+A trajectory is a frozen dataclass with ``position(t)`` (vectorized over a numpy array of times, s)
+and ``validate(duration_s)``, which raises ``ConfigError`` naming the offending parameter.
+"""
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from controllers.errors import ConfigError, check_positive, check_range
+
+STROKE_M = 5e-3  # Sec. 5.3
+MAX_SPEED_M_PER_S = 0.065  # RGH240, Sec. 4.3
+_CHECK_DT = 1e-4  # s: speed is checked on this grid
+
+
+class Trajectory:
+    """Base: subclasses define ``position(t)``; ``validate`` checks stroke and speed over a duration."""
+
+    name = "trajectory"
+
+    def position(self, t: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def validate(self, duration_s: float) -> None:
+        check_positive("duration", duration_s, unit="s", hint="give e.g. --duration 3s")
+        t = np.arange(0.0, duration_s + _CHECK_DT, _CHECK_DT)
+        r = self.position(t)
+        if not np.all(np.isfinite(r)):
+            raise ConfigError(f"{self.name}: the reference contains NaN or infinite values")
+        peak = float(np.max(np.abs(r)))
+        if peak > STROKE_M * (1 + 1e-9):
+            raise ConfigError(f"{self.name}: the reference reaches {peak * 1e3:.4g} mm, beyond the +-5 mm stroke; "
+                              "reduce the amplitude or offset")
+        speed = float(np.max(np.abs(np.diff(r)))) / _CHECK_DT if r.size > 1 else 0.0
+        if speed > MAX_SPEED_M_PER_S * (1 + 1e-6):
+            raise ConfigError(f"{self.name}: the reference moves at up to {speed:.4g} m/s, faster than the encoder's "
+                              f"{MAX_SPEED_M_PER_S} m/s (RGH240); reduce amplitude or frequency")
+
+    def describe(self) -> dict:
+        return {"name": self.name, **{k: v for k, v in self.__dict__.items() if not k.startswith("_")}}
+
+
+@dataclass(frozen=True)
+class Sine(Trajectory):
+    """r = offset + amplitude * sin(2 pi f t): starts at the offset, as the paper's Figs. 9-10."""
+
+    amplitude: float
+    frequency: float
+    offset: float = 0.0
+    name: str = field(default="sine", init=False)
+
+    def __post_init__(self) -> None:
+        check_range("amplitude", self.amplitude, 0.0, STROKE_M, unit="m", hint="the stroke is +-5 mm")
+        check_positive("frequency", self.frequency, unit="Hz")
+        check_range("offset", self.offset, -STROKE_M, STROKE_M, unit="m")
+
+    def position(self, t: np.ndarray) -> np.ndarray:
+        return self.offset + self.amplitude * np.sin(2.0 * math.pi * self.frequency * np.asarray(t, float))
+
+
+@dataclass(frozen=True)
+class Step(Trajectory):
+    """A step of ``height`` made a ramp at ``speed`` (Sec. 4.3: 5 mm at 0.0625 m/s), starting at ``start``."""
+
+    height: float = 5e-3
+    speed: float = 0.0625
+    start: float = 0.1
+    name: str = field(default="step", init=False)
+
+    def __post_init__(self) -> None:
+        check_range("height", self.height, -2 * STROKE_M, 2 * STROKE_M, unit="m")
+        check_positive("speed", self.speed, unit="m/s")
+        check_range("start", self.start, 0.0, 1e6, unit="s")
+
+    @property
+    def ramp_end_s(self) -> float:
+        return self.start + abs(self.height) / self.speed
+
+    def position(self, t: np.ndarray) -> np.ndarray:
+        t = np.asarray(t, float)
+        return np.sign(self.height) * np.clip((t - self.start) * self.speed, 0.0, abs(self.height))
+
+
+@dataclass(frozen=True)
+class Staircase(Trajectory):
+    """Steps of ``step_height`` every ``dwell`` seconds: ``steps`` up, then the same down (Fig. 12)."""
+
+    step_height: float = 10e-9
+    dwell: float = 0.2
+    steps: int = 5
+    start: float = 0.5
+    name: str = field(default="staircase", init=False)
+
+    def __post_init__(self) -> None:
+        check_range("step_height", self.step_height, 1e-10, STROKE_M, unit="m")
+        check_positive("dwell", self.dwell, unit="s")
+        check_range("steps", self.steps, 1, 10000)
+        check_range("start", self.start, 0.0, 1e6, unit="s")
+
+    def level(self, t: np.ndarray) -> np.ndarray:
+        """Index of the stair (0 = start level) at each time."""
+        k = np.floor((np.asarray(t, float) - self.start) / self.dwell) + 1
+        k = np.clip(k, 0, 2 * self.steps)
+        return np.where(k <= self.steps, k, 2 * self.steps - k)
+
+    def position(self, t: np.ndarray) -> np.ndarray:
+        return self.step_height * self.level(t)
+
+
+@dataclass(frozen=True)
+class RandomPath(Trajectory):
+    """A seeded band-limited random path: ``components`` sines below ``bandwidth`` Hz with random phases
+    and 1/f amplitudes, scaled to a peak of ``amplitude`` and faded in over the first ``fade`` seconds."""
+
+    amplitude: float = 1e-3
+    bandwidth: float = 2.0
+    seed: int = 0
+    components: int = 12
+    fade: float = 0.5
+    name: str = field(default="random", init=False)
+
+    def __post_init__(self) -> None:
+        check_range("amplitude", self.amplitude, 0.0, STROKE_M, unit="m")
+        check_positive("bandwidth", self.bandwidth, unit="Hz")
+        check_range("components", self.components, 1, 1000)
+
+    def _terms(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        rng = np.random.default_rng(self.seed)
+        f = np.sort(rng.uniform(0.1, self.bandwidth, self.components))
+        return f, 1.0 / f, rng.uniform(0, 2 * math.pi, self.components)
+
+    def position(self, t: np.ndarray) -> np.ndarray:
+        t = np.asarray(t, float)
+        f, a, ph = self._terms()
+        raw = np.sin(2 * math.pi * np.multiply.outer(t, f) + ph) @ a
+        probe = np.sin(2 * math.pi * np.multiply.outer(np.arange(0, 60, 1e-3), f) + ph) @ a
+        raw = raw * (self.amplitude / np.max(np.abs(probe)))
+        fade = np.clip(t / self.fade, 0, 1) if self.fade > 0 else 1.0
+        return raw * fade * fade * (3 - 2 * fade)  # smoothstep: no jump in position or velocity
+
+
+@dataclass(frozen=True)
+class FileReference(Trajectory):
+    """A reference read from a CSV with columns ``time_s,position_m`` (linear interpolation; held after)."""
+
+    path: str
+    name: str = field(default="file", init=False)
+
+    def __post_init__(self) -> None:
+        t, r = _read_reference_csv(Path(self.path))
+        object.__setattr__(self, "_t", t)
+        object.__setattr__(self, "_r", r)
+
+    def position(self, t: np.ndarray) -> np.ndarray:
+        return np.interp(np.asarray(t, float), self._t, self._r)
+
+    def describe(self) -> dict:
+        return {"name": self.name, "path": self.path}
+
+
+def _read_reference_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    if not path.is_file():
+        raise ConfigError(f"reference file not found: {path}; give a CSV with columns time_s,position_m")
+    rows = []
+    with path.open(newline="") as fh:
+        reader = csv.reader(line for line in fh if line.strip() and not line.startswith("#"))
+        header = next(reader, None)
+        if header is None or [h.strip() for h in header[:2]] != ["time_s", "position_m"]:
+            raise ConfigError(f"{path}: the first line must be the header 'time_s,position_m', got {header}")
+        for n, row in enumerate(reader, start=2):
+            try:
+                rows.append((float(row[0]), float(row[1])))
+            except (IndexError, ValueError):
+                raise ConfigError(f"{path}: line {n} is not two numbers: {row}") from None
+    if len(rows) < 2:
+        raise ConfigError(f"{path}: needs at least two samples, got {len(rows)}")
+    a = np.array(rows)
+    if not np.all(np.isfinite(a)):
+        raise ConfigError(f"{path}: contains NaN or infinite values")
+    if np.any(np.diff(a[:, 0]) <= 0):
+        raise ConfigError(f"{path}: time_s must be strictly increasing")
+    return a[:, 0], a[:, 1]
