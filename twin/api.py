@@ -22,6 +22,7 @@ import numpy as np
 from controllers import (CurrentToVoltage, DacScale, ForceConstantTable, MassSpringDamper, PIDGains,
                          StageController, StageControllerConfig)
 from controllers.errors import ConfigError, check_range
+from controllers.open_loop import OpenLoopCurrent
 from twin.actuator import lorentz_gain_installed
 from twin.hardware import Event, StageHardware
 from twin.loop import Metrics, Observer, Trace, metrics, run_closed_loop
@@ -140,6 +141,41 @@ class Twin:
         return RunResult(trace, metrics(trace, transient_s), list(hardware.events.events), trajectory.describe(),
                          ecoil, int(seed), config)
 
+    def run_open_loop(self, current_A: float | np.ndarray, *, duration: float, seed: int = 0,
+                      progress: Callable[[float], None] | None = None,
+                      observers: tuple[Observer, ...] = ()) -> tuple[Trace, list[Event]]:
+        """Drive a constant current, or one current per sample (A, shape (n,)), through DAC1; no feedback."""
+        ts = self.params.control.sample_time_s
+        check_range("duration", duration, ts, 3600.0, unit="s")
+        n = int(math.floor(duration / ts + 1e-9))
+        currents = np.broadcast_to(np.asarray(current_A, dtype=float), (n,)) if np.ndim(current_A) == 0 \
+            else np.asarray(current_A, dtype=float)
+        limit = self.params.drive.current_limit_A
+        peak = float(np.max(np.abs(currents)))
+        if not np.isfinite(peak) or peak > limit:
+            raise ConfigError(f"current must be within +-{limit:g} A (the TA115's limit), got {peak:g} A")
+        config = self.controller_config(ecoil=False)
+        hardware = self.hardware(seed=seed)
+        with lorentz_gain_installed():
+            trace = run_closed_loop(hardware, OpenLoopCurrent(config, currents), np.zeros(len(currents)),
+                                    observers=observers, progress=progress, lost_tracking_m=math.inf)
+        return trace, list(hardware.events.events)
+
+    def static_position_m(self, current_A: float) -> float:
+        """x solving k x = Kf(x, sign i) i with the plant's table: where a constant current holds the head."""
+        return static_position_m(self.plant_table, current_A, self.params.mechanics.stiffness_N_per_m)
+
     def describe(self) -> list[tuple[str, Any, str]]:
         return list(self.params.describe())
 
+
+
+def static_position_m(table: ForceConstantTable, current_A: float, stiffness_N_per_m: float) -> float:
+    """Fixed point of x = Kf(x, sign i) i / k (a contraction: dKf/dx * i / k << 1 over the stroke)."""
+    x = 0.0
+    for _ in range(50):
+        x_new = table.constant(x, current_A) * current_A / stiffness_N_per_m
+        if abs(x_new - x) < 1e-15:
+            break
+        x = x_new
+    return x_new

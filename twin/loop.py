@@ -3,7 +3,8 @@
 At sample k (t_k = k Ts) the controller reads the encoder count of the head's position at t_k and writes
 two DAC codes that take effect at t_k and hold until t_{k+1} (``StageHardware``). The feedforward therefore
 uses r_k (and r_{k+1} with the ``central`` scheme). The loop records a ``Trace`` and stops with
-``RunDiverged`` (when, and what) on NaN, a head position beyond the stroke's end stops, or a MuJoCo warning.
+``RunDiverged`` (when, and what) on NaN, a head position beyond the stroke's end stops, a tracking error
+above 1 mm (an unstable loop held in a limit cycle by the drive's saturation), or a MuJoCo warning.
 """
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ from controllers.stage_controller import StageController
 from twin.hardware import Event, StageHardware
 
 END_STOP_M = 5.1e-3  # assumed: end stops 0.1 mm beyond the rated +-5 mm stroke
+LOST_TRACKING_M = 1e-3  # an error of a fifth of the stroke: the loop oscillates against its saturations
 
 
 class RunDiverged(ConfigError):
@@ -92,8 +94,12 @@ class Observer(Protocol):
 
 def run_closed_loop(hardware: StageHardware, controller: StageController, reference_m: np.ndarray, *,
                     observers: tuple[Observer, ...] = (), observe_every: int = 250,
+                    lost_tracking_m: float = LOST_TRACKING_M,
                     progress: Callable[[float], None] | None = None) -> Trace:
-    """Run ``len(reference_m)`` samples; ``reference_m[k]`` is r at t_k. Returns the full trace."""
+    """Run ``len(reference_m)`` samples; ``reference_m[k]`` is r at t_k. Returns the full trace.
+
+    ``lost_tracking_m`` is the error beyond which the run counts as diverged (``inf`` for open loop).
+    """
     n = len(reference_m)
     tr = Trace.empty(n)
     ph = hardware.physics
@@ -105,16 +111,21 @@ def run_closed_loop(hardware: StageHardware, controller: StageController, refere
     for k in range(n):
         count = hardware.read_encoder()
         x = ph.head_position_m
-        if not (abs(x) <= END_STOP_M) or (k % 100 == 0 and ph.warnings()):
-            what = (f"MuJoCo warning {ph.warnings()}" if ph.warnings() else
-                    f"head position {x:.6g} m" + (" beyond the end stops at +-5.1 mm" if math.isfinite(x) else ""))
+        r = ref[k]
+        lost = abs(count * res - r) > lost_tracking_m
+        if not (abs(x) <= END_STOP_M) or lost or (k % 100 == 0 and ph.warnings()):
+            if ph.warnings():
+                what = f"MuJoCo warning {ph.warnings()}"
+            elif lost:
+                what = f"tracking error {(count * res - r) * 1e3:.3g} mm exceeds {lost_tracking_m * 1e3:g} mm"
+            else:
+                what = f"head position {x:.6g} m" + (" beyond the end stops at +-5.1 mm" if math.isfinite(x) else "")
             tr.error_m[:k] = tr.measured_m[:k] - tr.reference_m[:k]
             partial = tr.truncated(k)
             for obs in observers:
                 obs.on_samples(partial, last_flush, k, hardware.events.events)
             raise RunDiverged(f"the closed loop diverged at t = {k * ts:.4f} s: {what}; lower the gains "
                               "or check the parameters", partial)
-        r = ref[k]
         code1, code2 = controller.step(count, r, ref_next[k])
         s = controller.last
         tr.t_s[k] = k * ts

@@ -13,7 +13,12 @@ solved in closed form:
   det(K - (2 pi f2)^2 M) = 0                                                       (a quadratic in m_i)
 so that the compliance G(s) = x/F equals 1/(m s^2 + c s + k) to second order in s. The first mode then
 follows (22.43 Hz for the defaults, against sqrt(k/m)/2pi = 22.45 Hz). The rotational stiffnesses are
-I * (2 pi f)^2 with the head's inertias. Run ``python -m twin.mechanics`` to print the derivation.
+I * (2 pi f)^2 with the head's inertias.
+
+Flexure material damping (ratio zeta) is stiffness-proportional on the axial joints, c_j = (2 zeta / w2) k_j,
+so that the second mode has damping ratio zeta; it adds (2 zeta / w2) k to the low-frequency damping,
+which is taken off the head-to-ground air damper so that c stays exact. The rotational joints get
+c = 2 zeta I w. Run ``python -m twin.mechanics`` to print the derivation.
 """
 from __future__ import annotations
 
@@ -34,7 +39,11 @@ class FlexureChain:
     head_mass_kg: float
     outer_stiffness_N_per_m: float
     inner_stiffness_N_per_m: float
-    damping_N_s_per_m: float
+    damping_N_s_per_m: float  # head to ground (air), the low-frequency c less the flexures' share
+    outer_damping_N_s_per_m: float
+    inner_damping_N_s_per_m: float
+    torsion_damping_N_m_s: float
+    tilt_damping_N_m_s: float
     head_inertia_x_kg_m2: float
     head_inertia_yz_kg_m2: float
     torsion_stiffness_N_m_per_rad: float
@@ -62,8 +71,15 @@ def derive_chain(mech: Mechanics) -> FlexureChain:
     m_i = roots[0]  # the light intermediate stage; the other root puts the first mode far below sqrt(k/m)
     ix, iyz = mech.head_inertia_x_kg_m2, mech.head_inertia_yz_kg_m2
     w = lambda f: (2.0 * math.pi * f) ** 2  # noqa: E731
-    return FlexureChain(m_i, m - a * a * m_i, k_outer, k_inner, mech.damping_N_s_per_m, ix, iyz,
-                        ix * w(mech.mode3_hz), iyz * w(mech.mode4_hz), iyz * w(mech.mode5_hz))
+    zeta = mech.flexure_damping_ratio
+    beta = 2.0 * zeta / math.sqrt(lam)
+    air = mech.damping_N_s_per_m - beta * k
+    if air < 0:
+        raise ConfigError(f"mechanics.damping_N_s_per_m ({mech.damping_N_s_per_m:g} N s/m) is below the flexures' own "
+                          f"share {beta * k:.3g} N s/m; lower mechanics.flexure_damping_ratio")
+    return FlexureChain(m_i, m - a * a * m_i, k_outer, k_inner, air, beta * k_outer, beta * k_inner,
+                        2 * zeta * ix * 2 * math.pi * mech.mode3_hz, 2 * zeta * iyz * 2 * math.pi * mech.mode4_hz,
+                        ix, iyz, ix * w(mech.mode3_hz), iyz * w(mech.mode4_hz), iyz * w(mech.mode5_hz))
 
 
 def chain_frequencies_hz(chain: FlexureChain) -> np.ndarray:

@@ -34,11 +34,15 @@ def build_model(params: TwinParams, table: ForceConstantTable, *, path=MODEL_PAT
     outer.mass = chain.intermediate_mass_kg
     head.mass = chain.head_mass_kg
     head.inertia = [chain.head_inertia_x_kg_m2, chain.head_inertia_yz_kg_m2, chain.head_inertia_yz_kg_m2]
-    for name, k in (("flexure_outer", chain.outer_stiffness_N_per_m), ("flexure_inner", chain.inner_stiffness_N_per_m),
-                    ("head_torsion", chain.torsion_stiffness_N_m_per_rad),
-                    ("head_tilt_y", chain.tilt_y_stiffness_N_m_per_rad),
-                    ("head_tilt_z", chain.tilt_z_stiffness_N_m_per_rad)):
-        spec.joint(name).stiffness[0] = k
+    for name, k, c in (
+            ("flexure_outer", chain.outer_stiffness_N_per_m, chain.outer_damping_N_s_per_m),
+            ("flexure_inner", chain.inner_stiffness_N_per_m, chain.inner_damping_N_s_per_m),
+            ("head_torsion", chain.torsion_stiffness_N_m_per_rad, chain.torsion_damping_N_m_s),
+            ("head_tilt_y", chain.tilt_y_stiffness_N_m_per_rad, chain.tilt_damping_N_m_s),
+            ("head_tilt_z", chain.tilt_z_stiffness_N_m_per_rad, chain.tilt_damping_N_m_s)):
+        joint = spec.joint(name)
+        joint.stiffness[0] = k
+        joint.damping[0] = c
     spec.tendon("head_x").damping[0] = chain.damping_N_s_per_m
     coil = spec.actuator("coil")
     coil.dynprm[0] = params.drive.time_constant_s

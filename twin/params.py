@@ -43,6 +43,8 @@ class Mechanics:
     head_inertia_x_kg_m2: float = _v(1.6e-5, "assumed: coil ring + head plate about the axis, from the meshes' "
                                            "dimensions (r ~ 15-20 mm)")
     head_inertia_yz_kg_m2: float = _v(1.1e-5, "assumed: same assembly about a diameter")
+    flexure_damping_ratio: float = _v(0.01, "assumed: material damping of aluminium flexures (loss factor ~0.02); "
+                                            "without it the second mode, which barely moves the air damper, rings")
     physics_timestep_s: float = _v(1e-4, "assumed: Ts/10, 49 steps per period of the 203.5 Hz modes")
 
     def __post_init__(self) -> None:
@@ -53,6 +55,7 @@ class Mechanics:
         for name in ("mode2_hz", "mode3_hz", "mode4_hz", "mode5_hz", "head_inertia_x_kg_m2",
                      "head_inertia_yz_kg_m2"):
             check_positive(f"mechanics.{name}", getattr(self, name))
+        check_range("mechanics.flexure_damping_ratio", self.flexure_damping_ratio, 0.0, 0.2)
         check_range("mechanics.intermediate_travel_ratio", self.intermediate_travel_ratio, 0.01, 0.99)
         check_range("mechanics.physics_timestep_s", self.physics_timestep_s, 1e-6, 1e-3, unit="s",
                     hint="it must divide the 1 ms controller period")

@@ -1,0 +1,90 @@
+"""DACs, summing amplifier, current drive, encoder and the seeded disturbances."""
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from twin.electronics import CurrentDriveModel, Dac, SummingAmplifierModel
+from twin.encoder import EncoderModel
+from twin.model import StagePhysics
+from twin.params import CurrentDrive, Dacs, Encoder, SummingAmplifier
+
+LSB = 20.0 / 65536
+
+
+def test_dac_lsb_and_clipping():
+    dac = Dac(Dacs())
+    assert dac.scale.lsb_V == pytest.approx(305.176e-6, rel=1e-5)
+    assert dac.volts(1) == (pytest.approx(LSB), False)
+    assert dac.volts(40000) == (pytest.approx(32767 * LSB), True)
+    assert dac.volts(-40000) == (pytest.approx(-10.0), True)
+
+
+def test_dac_inl_bow_is_largest_at_mid_scale():
+    dac = Dac(Dacs(inl_lsb=2.0), np.random.default_rng(0))
+    assert dac.volts(0)[0] == pytest.approx(2.0 * LSB)
+    assert dac.volts(-32768)[0] == pytest.approx(-10.0)
+
+
+def test_summing_amplifier_eq4_with_A_47():
+    amp = SummingAmplifierModel(SummingAmplifier(), 47.0, np.random.default_rng(0))
+    assert amp.r2_ohm == pytest.approx(470e3)
+    v1, v2 = 1000 * LSB, -2000 * LSB
+    v, clipped = amp.drive_voltage(v1, v2, 0.0, 0.0, 0.0)
+    assert v == pytest.approx(-(v1 + v2 / 47.0)) and not clipped
+    assert amp.drive_voltage(10.0, 10.0 * 47, 0.0, 0.0, 0.0) == (-15.0, True)
+
+
+def test_resistor_tolerance_stays_within_one_percent():
+    amp = SummingAmplifierModel(SummingAmplifier(resistor_tolerance=0.01), 47.0, np.random.default_rng(3))
+    assert abs(amp.r2_ohm / 470e3 - 1) <= 0.01 and abs(amp.r1_ohm / 10e3 - 1) <= 0.01
+    assert amp.gain2 != pytest.approx(1 / 47.0, rel=1e-6)
+
+
+def test_current_drive_transconductance_and_limits():
+    drive = CurrentDriveModel(CurrentDrive(), 11.9)
+    assert drive.current(1.0, 0.0, 0.0) == (pytest.approx(0.4217 - 0.005), False)
+    assert drive.current(15.0, 0.0, 0.0)[1]  # 6.3 A asked: limited
+    assert drive.current(15.0, 0.0, 0.0)[0] == pytest.approx(24.0 / 11.9)  # compliance: R i <= 24 V
+    wide = CurrentDriveModel(CurrentDrive(compliance_voltage_V=100.0), 11.9)
+    assert wide.current(15.0, 0.0, 0.0) == (4.0, True)
+    assert wide.current(-15.0, 0.0, 0.0) == (-4.0, True)
+    # back-EMF Kf v eats into the compliance in the direction of motion
+    assert drive.current(15.0, 0.0, 2.0)[0] == pytest.approx(22.0 / 11.9)
+
+
+def test_drive_step_response_time_constant(twin):
+    """The coil current is MuJoCo's activation: a first-order 5 kHz response, tau = 31.8 us, integrated exactly."""
+    assert twin.params.drive.time_constant_s == pytest.approx(31.83e-6, rel=1e-3)
+    ph = StagePhysics(twin.model)
+    ph.data.ctrl[ph.actuator] = 1.0
+    mujoco.mj_step(ph.model, ph.data)
+    dt = ph.model.opt.timestep
+    assert ph.coil_current_A == pytest.approx(1.0 - math.exp(-dt / 31.83e-6), rel=1e-3)
+    ph.data.ctrl[ph.actuator] = 9.0  # beyond ctrlrange: MuJoCo clamps the command at 4 A
+    mujoco.mj_step(ph.model, ph.data, 20)
+    assert ph.coil_current_A == pytest.approx(4.0, rel=1e-6)
+
+
+def test_encoder_quantization_and_overspeed():
+    enc = EncoderModel(Encoder())
+    assert [enc.count(x) for x in (0.0, 4.9e-9, 5.1e-9, 12.4e-9, -12.4e-9, 1e-3)] == [0, 0, 1, 1, -1, 100000]
+    assert not enc.overspeed(0.065) and enc.overspeed(0.0651) and enc.overspeed(-0.07)
+
+
+def test_open_loop_overspeed_event_is_recorded(twin):
+    _, events = twin.run_open_loop(0.3, duration=0.1)  # a 2.3 mm current step: the head jumps at > 0.065 m/s
+    assert any(e.kind == "encoder_overspeed" for e in events)
+
+
+def _noisy(twin, seed):
+    noisy = twin.with_overrides(**{"disturbances.d3.level": 1e-4, "disturbances.d5.level": 1e-3})
+    trace, _ = noisy.run_open_loop(0.05, duration=0.2, seed=seed)
+    return trace.true_position_m
+
+
+def test_same_seed_bit_identical_other_seed_different(twin):
+    a, b, c = _noisy(twin, 7), _noisy(twin, 7), _noisy(twin, 8)
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a, c)

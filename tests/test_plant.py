@@ -1,0 +1,127 @@
+"""The MJCF plant: compilation, modes, low-frequency m, c, k, and the Lorentz force's static balance."""
+import mujoco
+import numpy as np
+import pytest
+
+from controllers import ForceConstantTable
+from controllers.errors import ConfigError
+from twin.actuator import lorentz_gain, lorentz_gain_installed
+from twin.mechanics import chain_frequencies_hz, derive_chain
+from twin.model import StagePhysics, build_model, low_frequency_plant, modal_frequencies_hz
+from twin.params import MODEL_PATH, Mechanics, TwinParams
+
+PAPER_MODES_HZ = [22.45, 117.47, 122.14, 203.5, 203.5]
+
+
+def test_standalone_model_loads_and_steps_without_warnings():
+    model = mujoco.MjModel.from_xml_path(str(MODEL_PATH))
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(0)
+    with lorentz_gain_installed():
+        for _ in range(200):
+            data.ctrl[:] = rng.uniform(-1, 1, model.nu)
+            mujoco.mj_step(model, data)
+    assert all(w.number == 0 for w in data.warning)
+    assert model.body("head") and model.actuator("coil")
+
+
+def test_standalone_model_matches_the_derivation():
+    standalone = mujoco.MjModel.from_xml_path(str(MODEL_PATH))
+    np.testing.assert_allclose(modal_frequencies_hz(standalone), chain_frequencies_hz(derive_chain(Mechanics())),
+                               rtol=1e-5)
+    lf = low_frequency_plant(standalone)
+    assert (lf.mass_kg, lf.damping_N_s_per_m, lf.stiffness_N_per_m) == pytest.approx((0.085, 9.243, 1691.0), rel=1e-5)
+
+
+def test_modal_frequencies_within_2_percent(twin):
+    np.testing.assert_allclose(modal_frequencies_hz(twin.model), PAPER_MODES_HZ, rtol=0.02)
+
+
+def test_low_frequency_m_c_k_within_1_percent(twin):
+    lf = low_frequency_plant(twin.model)
+    assert lf.mass_kg == pytest.approx(0.085, rel=0.01)
+    assert lf.damping_N_s_per_m == pytest.approx(9.243, rel=0.01)
+    assert lf.stiffness_N_per_m == pytest.approx(1691.0, rel=0.01)
+
+
+def test_stiffness_override_goes_through_mjspec():
+    tw_params = TwinParams.default().with_overrides(**{"mechanics.stiffness_N_per_m": 1781.0})
+    from twin import Twin
+    lf = low_frequency_plant(Twin(tw_params).model)
+    assert lf.stiffness_N_per_m == pytest.approx(1781.0, rel=1e-9)
+
+
+def _settle(twin, current: float) -> float:
+    """Hold the coil current (ctrl, bypassing the electronics) until static; return the head position."""
+    ph = StagePhysics(twin.model)
+    ph.data.ctrl[ph.actuator] = current
+    with lorentz_gain_installed():
+        mujoco.mj_step(ph.model, ph.data, 15000)  # 1.5 s: the 22 Hz mode (zeta 0.39) decays by e^-80
+    return ph.head_position_m
+
+
+@pytest.mark.parametrize("current", [0.1, -0.1, 0.3, -0.3])
+def test_static_position_is_kf_times_current_over_k(twin, current):
+    x = _settle(twin, current)
+    expected = twin.static_position_m(current)
+    # the static balance k x = Kf(x, sign i) i is exact; the residual is the 5 kHz filter's and damping's decay
+    assert x == pytest.approx(expected, rel=1e-6)
+    kf = twin.plant_table.constant(x, current)
+    assert x == pytest.approx(kf * current / 1691.0, rel=1e-6)
+
+
+def test_push_and_pull_differ_as_the_table_says(twin):
+    xp, xn = _settle(twin, 0.2), _settle(twin, -0.2)
+    ratio = abs(xp / xn)
+    table = twin.plant_table
+    assert ratio == pytest.approx(table.constant(xp, 1.0) / table.constant(xn, -1.0), rel=1e-6)
+    assert abs(ratio - 1.0) > 0.01  # the asymmetry is visible, not rounding
+
+
+def test_gain_callback_is_a_pure_function_of_model_and_data(twin):
+    """Two twins with different tables in one process each see their own table."""
+    other_table = ForceConstantTable(np.array([-6e-3, 6e-3]), np.array([10.0, 10.0]), np.array([11.0, 11.0]))
+    other = build_model(twin.params, other_table)
+    d1, d2 = mujoco.MjData(twin.model), mujoco.MjData(other)
+    d1.act[0] = d2.act[0] = 0.5
+    assert lorentz_gain(other, d2, 0) == 10.0
+    assert lorentz_gain(twin.model, d1, 0) == pytest.approx(twin.plant_table.constant(0.0, 0.5))
+    d2.act[0] = -0.5
+    assert lorentz_gain(other, d2, 0) == 11.0
+
+
+def test_callback_context_restores_the_previous_callback():
+    def previous(m, d, i):
+        return 1.0
+    mujoco.set_mjcb_act_gain(previous)
+    try:
+        with lorentz_gain_installed():
+            with lorentz_gain_installed():
+                assert mujoco.get_mjcb_act_gain() is lorentz_gain
+            assert mujoco.get_mjcb_act_gain() is lorentz_gain
+        assert mujoco.get_mjcb_act_gain() is previous
+    finally:
+        mujoco.set_mjcb_act_gain(None)
+
+
+def test_gap_widening_option_widens_push_pull_gap_with_current(twin):
+    wide = build_model(twin.params.with_overrides(**{"coil.gap_widening_per_A": 0.2}), twin.plant_table)
+    from twin.actuator import force_constant
+    gap_low = force_constant(wide, 0.0, -0.1) - force_constant(wide, 0.0, 0.1)
+    gap_high = force_constant(wide, 0.0, -2.0) - force_constant(wide, 0.0, 2.0)
+    base_gap = twin.plant_table.constant(0.0, -1) - twin.plant_table.constant(0.0, 1)
+    assert gap_low == pytest.approx(base_gap * 1.02, rel=1e-9)
+    assert gap_high == pytest.approx(base_gap * 1.4, rel=1e-9)
+
+
+def test_bad_inputs_name_the_parameter():
+    with pytest.raises(ConfigError, match="stiffness_N_per_m.*-5"):
+        TwinParams().with_overrides(**{"mechanics.stiffness_N_per_m": -5.0})
+    with pytest.raises(ConfigError, match="cover the stroke"):
+        ForceConstantTable(np.array([-4e-3, 4e-3]), np.array([13.0, 13.0]), np.array([14.0, 14.0]))
+    with pytest.raises(ConfigError, match="strictly increasing"):
+        ForceConstantTable(np.array([-6e-3, 1e-3, 0.0, 6e-3]), np.ones(4), np.ones(4))
+    with pytest.raises(ConfigError, match="not found"):
+        ForceConstantTable.from_csv("/nonexistent/table.csv")
+    with pytest.raises(ConfigError, match="unknown parameter"):
+        TwinParams().with_overrides(**{"mechanics.stifness": 1.0})

@@ -1,0 +1,202 @@
+"""Live visualization in the Rerun viewer: the 3D stage and every signal of the chain, streamed as it runs.
+
+The only module that imports rerun. ``RerunStream`` is a loop observer: every few hundred samples it sends
+the new samples with ``rr.send_columns`` (one call per signal, not one ``rr.log`` per sample), on the
+``sim_time`` (duration, s) and ``tick`` (sequence) timelines:
+
+- ``signals/position/{reference,measured,true}`` (mm), ``signals/error_nm`` (nm),
+  ``signals/force/{command,lorentz,ecoil}`` (N), ``signals/current/{command,actual}`` (A),
+  ``signals/dac/{dac1,dac2}`` (codes), ``signals/drive_voltage`` (V), ``events`` (text log);
+- ``stage/**``: the meshes of ``assets/meshes`` logged once as static; ``stage/head`` and
+  ``stage/flexure_stage`` follow the simulated position, magnified by ``magnification`` (stated in the
+  view's name and in ``run/description``); ``stage/head/force`` is the Lorentz force as an arrow.
+
+``stream_from_args`` maps Rerun's standard flags (``--headless --connect --serve --url --save --stdout``)
+to a recording. Without any of them nothing is streamed and nothing costs. ``--serve`` starts the
+``rerun`` binary as a gRPC server bound to 127.0.0.1 (loopback) and leaves it running for viewers.
+"""
+from __future__ import annotations
+
+import argparse
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+import trimesh
+
+from twin.geometry import MESH_DIR, stage_parts
+from twin.hardware import Event
+from twin.loop import Trace
+from twin.params import TwinParams
+
+TIMELINE = "sim_time"
+COLORS = {"stator": (90, 92, 98), "flexure_stage": (120, 160, 215), "head": (200, 120, 60)}
+MAGNET_RGB = (150, 30, 30)
+TRANSFORM_EVERY = 10  # samples per 3D pose: 100 Hz is smooth to the eye and 10x cheaper
+
+
+def add_rerun_args(parser: argparse.ArgumentParser) -> None:
+    """Rerun's standard flags on a sub-command (``rr.script_add_args``) plus the displacement magnification."""
+    rr.script_add_args(parser)
+    parser.add_argument("--magnify", type=float, default=None,
+                        help="3D displacement magnification (default: the run's peak reference shown as 5 mm)")
+
+
+def wants_stream(args: argparse.Namespace) -> bool:
+    return any(getattr(args, f, None) for f in ("connect", "serve", "url", "save", "stdout", "headless"))
+
+
+def blueprint(magnification: float) -> rrb.Blueprint:
+    """3D stage left; position, error, currents and DAC codes stacked on the right."""
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(rrb.Spatial3DView(origin="stage", name=f"stage (displacement x{magnification:g})"),
+                         rrb.TextDocumentView(origin="run/description", name="run"), row_shares=[3, 1]),
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin="signals/position", name="position (mm)"),
+                rrb.TimeSeriesView(origin="signals/error_nm", name="tracking error e = y - r (nm)"),
+                rrb.TimeSeriesView(origin="signals/current", name="coil current (A)"),
+                rrb.TimeSeriesView(origin="signals/dac", name="DAC codes"),
+                rrb.TextLogView(origin="events", name="events"),
+            ),
+            column_shares=[2, 3],
+        ),
+        collapse_panels=True,
+    )
+
+
+class RerunStream:
+    """Streams a run to a ``rr.RecordingStream`` in batches (an ``Observer`` of ``run_closed_loop``)."""
+
+    def __init__(self, recording: rr.RecordingStream, *, name: str, params: TwinParams | None = None,
+                 magnification: float = 1.0, description: str = "") -> None:
+        if not magnification > 0:
+            raise ValueError(f"magnification must be positive, got {magnification}")
+        self.rec = recording
+        self.magnification = magnification
+        self._events_sent = 0
+        self._log_static(name, params, description)
+
+    def _log_static(self, name: str, params: TwinParams | None, description: str) -> None:
+        rec = self.rec
+        rec.send_property("run", rr.AnyValues(experiment=name, magnification=self.magnification))
+        lines = [f"# {name}", "", f"3D displacement magnified x{self.magnification:g}.", "", description, ""]
+        if params is not None:
+            lines += ["| parameter | value | source |", "| --- | --- | --- |"]
+            lines += [f"| {k} | {v} | {s} |" for k, v, s in params.describe()]
+        rec.log("run/description", rr.TextDocument("\n".join(lines), media_type=rr.MediaType.MARKDOWN), static=True)
+        rec.log("stage", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        for part in stage_parts():
+            mesh_path = MESH_DIR / f"{part.name}.stl"
+            mesh = trimesh.load_mesh(mesh_path) if mesh_path.is_file() else part.mesh
+            parent = "stage" if part.body == "stator" else f"stage/{part.body}"
+            color = MAGNET_RGB if part.name.startswith("magnet") else COLORS[part.body]
+            rec.log(f"{parent}/{part.name}", rr.Mesh3D(vertex_positions=mesh.vertices * 1e3,
+                                                       triangle_indices=mesh.faces,
+                                                       vertex_normals=mesh.vertex_normals,
+                                                       albedo_factor=color), static=True)
+
+    def on_samples(self, trace: Trace, start: int, stop: int, events: list[Event]) -> None:
+        if stop <= start:
+            return
+        rec = self.rec
+        sl = slice(start, stop)
+        idx = [rr.TimeColumn(TIMELINE, duration=trace.t_s[sl]),
+               rr.TimeColumn("tick", sequence=np.arange(start, stop))]
+        scalars = {
+            "signals/position/reference": trace.reference_m[sl] * 1e3,
+            "signals/position/measured": trace.measured_m[sl] * 1e3,
+            "signals/position/true": trace.true_position_m[sl] * 1e3,
+            "signals/error_nm": trace.error_m[sl] * 1e9,
+            "signals/force/command": trace.force_command_N[sl],
+            "signals/force/lorentz": trace.lorentz_force_N[sl],
+            "signals/force/ecoil": trace.force_ecoil_N[sl],
+            "signals/current/command": trace.current_command_A[sl],
+            "signals/current/actual": trace.current_A[sl],
+            "signals/dac/dac1": trace.dac1_code[sl].astype(float),
+            "signals/dac/dac2": trace.dac2_code[sl].astype(float),
+            "signals/drive_voltage": trace.drive_voltage_V[sl],
+        }
+        for path, values in scalars.items():
+            rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=values))
+        pose = np.arange(start + (-start) % TRANSFORM_EVERY, stop, TRANSFORM_EVERY)
+        if pose.size:
+            x = trace.true_position_m[pose] * 1e3 * self.magnification
+            pidx = [rr.TimeColumn(TIMELINE, duration=trace.t_s[pose]), rr.TimeColumn("tick", sequence=pose)]
+            zeros = np.zeros_like(x)
+            rec.send_columns("stage/head", indexes=pidx,
+                             columns=rr.Transform3D.columns(translation=np.column_stack([x, zeros, zeros])))
+            rec.send_columns("stage/flexure_stage", indexes=pidx,
+                             columns=rr.Transform3D.columns(translation=np.column_stack([x / 2, zeros, zeros])))
+            force = trace.lorentz_force_N[pose] * 10.0  # 10 mm of arrow per newton
+            rec.send_columns("stage/head/force", indexes=pidx, columns=rr.Arrows3D.columns(
+                vectors=np.column_stack([force, zeros, zeros]), origins=np.tile([8.0, 0.0, 0.0], (pose.size, 1))))
+        for ev in events[self._events_sent:]:
+            rec.set_time(TIMELINE, duration=ev.start_s)
+            rec.log("events", rr.TextLog(f"{ev.kind} at {ev.start_s:.3f} s", level=rr.TextLogLevel.WARN))
+        self._events_sent = len(events)
+
+
+def _free_loopback_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_loopback_server(port: int | None = None) -> tuple[subprocess.Popen, str]:
+    """Start ``rerun --serve-grpc`` bound to 127.0.0.1; returns the process and its proxy URL."""
+    exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    port = port or _free_loopback_port()
+    proc = subprocess.Popen([exe, "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 20.0
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return proc, f"rerun+http://127.0.0.1:{port}/proxy"
+        time.sleep(0.1)
+    proc.kill()
+    raise RuntimeError(f"the rerun server did not start on 127.0.0.1:{port}")
+
+
+def peak_magnification(peak_m: float) -> float:
+    """Magnification that shows ``peak_m`` of motion as 5 mm (at least 1)."""
+    return max(1.0, 5e-3 / peak_m) if peak_m > 0 else 1.0
+
+
+@contextmanager
+def stream_from_args(args: argparse.Namespace, name: str, params: TwinParams, *,
+                     peak_m: float = 5e-3, description: str = "") -> Iterator[tuple[RerunStream, ...]]:
+    """The observers a CLI command passes to its runs: one ``RerunStream`` if a Rerun flag was given, else none."""
+    if not wants_stream(args):
+        yield ()
+        return
+    magnification = args.magnify if getattr(args, "magnify", None) else peak_magnification(peak_m)
+    rec = rr.RecordingStream("lorentz_stage_twin", recording_id=None)
+    bp = blueprint(magnification)
+    if args.stdout:
+        rec.stdout(default_blueprint=bp)
+    elif args.serve:
+        proc, url = start_loopback_server()
+        print(f"rerun server on {url} (pid {proc.pid}); open it with `rerun {url}`, stop it with "
+              f"`kill {proc.pid}`", file=sys.stderr)
+        rec.connect_grpc(url, default_blueprint=bp)
+    elif args.connect or args.url:
+        rec.connect_grpc(args.url, default_blueprint=bp)
+    elif args.save:
+        rec.save(args.save, default_blueprint=bp)
+    else:  # --headless alone: record in memory only (nothing leaves the process)
+        rec.memory_recording()
+    try:
+        yield (RerunStream(rec, name=name, params=params, magnification=magnification, description=description),)
+    finally:
+        rec.flush()
+        rec.disconnect()
