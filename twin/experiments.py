@@ -1,6 +1,308 @@
-"""The paper's experiments (Sec. 2-4) as Python functions and ``twin experiment NAME`` commands."""
+"""The paper's experiments on the twin (Sec. 2-4): Python functions and ``twin experiment NAME`` commands.
+
+Each experiment returns an ``ExperimentResult``: ``data`` (JSON-ready, keys carry units) and the traces a
+figure needs. ``quick=True`` shortens every run (for tests and ``make demo``); the physics is the same.
+Closed-loop runs go through ``twin.sweep`` (a process pool by default). Definitions:
+
+- table1: RMSE/MAXE of e = y - r after the first second (the integrator's start-up), paper gains
+  (Kp 15 / 125 / 175 at 1 / 5 / 10 Hz), with and without the electronic coil.
+- step: the 5 mm step as a 0.0625 m/s ramp; ``error_band_m`` is the half-width that holds 99 % of the
+  error samples from 0.5 s after the ramp to the end (the "main error band" of Fig. 11).
+- resolution: staircases of 5 steps up and 5 down; a step height is *resolved* when every stair's mean
+  measured position rises or falls by the step height within +-50 % and the rms scatter of the position
+  about its stair's mean (second half of each dwell) is below half a step: adjacent stairs are then
+  distinguishable, as a reader of Fig. 12 judges. ``resolution_m`` is the smallest resolved height tried.
+- gain-sweep: RMSE of the 10 nm staircase for each A, with R2 = A RF (DESIGN.md item 5).
+- random-path: a seeded band-limited path (2 mm peak, 2 Hz), RMSE/MAXE after its 0.5 s fade-in + 0.5 s.
+- ablation: the 2.5 mm 1 Hz sine with the electronic coil, force-to-current block on and off (Fig. 6b).
+"""
 from __future__ import annotations
 
+import argparse
+import json
+from dataclasses import dataclass, field
+from typing import Any, Callable
 
-def add_cli(sub, add_common, add_rerun) -> None:
-    """Register the experiment commands (filled in with the experiments)."""
+import numpy as np
+
+from controllers import paper_kp
+from controllers.errors import ConfigError
+from twin.loop import Trace
+from twin.sweep import RunConfig, SweepOutcome, sweep
+from twin.trajectories import RandomPath, Sine, Staircase, Step
+
+TABLE1_ROWS = [(0.5e-3, 1.0), (0.5e-3, 5.0), (0.5e-3, 10.0), (1.0e-3, 1.0), (2.5e-3, 1.0), (5.0e-3, 1.0)]
+PAPER_TABLE1_COIL_ONLY_UM = {(0.5e-3, 1.0): (0.119, 0.394), (0.5e-3, 5.0): (0.280, 0.547),
+                             (0.5e-3, 10.0): (1.280, 2.010), (1.0e-3, 1.0): (0.166, 0.555),
+                             (2.5e-3, 1.0): (0.357, 0.889), (5.0e-3, 1.0): (0.732, 1.700)}
+GAINS_A = [1.0, 2.2, 4.7, 10.0, 27.0, 47.0, 68.0, 100.0]
+RESOLUTION_HEIGHTS_M = [10e-9, 20e-9, 30e-9, 40e-9, 50e-9, 70e-9, 100e-9, 150e-9, 200e-9]
+PAPER = {"step_band_m": {False: 50e-9, True: 10e-9}, "resolution_m": {False: 50e-9, True: 10e-9},
+         "ablation_rmse_m": {True: 0.104e-6, False: 3.775e-6}, "ablation_maxe_m": {True: 0.2937e-6, False: 10.37e-6}}
+
+
+@dataclass
+class ExperimentResult:
+    name: str
+    data: dict[str, Any]
+    traces: dict[str, Trace] = field(default_factory=dict)
+
+
+Options = dict[str, Any]
+
+
+def _overrides(overrides: dict[str, Any] | None) -> tuple[tuple[str, Any], ...]:
+    return tuple(sorted((overrides or {}).items()))
+
+
+def _run_all(configs: list[RunConfig], options: Options) -> list[SweepOutcome]:
+    outcomes = sweep(configs, executor=options.get("executor"), workers=options.get("workers"),
+                     progress=options.get("progress"))
+    failed = [o for o in outcomes if not o.ok]
+    if failed:
+        raise ConfigError("; ".join(f"{o.config.label or o.config.trajectory.name}: {o.error}" for o in failed))
+    return outcomes
+
+
+def table1(*, quick: bool = False, overrides: dict | None = None, **options: Any) -> ExperimentResult:
+    duration = 2.0 if quick else 5.0
+    ov = _overrides(overrides)
+    configs = [RunConfig(Sine(amplitude=a, frequency=f), duration, ecoil=ec, kp=paper_kp(f), transient_s=1.0,
+                         overrides=ov, label=f"{a * 1e3:g} mm {f:g} Hz {'coil+ecoil' if ec else 'coil'}")
+               for a, f in TABLE1_ROWS for ec in (False, True)]
+    rows, traces = [], {}
+    for cfg, out in zip(configs, _run_all(configs, options)):
+        tr = cfg.trajectory
+        paper = PAPER_TABLE1_COIL_ONLY_UM[(tr.amplitude, tr.frequency)]
+        rows.append({"amplitude_m": tr.amplitude, "frequency_hz": tr.frequency, "ecoil": cfg.ecoil, "kp": cfg.kp,
+                     "rmse_m": out.result.rmse, "maxe_m": out.result.maxe,
+                     "paper_rmse_m": None if cfg.ecoil else paper[0] * 1e-6,
+                     "paper_maxe_m": None if cfg.ecoil else paper[1] * 1e-6})
+        traces[cfg.label] = out.result.trace
+    return ExperimentResult("table1", {"rows": rows, "duration_s": duration, "window_start_s": 1.0}, traces)
+
+
+def error_band(trace: Trace, start_s: float, fraction: float = 0.99) -> float:
+    """Half-width (m) holding ``fraction`` of |e| samples after ``start_s``."""
+    e = trace.error_m[trace.t_s >= start_s]
+    return float(np.quantile(np.abs(e), fraction))
+
+
+def step(*, quick: bool = False, overrides: dict | None = None, **options: Any) -> ExperimentResult:
+    traj = Step(height=5e-3, speed=0.0625, start=0.1)
+    duration = 1.5 if quick else 3.0
+    settle = traj.ramp_end_s + 0.5
+    configs = [RunConfig(traj, duration, ecoil=ec, transient_s=settle, overrides=_overrides(overrides),
+                         label=f"step {'coil+ecoil' if ec else 'coil'}") for ec in (False, True)]
+    rows, traces = [], {}
+    for cfg, out in zip(configs, _run_all(configs, options)):
+        rows.append({"ecoil": cfg.ecoil, "error_band_m": error_band(out.result.trace, settle),
+                     "rmse_m": out.result.rmse, "maxe_m": out.result.maxe,
+                     "paper_error_band_m": PAPER["step_band_m"][cfg.ecoil],
+                     "overspeed_samples": sum(e.samples for e in out.result.events if e.kind == "encoder_overspeed")})
+        traces[cfg.label] = out.result.trace
+    return ExperimentResult("step", {"rows": rows, "settled_from_s": settle, "duration_s": duration}, traces)
+
+
+def staircase_resolved(trace: Trace, stairs: Staircase) -> tuple[bool, float, float]:
+    """(resolved?, worst relative rise error, rms scatter / height) of a staircase run (see module doc)."""
+    n_levels = 2 * stairs.steps + 1
+    means, scatter = [], []
+    for i in range(n_levels):
+        t0 = stairs.start + (i - 1) * stairs.dwell if i else stairs.start - stairs.dwell
+        window = (trace.t_s >= t0 + stairs.dwell / 2) & (trace.t_s < t0 + stairs.dwell)
+        y = trace.measured_m[window]
+        if y.size == 0:
+            raise ConfigError("the staircase run is shorter than its stairs; run longer")
+        means.append(y.mean())
+        scatter.append(y - y.mean())
+    rises = np.diff(means)
+    expected = np.diff(stairs.step_height * stairs.level(stairs.start + (np.arange(n_levels) - 0.5) * stairs.dwell))
+    rise_err = float(np.max(np.abs(rises - expected)) / stairs.step_height)
+    rms = float(np.sqrt(np.mean(np.concatenate(scatter) ** 2)) / stairs.step_height)
+    return rise_err < 0.5 and rms < 0.5, rise_err, rms
+
+
+def _stairs(height: float, quick: bool) -> Staircase:
+    return Staircase(step_height=height, dwell=0.2, steps=3 if quick else 5, start=0.5)
+
+
+def _stairs_duration(stairs: Staircase) -> float:
+    return stairs.start + (2 * stairs.steps + 1) * stairs.dwell
+
+
+def resolution(*, quick: bool = False, overrides: dict | None = None, **options: Any) -> ExperimentResult:
+    heights = [h for h in RESOLUTION_HEIGHTS_M if not quick or h in (10e-9, 20e-9, 30e-9, 50e-9, 70e-9, 100e-9, 200e-9)]
+    ov = _overrides(overrides)
+    configs = []
+    for ec in (False, True):
+        for h in heights:
+            st = _stairs(h, quick)
+            configs.append(RunConfig(st, _stairs_duration(st), ecoil=ec, transient_s=st.start, overrides=ov,
+                                     label=f"{h * 1e9:g} nm {'coil+ecoil' if ec else 'coil'}"))
+    outcomes = _run_all(configs, options)
+    rows, traces, per_height = [], {}, []
+    for ec in (False, True):
+        resolved = None
+        for cfg, out in zip(configs, outcomes):
+            if cfg.ecoil != ec:
+                continue
+            ok, rise_err, rms = staircase_resolved(out.result.trace, cfg.trajectory)
+            per_height.append({"ecoil": ec, "step_height_m": cfg.trajectory.step_height, "resolved": ok,
+                               "rise_error_fraction": rise_err, "scatter_fraction": rms, "rmse_m": out.result.rmse})
+            if ok and resolved is None:
+                resolved = cfg.trajectory.step_height
+            if cfg.trajectory.step_height == 10e-9:
+                ten_nm_rmse = out.result.rmse
+                traces[f"10 nm {'coil+ecoil' if ec else 'coil'}"] = out.result.trace
+            if cfg.trajectory.step_height == 50e-9:
+                traces[f"50 nm {'coil+ecoil' if ec else 'coil'}"] = out.result.trace
+        rows.append({"ecoil": ec, "resolution_m": resolved, "rmse_m": ten_nm_rmse,
+                     "paper_resolution_m": PAPER["resolution_m"][ec]})
+    return ExperimentResult("resolution", {"rows": rows, "heights": per_height}, traces)
+
+
+def gain_sweep(*, quick: bool = False, overrides: dict | None = None, **options: Any) -> ExperimentResult:
+    st = _stairs(10e-9, quick)
+    configs = [RunConfig(st, _stairs_duration(st), ecoil=True, gain_A=a, transient_s=st.start,
+                         overrides=_overrides(overrides), label=f"A = {a:g}") for a in GAINS_A]
+    rows = [{"gain": cfg.gain_A, "rmse_m": out.result.rmse, "maxe_m": out.result.maxe}
+            for cfg, out in zip(configs, _run_all(configs, options))]
+    return ExperimentResult("gain-sweep", {"rows": rows, "note": "R2 = A * RF for every A (DESIGN.md item 5)"})
+
+
+def random_path(*, quick: bool = False, overrides: dict | None = None, seed: int = 0, **options: Any) -> ExperimentResult:
+    path = RandomPath(amplitude=2e-3, bandwidth=2.0, seed=seed)
+    duration = 3.0 if quick else 10.0
+    configs = [RunConfig(path, duration, ecoil=ec, transient_s=1.0, overrides=_overrides(overrides),
+                         label=f"random {'coil+ecoil' if ec else 'coil'}") for ec in (False, True)]
+    rows, traces = [], {}
+    for cfg, out in zip(configs, _run_all(configs, options)):
+        rows.append({"ecoil": cfg.ecoil, "rmse_m": out.result.rmse, "maxe_m": out.result.maxe})
+        traces[cfg.label] = out.result.trace
+    return ExperimentResult("random-path", {"rows": rows, "path": path.describe(), "duration_s": duration}, traces)
+
+
+def ablation(*, quick: bool = False, overrides: dict | None = None, **options: Any) -> ExperimentResult:
+    duration = 2.0 if quick else 5.0
+    configs = [RunConfig(Sine(amplitude=2.5e-3, frequency=1.0), duration, ecoil=True, force_to_current=f2c,
+                         transient_s=1.0, overrides=_overrides(overrides),
+                         label=f"force-to-current {'on' if f2c else 'off'}") for f2c in (True, False)]
+    rows, traces = [], {}
+    for cfg, out in zip(configs, _run_all(configs, options)):
+        f2c = cfg.force_to_current
+        rows.append({"force_to_current": f2c, "rmse_m": out.result.rmse, "maxe_m": out.result.maxe,
+                     "paper_rmse_m": PAPER["ablation_rmse_m"][f2c], "paper_maxe_m": PAPER["ablation_maxe_m"][f2c]})
+        traces[cfg.label] = out.result.trace
+    return ExperimentResult("ablation", {"rows": rows}, traces)
+
+
+def identify(*, quick: bool = False, overrides: dict | None = None, seed: int = 0, **options: Any) -> ExperimentResult:
+    from twin.api import Twin
+    from twin.identification import fit_mass_spring_damper, frequency_response, log_chirp
+    twin = Twin(**(overrides or {}))
+    f0, f1, duration = (1.0, 100.0, 10.0) if quick else (0.1, 100.0, 100.0)
+    ts = twin.params.control.sample_time_s
+    t = np.arange(int(round(duration / ts))) * ts
+    force = log_chirp(t, f0, f1, duration, 0.1)
+    trace, _ = twin.run_open_loop(force_N=force, duration=duration, seed=seed, progress=options.get("progress"))
+    fit = fit_mass_spring_damper(force, trace.measured_m, ts, f0, f1)
+    freqs, h = frequency_response(force, trace.measured_m, ts, f0, f1)
+    model = fit.response(freqs)
+    data = {"m_kg": fit.mass_kg, "c_N_s_per_m": fit.damping_N_s_per_m, "k_N_per_m": fit.stiffness_N_per_m,
+            "natural_frequency_hz": fit.natural_frequency_hz, "fit_percent": fit.fit_percent,
+            "sweep": {"amplitude_N": 0.1, "f0_hz": f0, "f1_hz": f1, "duration_s": duration},
+            "transfer_function": {"b0": 1 / fit.mass_kg, "a1": fit.damping_N_s_per_m / fit.mass_kg,
+                                  "a0": fit.stiffness_N_per_m / fit.mass_kg},
+            "paper": {"m_kg": 0.085, "c_N_s_per_m": 9.243, "k_N_per_m": 1691.0, "natural_frequency_hz": 22.45,
+                      "fit_percent": 93.4, "eq5": {"b0": 11.76, "a1": 108.7, "a0": 18720.0}},
+            "eq5_note": ("Eq. 5's a0 = 18720 1/s^2 is not k/m = 1691/0.085 = 19894 1/s^2 (21.8 vs 22.45 Hz); "
+                         "the twin uses the identified m, c, k (DESIGN.md item 6)"),
+            "bode": {"frequency_hz": freqs.tolist(),
+                     "twin_magnitude_m_per_N": np.abs(h).tolist(), "twin_phase_deg": np.degrees(np.angle(h)).tolist(),
+                     "fit_magnitude_m_per_N": np.abs(model).tolist(),
+                     "fit_phase_deg": np.degrees(np.angle(model)).tolist()}}
+    return ExperimentResult("identify", data)
+
+
+def design(**_: Any) -> ExperimentResult:
+    from twin.design import design_values
+    return ExperimentResult("design", {"values": design_values()})
+
+
+EXPERIMENTS: dict[str, Callable[..., ExperimentResult]] = {
+    "identify": identify, "table1": table1, "step": step, "resolution": resolution, "gain-sweep": gain_sweep,
+    "random-path": random_path, "ablation": ablation,
+}
+
+
+def summary_lines(result: ExperimentResult) -> list[str]:
+    """Human-readable lines for a result (the CLI's text output)."""
+    d = result.data
+    if result.name == "identify":
+        return [f"m = {d['m_kg']:.4f} kg, c = {d['c_N_s_per_m']:.3f} N s/m, k = {d['k_N_per_m']:.1f} N/m, "
+                f"fn = {d['natural_frequency_hz']:.2f} Hz, fit {d['fit_percent']:.1f} % (paper: 0.085, 9.243, 1691, "
+                f"22.45 Hz, 93.4 %)", d["eq5_note"]]
+    if result.name == "design":
+        return [f"{k:40s} twin {v['twin']:.5g} {v['unit']:6s} paper {v['paper'] if v['paper'] is not None else '-'}"
+                f"  ({v['note']})" for k, v in d["values"].items()]
+    lines = []
+    for row in d["rows"]:
+        lines.append(", ".join(f"{k} {_fmt(k, v)}" for k, v in row.items() if v is not None))
+    return lines
+
+
+def _fmt(key: str, value: Any) -> str:
+    if isinstance(value, float) and key.endswith("_m"):
+        return f"{value * 1e6:.4f} um"
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def _cmd_experiment(args: argparse.Namespace) -> None:
+    from twin.progress import Progress
+    overrides = {}
+    for item in args.set or []:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise ConfigError(f"--set expects KEY=VALUE, got {item!r}")
+        overrides[key.strip()] = float(value) if _is_number(value) else value.strip()
+    progress = Progress(f"experiment {args.name}", enabled=not args.quiet)
+    result = EXPERIMENTS[args.name](quick=args.quick, overrides=overrides, workers=args.workers, progress=progress)
+    _print(args, result)
+
+
+def _cmd_design(args: argparse.Namespace) -> None:
+    _print(args, design())
+
+
+def _print(args: argparse.Namespace, result: ExperimentResult) -> None:
+    if args.json:
+        print(json.dumps(result.data if result.name != "design" else result.data["values"]))
+    else:
+        print("\n".join(summary_lines(result)))
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+        return True
+    except ValueError:
+        return False
+
+
+def add_cli(sub: argparse._SubParsersAction, add_common, add_rerun) -> None:
+    """Register ``twin experiment NAME``, ``twin design`` and ``twin reproduce``."""
+    exp = sub.add_parser("experiment", help="run one of the paper's experiments")
+    exp.add_argument("name", choices=sorted(EXPERIMENTS))
+    exp.add_argument("--quick", action="store_true", help="shorter runs (same physics)")
+    exp.add_argument("--workers", type=int, default=None, help="parallel processes (default: one per core)")
+    add_common(exp)
+    exp.set_defaults(func=_cmd_experiment)
+
+    des = sub.add_parser("design", help="the design equations of Sec. 2.1-2.3 next to the paper's values")
+    des.add_argument("--json", action="store_true")
+    des.set_defaults(func=_cmd_design)
+
+    from twin import report
+    report.add_cli(sub, add_common, add_rerun)
+

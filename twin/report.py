@@ -1,0 +1,261 @@
+"""``twin reproduce``: every experiment, then ``report.md``, ``results.json`` and PNG figures like Figs. 6b, 8-14.
+
+Experiments run one after the other, each with its runs in parallel (``twin.sweep``). After each experiment
+``results.json`` and ``report.md`` are rewritten atomically (temporary file, then rename), so an interrupted
+reproduce keeps every experiment that finished; unfinished ones show as "not run". ``report.md`` sets each
+twin number beside the paper's, with their ratio where the paper's number is visible and "withheld" where
+the paper withholds it.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from twin.experiments import EXPERIMENTS, ExperimentResult, design
+from twin.loop import Trace
+
+ORDER = ["identify", "table1", "step", "resolution", "gain-sweep", "random-path", "ablation"]
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _um(v: float | None) -> str:
+    return "—" if v is None else f"{v * 1e6:.4g}"
+
+
+def _nm(v: float | None) -> str:
+    return "—" if v is None else f"{v * 1e9:.3g}"
+
+
+def _ratio(twin: float | None, paper: float | None) -> str:
+    if paper is None:
+        return "withheld"
+    if twin is None:
+        return "—"
+    return f"{twin / paper:.2f}"
+
+
+def render_markdown(results: dict[str, dict], *, quick: bool, elapsed_s: float) -> str:
+    """The report's text from the results (a dict of experiment name -> data)."""
+    out = ["# Twin vs paper: reproduction report", "",
+           f"{'Quick' if quick else 'Full'} run, {elapsed_s:.0f} s. Twin numbers come from the physics and the one "
+           "calibrated parameter set (`assets/calibrated.toml`); ratio = twin / paper; "
+           "\"withheld\" = the paper withholds the number.", ""]
+    d = results.get("design")
+    if d:
+        out += ["## Design equations (Sec. 2.1-2.3)", "", "| quantity | twin | paper | ratio | note |", "| --- | --- | --- | --- | --- |"]
+        for k, v in d["values"].items():
+            out.append(f"| {k} | {v['twin']:.4g} | {v['paper'] if v['paper'] is not None else '—'} | "
+                       f"{_ratio(v['twin'], v['paper']) if v['paper'] is not None else '—'} | {v['note']} |")
+        out.append("")
+    ident = results.get("identify")
+    out += ["## System identification (Sec. 4.1, Fig. 8)", ""]
+    if ident:
+        p = ident["paper"]
+        out += ["| quantity | twin | paper | ratio |", "| --- | --- | --- | --- |"]
+        for key, label in (("m_kg", "m (kg)"), ("c_N_s_per_m", "c (N s/m)"), ("k_N_per_m", "k (N/m)"),
+                           ("natural_frequency_hz", "natural frequency (Hz)"), ("fit_percent", "fit (%)")):
+            out.append(f"| {label} | {ident[key]:.4g} | {p[key]:g} | {ident[key] / p[key]:.3f} |")
+        tf = ident["transfer_function"]
+        out += ["", f"Twin TF = {tf['b0']:.2f} / (s^2 + {tf['a1']:.1f} s + {tf['a0']:.0f}); paper Eq. 5 = 11.76 / "
+                f"(s^2 + 108.7 s + 18720). {ident['eq5_note']}.", "", "![Bode](fig8_bode.png)", ""]
+    else:
+        out += ["not run", ""]
+    t1 = results.get("table1")
+    out += ["## Table 1: sinusoidal tracking (Sec. 4.2, Figs. 9-10)", ""]
+    if t1:
+        out += ["| stroke (mm) | f (Hz) | Kp | RMSE coil (um) twin | paper | ratio | MAXE coil (um) twin | paper | ratio | "
+                "RMSE coil+e-coil (um) twin | paper | MAXE coil+e-coil (um) twin | paper |",
+                "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+        rows = t1["rows"]
+        for coil, both in zip(rows[0::2], rows[1::2]):
+            out.append(f"| {coil['amplitude_m'] * 1e3:g} | {coil['frequency_hz']:g} | {coil['kp']:g} | "
+                       f"{_um(coil['rmse_m'])} | {_um(coil['paper_rmse_m'])} | {_ratio(coil['rmse_m'], coil['paper_rmse_m'])} | "
+                       f"{_um(coil['maxe_m'])} | {_um(coil['paper_maxe_m'])} | {_ratio(coil['maxe_m'], coil['paper_maxe_m'])} | "
+                       f"{_um(both['rmse_m'])} | withheld | {_um(both['maxe_m'])} | withheld |")
+        out += ["", f"RMSE/MAXE over [{t1['window_start_s']:g}, {t1['duration_s']:g}] s.", "",
+                "![Table 1 errors](fig9_10_table1.png)", ""]
+    else:
+        out += ["not run", ""]
+    for name, title, fig, rows_fmt in (
+            ("step", "5 mm step as a 0.0625 m/s ramp (Sec. 4.3, Fig. 11)", "fig11_step.png",
+             lambda r: (f"| {'coil + e-coil' if r['ecoil'] else 'coil'} | +-{_nm(r['error_band_m'])} | "
+                        f"+-{_nm(r['paper_error_band_m'])} | {_ratio(r['error_band_m'], r['paper_error_band_m'])} |")),
+            ("resolution", "Resolution (Sec. 4.4, Fig. 12)", "fig12_resolution.png",
+             lambda r: (f"| {'coil + e-coil' if r['ecoil'] else 'coil'} | {_nm(r['resolution_m'])} | "
+                        f"{_nm(r['paper_resolution_m'])} | {_ratio(r['resolution_m'], r['paper_resolution_m'])} |"))):
+        data = results.get(name)
+        out += [f"## {title}", ""]
+        if not data:
+            out += ["not run", ""]
+            continue
+        unit = "error band (nm)" if name == "step" else "resolution (nm)"
+        out += [f"| configuration | twin {unit} | paper | ratio |", "| --- | --- | --- | --- |"]
+        out += [rows_fmt(r) for r in data["rows"]]
+        if name == "resolution":
+            out += ["", "10 nm staircase RMSE: " + ", ".join(
+                f"{'coil + e-coil' if r['ecoil'] else 'coil'} {_nm(r['rmse_m'])} nm" for r in data["rows"])]
+        out += ["", f"![{name}]({fig})", ""]
+    gs = results.get("gain-sweep")
+    out += ["## Amplification factor A (Sec. 4.4, Fig. 13)", ""]
+    if gs:
+        out += ["| A | twin RMSE (nm) | paper |", "| --- | --- | --- |"]
+        out += [f"| {r['gain']:g} | {_nm(r['rmse_m'])} | withheld |" for r in gs["rows"]]
+        best = min(gs["rows"], key=lambda r: r["rmse_m"])
+        out += ["", f"Lowest RMSE at A = {best['gain']:g}. {gs['note']}.", "", "![gain sweep](fig13_gain_sweep.png)", ""]
+    else:
+        out += ["not run", ""]
+    rp = results.get("random-path")
+    out += ["## Random path (Sec. 4.5, Fig. 14)", ""]
+    if rp:
+        out += ["| configuration | twin RMSE (um) | twin MAXE (um) | paper |", "| --- | --- | --- | --- |"]
+        out += [f"| {'coil + e-coil' if r['ecoil'] else 'coil'} | {_um(r['rmse_m'])} | {_um(r['maxe_m'])} | withheld |"
+                for r in rp["rows"]]
+        out += ["", f"Path: {rp['path']}.", "", "![random path](fig14_random_path.png)", ""]
+    else:
+        out += ["not run", ""]
+    ab = results.get("ablation")
+    out += ["## Force-to-current ablation (Sec. 3.2, Fig. 6b): 2.5 mm, 1 Hz, e-coil on", ""]
+    if ab:
+        out += ["| force-to-current | RMSE twin (um) | paper | ratio | MAXE twin (um) | paper | ratio |",
+                "| --- | --- | --- | --- | --- | --- | --- |"]
+        out += [f"| {'on' if r['force_to_current'] else 'off'} | {_um(r['rmse_m'])} | {_um(r['paper_rmse_m'])} | "
+                f"{_ratio(r['rmse_m'], r['paper_rmse_m'])} | {_um(r['maxe_m'])} | {_um(r['paper_maxe_m'])} | "
+                f"{_ratio(r['maxe_m'], r['paper_maxe_m'])} |" for r in ab["rows"]]
+        out += ["", "![ablation](fig6b_ablation.png)", ""]
+    else:
+        out += ["not run", ""]
+    return "\n".join(out) + "\n"
+
+
+def write_figures(name: str, result: ExperimentResult, out_dir: Path) -> None:
+    """PNG figure(s) of one experiment (matplotlib, Agg backend)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    def save(fig, fname):
+        tmp = out_dir / (fname + ".tmp.png")
+        fig.savefig(tmp, dpi=110, bbox_inches="tight")
+        os.replace(tmp, out_dir / fname)
+        plt.close(fig)
+
+    def errors(ax, tr: Trace, label: str, scale=1e6):
+        ax.plot(tr.t_s, tr.error_m * scale, lw=0.7, label=label)
+
+    if name == "identify":
+        b = result.data["bode"]
+        fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+        a1.loglog(b["frequency_hz"], b["twin_magnitude_m_per_N"], "o", ms=3, label="twin (simulated sweep)")
+        a1.loglog(b["frequency_hz"], b["fit_magnitude_m_per_N"], "-", label="fitted m, c, k")
+        a1.set_ylabel("|x/F| (m/N)")
+        a1.legend()
+        a2.semilogx(b["frequency_hz"], b["twin_phase_deg"], "o", ms=3)
+        a2.semilogx(b["frequency_hz"], b["fit_phase_deg"], "-")
+        a2.set_ylabel("phase (deg)")
+        a2.set_xlabel("frequency (Hz)")
+        fig.suptitle("Fig. 8: position / force")
+        save(fig, "fig8_bode.png")
+    elif name in ("table1", "step", "random-path", "ablation"):
+        labels = list(result.traces)
+        if name == "table1":
+            pairs = [labels[i:i + 2] for i in range(0, len(labels), 2)]
+            fig, axes = plt.subplots(len(pairs), 1, figsize=(8, 2.0 * len(pairs)), sharex=True)
+            for ax, pair in zip(axes, pairs):
+                for lab in pair:
+                    errors(ax, result.traces[lab], lab)
+                ax.set_ylabel("e (um)")
+                ax.legend(fontsize=7, loc="upper right")
+            axes[-1].set_xlabel("t (s)")
+            fig.suptitle("Figs. 9-10: tracking error e = y - r")
+            save(fig, "fig9_10_table1.png")
+            return
+        fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+        first = result.traces[labels[0]]
+        a1.plot(first.t_s, first.reference_m * 1e3, "k--", lw=1, label="reference")
+        for lab in labels:
+            a1.plot(result.traces[lab].t_s, result.traces[lab].measured_m * 1e3, lw=0.8, label=lab)
+            errors(a2, result.traces[lab], lab, 1e9 if name == "step" else 1e6)
+        a1.set_ylabel("position (mm)")
+        a1.legend(fontsize=8)
+        a2.set_ylabel("e (nm)" if name == "step" else "e (um)")
+        a2.set_xlabel("t (s)")
+        if name == "step":
+            a2.set_ylim(-150, 150)
+        a2.legend(fontsize=8)
+        titles = {"step": ("Fig. 11: 5 mm step", "fig11_step.png"),
+                  "random-path": ("Fig. 14: random path", "fig14_random_path.png"),
+                  "ablation": ("Fig. 6b/c: force-to-current block", "fig6b_ablation.png")}
+        fig.suptitle(titles[name][0])
+        save(fig, titles[name][1])
+    elif name == "resolution":
+        fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+        for ax, ec in zip(axes, ("coil+ecoil", "coil")):
+            for h in ("10 nm", "50 nm"):
+                tr = result.traces.get(f"{h} {ec}")
+                if tr is not None:
+                    ax.plot(tr.t_s, tr.measured_m * 1e9, lw=0.8, label=f"measured, {h} steps")
+                    ax.plot(tr.t_s, tr.reference_m * 1e9, "k--", lw=0.8)
+            ax.set_ylabel("position (nm)")
+            ax.set_title("with coil and electronic coil" if ec == "coil+ecoil" else "with coil only", fontsize=9)
+            ax.legend(fontsize=8)
+        axes[-1].set_xlabel("t (s)")
+        fig.suptitle("Fig. 12: resolution")
+        save(fig, "fig12_resolution.png")
+    elif name == "gain-sweep":
+        rows = result.data["rows"]
+        fig, ax = plt.subplots(figsize=(6, 4))
+        ax.semilogx([r["gain"] for r in rows], [r["rmse_m"] * 1e9 for r in rows], "o-")
+        ax.set_xlabel("amplification factor A")
+        ax.set_ylabel("RMSE of 10 nm staircase (nm)")
+        ax.set_title("Fig. 13: RMSE vs A")
+        save(fig, "fig13_gain_sweep.png")
+
+
+def reproduce(out_dir: Path, *, quick: bool, workers: int | None = None, progress_enabled: bool = True) -> dict:
+    """Run every experiment, writing results and report after each one; returns the results."""
+    from twin.progress import Progress
+    out_dir.mkdir(parents=True, exist_ok=True)
+    start = time.monotonic()
+    results: dict[str, Any] = {"design": design().data, "quick": quick}
+
+    def flush() -> None:
+        _atomic_write(out_dir / "results.json", json.dumps(results, indent=1))
+        _atomic_write(out_dir / "report.md", render_markdown(results, quick=quick, elapsed_s=time.monotonic() - start))
+
+    flush()
+    for i, name in enumerate(ORDER, start=1):
+        label = f"reproduce [{i}/{len(ORDER)}] {name}"
+        result = EXPERIMENTS[name](quick=quick, workers=workers, progress=Progress(label, enabled=progress_enabled))
+        results[name] = result.data
+        write_figures(name, result, out_dir)
+        flush()
+    return results
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> None:
+    out = Path(args.out or ("out/quick" if args.quick else "out/full"))
+    reproduce(out, quick=args.quick, workers=args.workers, progress_enabled=not args.quiet)
+    print(f"wrote {out / 'report.md'}, {out / 'results.json'} and figures", file=sys.stderr)
+    if args.json:
+        print(json.dumps({"report": str(out / "report.md"), "results": str(out / "results.json")}))
+
+
+def add_cli(sub: argparse._SubParsersAction, add_common, add_rerun) -> None:
+    rep = sub.add_parser("reproduce", help="run every experiment and write report.md, results.json and figures")
+    rep.add_argument("--out", metavar="DIR", help="output folder (default out/quick or out/full)")
+    rep.add_argument("--quick", action="store_true", help="shorter runs: about 2 minutes on 2 cores")
+    rep.add_argument("--workers", type=int, default=None, help="parallel processes (default: one per core)")
+    add_common(rep)
+    rep.set_defaults(func=_cmd_reproduce)
