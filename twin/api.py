@@ -19,7 +19,7 @@ from typing import Any, Callable
 import mujoco
 import numpy as np
 
-from controllers import (CurrentToVoltage, DacScale, ForceConstantTable, ForceToCurrent, MassSpringDamper, PIDGains,
+from controllers import (CurrentToVoltage, DacScale, ForceConstantTable, MassSpringDamper, PIDGains,
                          StageController, StageControllerConfig)
 from controllers.errors import ConfigError, check_range
 from controllers.open_loop import OpenLoopCurrent
@@ -141,36 +141,23 @@ class Twin:
         return RunResult(trace, metrics(trace, transient_s), list(hardware.events.events), trajectory.describe(),
                          ecoil, int(seed), config)
 
-    def run_open_loop(self, current_A: float | np.ndarray | None = None, *, duration: float, seed: int = 0,
-                      force_N: np.ndarray | None = None, progress: Callable[[float], None] | None = None,
+    def run_open_loop(self, current_A: float | np.ndarray, *, duration: float, seed: int = 0,
+                      progress: Callable[[float], None] | None = None,
                       observers: tuple[Observer, ...] = ()) -> tuple[Trace, list[Event]]:
-        """Drive a constant current, or one current per sample (A, shape (n,)), through DAC1; no feedback.
-
-        Alternatively ``force_N`` (shape (n,)) is played through the controller's force-to-current block.
-        """
+        """Drive a constant current, or one current per sample (A, shape (n,)), through DAC1; no feedback."""
         ts = self.params.control.sample_time_s
         check_range("duration", duration, ts, 3600.0, unit="s")
         n = int(math.floor(duration / ts + 1e-9))
         config = self.controller_config(ecoil=False)
-        if force_N is not None:
-            forces = np.asarray(force_N, dtype=float)
-            if not np.all(np.isfinite(forces)):
-                raise ConfigError("force_N contains NaN or infinite values")
-            player = OpenLoopCurrent(config, forces, ForceToCurrent(self.controller_table, True, config.average_N_per_A))
-            current_A = forces / config.average_N_per_A  # for the limit check below
-        elif current_A is None:
-            raise ConfigError("give a current (A) or a force sequence (N) for the open-loop run")
         currents = np.broadcast_to(np.asarray(current_A, dtype=float), (n,)) if np.ndim(current_A) == 0 \
             else np.asarray(current_A, dtype=float)
         limit = self.params.drive.current_limit_A
         peak = float(np.max(np.abs(currents)))
         if not np.isfinite(peak) or peak > limit:
             raise ConfigError(f"current must be within +-{limit:g} A (the TA115's limit), got {peak:g} A")
-        if force_N is None:
-            player = OpenLoopCurrent(config, currents)
         hardware = self.hardware(seed=seed)
         with lorentz_gain_installed():
-            trace = run_closed_loop(hardware, player, np.zeros(len(currents)),
+            trace = run_closed_loop(hardware, OpenLoopCurrent(config, currents), np.zeros(len(currents)),
                                     observers=observers, progress=progress, lost_tracking_m=math.inf)
         return trace, list(hardware.events.events)
 

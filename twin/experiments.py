@@ -205,7 +205,9 @@ def identify(*, quick: bool = False, overrides: dict | None = None, seed: int = 
     ts = twin.params.control.sample_time_s
     t = np.arange(int(round(duration / ts))) * ts
     force = log_chirp(t, f0, f1, duration, 0.1)
-    trace, _ = twin.run_open_loop(force_N=force, duration=duration, seed=seed, progress=options.get("progress"))
+    # Sec. 4.1's model i k_f = m x'' + c x' + k x has one force constant: the sweep is applied as i = F / 13.5 N/A
+    current = force / twin.params.control.average_N_per_A
+    trace, _ = twin.run_open_loop(current, duration=duration, seed=seed, progress=options.get("progress"))
     fit = fit_mass_spring_damper(force, trace.measured_m, ts, f0, f1)
     freqs, h = frequency_response(force, trace.measured_m, ts, f0, f1)
     model = fit.response(freqs)

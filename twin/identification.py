@@ -1,7 +1,8 @@
 """System identification of Sec. 4.1: an open-loop force swept sine and a mass-spring-damper fit.
 
 The sweep is a logarithmic chirp of force amplitude 0.1 N from f0 to f1 (0.1-100 Hz in the paper),
-played through the controller's force-to-current block; the encoder measures the response. The fit
+applied as a current with the one average force constant of the paper's model; the encoder measures the
+response. The push/pull asymmetry of the real force constant is then part of what the fit cannot explain. The fit
 minimizes the output error between the measured position and the zero-order-hold discretization of
 1/(m s^2 + c s + k) driven by the same commanded force, starting from a frequency-domain estimate (linear
 least squares on 1/H with the ZOH's half-sample delay removed). ``fit_percent`` is the normalized RMSE fit

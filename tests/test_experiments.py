@@ -1,0 +1,99 @@
+"""The paper's experiments at reduced length, the design equations and the reproduction report."""
+import json
+import re
+
+import numpy as np
+import pytest
+
+from conftest import run_cli
+from twin import experiments as ex
+from twin.design import design_values, flexure_stiffness
+from twin.report import reproduce
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    out = tmp_path_factory.mktemp("report")
+    results = reproduce(out, quick=True, progress_enabled=False)
+    return out, results
+
+
+def test_identification_recovers_the_model_within_2_percent(report):
+    _, results = report
+    ident = results["identify"]
+    assert ident["m_kg"] == pytest.approx(0.085, rel=0.02)
+    assert ident["c_N_s_per_m"] == pytest.approx(9.243, rel=0.02)
+    assert ident["k_N_per_m"] == pytest.approx(1691.0, rel=0.02)
+    assert ident["natural_frequency_hz"] == pytest.approx(np.sqrt(ident["k_N_per_m"] / ident["m_kg"]) / 2 / np.pi)
+    assert 0 < ident["fit_percent"] <= 100
+
+
+def test_design_reproduces_the_paper():
+    v = {k: d["twin"] for k, d in design_values().items()}
+    assert v["flexure_stiffness_each_N_per_m"] == pytest.approx(612, abs=0.5)
+    assert v["flexure_stiffness_three_N_per_m"] == pytest.approx(1836, abs=1)
+    assert 0.39e-3 <= v["flexure_thickness_required_m"] <= 0.40e-3
+    assert v["eq2_min_open_loop_step_m"] == pytest.approx(864e-9, abs=0.5e-9)
+    assert v["micro_coil_force_constant_N_per_A"] == pytest.approx(0.29, abs=0.005)
+    assert v["amplification_A_eq3"] == pytest.approx(43.4, abs=0.05)
+    # Eq. 1 scales with h^3
+    assert flexure_stiffness(0.8e-3) == pytest.approx(8 * flexure_stiffness(0.4e-3))
+
+
+def test_cli_design_json():
+    out = run_cli("design", "--json")
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["flexure_stiffness_each_N_per_m"]["paper"] == 612.0
+
+
+def test_experiments_return_rows_of_the_documented_shape(report):
+    _, r = report
+    assert len(r["table1"]["rows"]) == 12
+    assert {"amplitude_m", "frequency_hz", "ecoil", "rmse_m", "maxe_m"} <= set(r["table1"]["rows"][0])
+    assert [row["ecoil"] for row in r["step"]["rows"]] == [False, True]
+    assert all(row["error_band_m"] > 0 for row in r["step"]["rows"])
+    assert {"ecoil", "resolution_m", "rmse_m"} <= set(r["resolution"]["rows"][0])
+    assert [row["gain"] for row in r["gain-sweep"]["rows"]] == ex.GAINS_A
+    assert {"ecoil", "rmse_m", "maxe_m"} <= set(r["random-path"]["rows"][0])
+    assert [row["force_to_current"] for row in r["ablation"]["rows"]] == [True, False]
+
+
+def test_force_to_current_block_matters(report):
+    """Without the block the push/pull asymmetry is left uncompensated: the error grows by an order of magnitude."""
+    on, off = report[1]["ablation"]["rows"]
+    assert off["rmse_m"] > 10 * on["rmse_m"]
+
+
+def test_electronic_coil_resolves_10nm(report):
+    rows = {row["ecoil"]: row for row in report[1]["resolution"]["rows"]}
+    assert rows[True]["resolution_m"] == pytest.approx(10e-9)
+    assert rows[False]["resolution_m"] is None or rows[False]["resolution_m"] > 10e-9
+
+
+def test_report_is_written_and_its_tables_parse(report):
+    out, results = report
+    text = (out / "report.md").read_text()
+    assert json.loads((out / "results.json").read_text())["table1"]["rows"] == results["table1"]["rows"]
+    for fig in ("fig8_bode.png", "fig9_10_table1.png", "fig11_step.png", "fig12_resolution.png",
+                "fig13_gain_sweep.png", "fig14_random_path.png", "fig6b_ablation.png"):
+        assert (out / fig).stat().st_size > 10_000
+    tables = re.findall(r"((?:^\|.*\|\n)+)", text, flags=re.M)
+    assert len(tables) >= 8
+    for table in tables:
+        lines = table.strip().splitlines()
+        widths = {line.count("|") for line in lines}
+        assert len(widths) == 1, table  # every row has as many cells as the header
+        assert set(lines[1].replace("|", "").split()) == {"---"}
+    t1 = next(t for t in tables if "RMSE coil (um) twin" in t).strip().splitlines()[2:]
+    assert len(t1) == 6
+    for line in t1:
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        assert float(cells[3]) / float(cells[4]) == pytest.approx(float(cells[5]), abs=0.01)
+        assert cells[10] == "withheld"
+
+
+def test_experiment_cli_json():
+    out = run_cli("experiment", "ablation", "--quick", "--json", "--quiet", "--workers", "1")
+    assert out.returncode == 0, out.stderr
+    rows = json.loads(out.stdout)["rows"]
+    assert [r["force_to_current"] for r in rows] == [True, False]
