@@ -20,7 +20,8 @@
   Actuator `coil`: ctrl = commanded current (A, +-4 A TA115 limit, Sec. 3.3); act = coil current, a first-order
   5 kHz drive integrated exactly (tau = 1/(2 pi 5000) = 31.83 us; actearly: the force uses the current at the
   end of the step, so no extra step of delay is added to the drive's own lag); force = Kf(x, sign i) * i through
-  gaintype="user" (mjcb_act_gain, installed by twin.actuator). The callback reads numeric `kf_table`:
+  gaintype="user" (mjcb_act_gain, installed by twin.actuator). The callback reads the numeric whose index is
+  the actuator's gainprm[0] (0: `kf_table`):
     [n, gap_widening_per_A, x_1..x_n, push_1..push_n, pull_1..pull_n]
   This file carries a flat 13.5 N/A placeholder (Sec. 3.2 average); the twin replaces it with
   assets/force_constant.csv when it loads the model. Without the callback MuJoCo's user gain is 0.
@@ -122,7 +123,7 @@
 
   <actuator>
     <general name="coil" tendon="head_x" dyntype="filterexact" dynprm="3.18310e-5" actearly="true" gaintype="user"
-             biastype="none" ctrlrange="-4 4"/>
+             gainprm="0" biastype="none" ctrlrange="-4 4"/>
   </actuator>
 
   <sensor>

@@ -5,7 +5,7 @@ import pytest
 
 from controllers import ForceConstantTable
 from controllers.errors import ConfigError
-from twin.actuator import lorentz_gain, lorentz_gain_installed
+from twin.actuator import compiled_lorentz_gain, lorentz_gain, lorentz_gain_installed
 from twin.mechanics import chain_frequencies_hz, derive_chain
 from twin.model import StagePhysics, build_model, low_frequency_plant, modal_frequencies_hz
 from twin.params import MODEL_PATH, Mechanics, TwinParams
@@ -95,13 +95,33 @@ def test_callback_context_restores_the_previous_callback():
         return 1.0
     mujoco.set_mjcb_act_gain(previous)
     try:
-        with lorentz_gain_installed():
+        with lorentz_gain_installed(compiled=False):
             with lorentz_gain_installed():
                 assert mujoco.get_mjcb_act_gain() is lorentz_gain
             assert mujoco.get_mjcb_act_gain() is lorentz_gain
         assert mujoco.get_mjcb_act_gain() is previous
+        with lorentz_gain_installed():
+            assert mujoco.get_mjcb_act_gain() is compiled_lorentz_gain()
+        assert mujoco.get_mjcb_act_gain() is previous
     finally:
         mujoco.set_mjcb_act_gain(None)
+
+
+def test_compiled_callback_equals_the_python_one(twin):
+    """The numba-compiled C callback is the same function: the same forces to the last bit."""
+    assert compiled_lorentz_gain() is not None, "numba and the pointer offsets should be available here"
+    traces = []
+    for compiled in (False, True):
+        ph = StagePhysics(twin.model)
+        forces = []
+        with lorentz_gain_installed(compiled=compiled):
+            for current in (0.3, -0.2, 0.05, -0.4):
+                ph.data.ctrl[ph.actuator] = current
+                for _ in range(50):
+                    mujoco.mj_step(ph.model, ph.data, 10)
+                    forces.append(ph.lorentz_force_N)
+        traces.append(np.array(forces))
+    assert np.array_equal(traces[0], traces[1])
 
 
 def test_gap_widening_option_widens_push_pull_gap_with_current(twin):

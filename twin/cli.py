@@ -112,7 +112,7 @@ def _cmd_run(args: argparse.Namespace) -> None:
     progress = Progress(f"run {args.trajectory}", enabled=not args.quiet)
     if args.trajectory == "open-loop":
         expected = tw.static_position_m(args.current)
-        with stream_from_args(args, "run open-loop", tw.params, peak_m=abs(expected)) as observers:
+        with stream_from_args(args, "run open-loop", tw.params, tw.model, peak_m=abs(expected)) as observers:
             trace, events = tw.run_open_loop(args.current, duration=args.duration, seed=args.seed,
                                              progress=progress, observers=observers)
         payload = {"current_A": args.current, "duration_s": args.duration,
@@ -127,7 +127,7 @@ def _cmd_run(args: argparse.Namespace) -> None:
         traj = _trajectory(args)
         traj.validate(args.duration)
         peak = float(np.max(np.abs(traj.position(np.arange(0.0, args.duration, 1e-3)))))
-        with stream_from_args(args, f"run {args.trajectory}", tw.params, peak_m=peak,
+        with stream_from_args(args, f"run {args.trajectory}", tw.params, tw.model, peak_m=peak,
                               description=str(traj.describe())) as observers:
             result = tw.run(traj, duration=args.duration, ecoil=args.ecoil, seed=args.seed,
                             kp=args.kp, ki=args.ki, kd=args.kd, gain_A=args.gain_a,

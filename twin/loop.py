@@ -93,7 +93,7 @@ class Observer(Protocol):
 
 
 def run_closed_loop(hardware: StageHardware, controller: StageController, reference_m: np.ndarray, *,
-                    observers: tuple[Observer, ...] = (), observe_every: int = 250,
+                    observers: tuple[Observer, ...] = (), observe_every: int = 500,
                     lost_tracking_m: float = LOST_TRACKING_M,
                     progress: Callable[[float], None] | None = None) -> Trace:
     """Run ``len(reference_m)`` samples; ``reference_m[k]`` is r at t_k. Returns the full trace.

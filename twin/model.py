@@ -13,7 +13,6 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
-import scipy.linalg
 
 from controllers.errors import ConfigError
 from controllers.force_constant import ForceConstantTable
@@ -46,6 +45,7 @@ def build_model(params: TwinParams, table: ForceConstantTable, *, path=MODEL_PAT
     spec.tendon("head_x").damping[0] = chain.damping_N_s_per_m
     coil = spec.actuator("coil")
     coil.dynprm[0] = params.drive.time_constant_s
+    coil.gainprm[0] = next(i for i, n in enumerate(spec.numerics) if n.name == TABLE_NAME)  # read by the callback
     coil.ctrlrange = [-params.drive.current_limit_A, params.drive.current_limit_A]
     numeric = spec.numeric(TABLE_NAME)
     data = table_vector(table.position_m, table.push_N_per_A, table.pull_N_per_A, params.coil.gap_widening_per_A)
@@ -86,7 +86,9 @@ def _matrices(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray, np.ndarray
 def modal_frequencies_hz(model: mujoco.MjModel) -> np.ndarray:
     """Undamped natural frequencies (Hz), ascending: eigenvalues of K v = w^2 M v of the compiled model."""
     mass, stiff, _ = _matrices(model)
-    return np.sqrt(np.abs(scipy.linalg.eigh(stiff, mass, eigvals_only=True))) / (2.0 * math.pi)
+    chol_inv = np.linalg.inv(np.linalg.cholesky(mass))  # K v = w^2 M v  <=>  (L^-1 K L^-T) u = w^2 u
+    eig = np.linalg.eigvalsh(chol_inv @ stiff @ chol_inv.T)
+    return np.sqrt(np.abs(np.sort(eig))) / (2.0 * math.pi)
 
 
 @dataclass(frozen=True)

@@ -4,10 +4,12 @@ The only module that imports rerun. ``RerunStream`` is a loop observer: every fe
 the new samples with ``rr.send_columns`` (one call per signal, not one ``rr.log`` per sample), on the
 ``sim_time`` (duration, s) and ``tick`` (sequence) timelines:
 
-- ``signals/position/{reference,measured,true}`` (mm), ``signals/error_nm`` (nm),
-  ``signals/force/{command,lorentz,ecoil}`` (N), ``signals/current/{command,actual}`` (A),
-  ``signals/dac/{dac1,dac2}`` (codes), ``signals/drive_voltage`` (V), ``events`` (text log);
-- ``stage/**``: the meshes of ``assets/meshes`` logged once as static; ``stage/head`` and
+- ``signals/position`` [reference, measured, true] (mm), ``signals/error_nm`` (nm),
+  ``signals/force`` [command, lorentz, ecoil] (N), ``signals/current`` [command, actual] (A),
+  ``signals/dac`` [dac1, dac2] (codes), ``signals/drive_voltage`` (V), ``events`` (text log);
+  an entity with several series carries one scalar per series in each row;
+- ``stage/**``: the model's meshes (``assets/meshes``, as MuJoCo compiled them) logged once as static,
+  under their body; ``stage/head`` and
   ``stage/flexure_stage`` follow the simulated position, magnified by ``magnification`` (stated in the
   view's name and in ``run/description``); ``stage/head/force`` is the Lorentz force as an arrow.
 
@@ -18,6 +20,7 @@ to a recording. Without any of them nothing is streamed and nothing costs. ``--s
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import shutil
 import socket
 import subprocess
@@ -27,19 +30,17 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
+import mujoco
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
-import trimesh
 
-from twin.geometry import MESH_DIR, stage_parts
+from controllers.errors import ConfigError
 from twin.hardware import Event
 from twin.loop import Trace
 from twin.params import TwinParams
 
 TIMELINE = "sim_time"
-COLORS = {"stator": (90, 92, 98), "flexure_stage": (120, 160, 215), "head": (200, 120, 60)}
-MAGNET_RGB = (150, 30, 30)
 TRANSFORM_EVERY = 10  # samples per 3D pose: 100 Hz is smooth to the eye and 10x cheaper
 
 
@@ -76,16 +77,16 @@ def blueprint(magnification: float) -> rrb.Blueprint:
 class RerunStream:
     """Streams a run to a ``rr.RecordingStream`` in batches (an ``Observer`` of ``run_closed_loop``)."""
 
-    def __init__(self, recording: rr.RecordingStream, *, name: str, params: TwinParams | None = None,
-                 magnification: float = 1.0, description: str = "") -> None:
+    def __init__(self, recording: rr.RecordingStream, *, name: str, model: mujoco.MjModel,
+                 params: TwinParams | None = None, magnification: float = 1.0, description: str = "") -> None:
         if not magnification > 0:
-            raise ValueError(f"magnification must be positive, got {magnification}")
+            raise ConfigError(f"magnification must be positive, got {magnification:g}")
         self.rec = recording
         self.magnification = magnification
         self._events_sent = 0
-        self._log_static(name, params, description)
+        self._log_static(name, params, description, model)
 
-    def _log_static(self, name: str, params: TwinParams | None, description: str) -> None:
+    def _log_static(self, name: str, params: TwinParams | None, description: str, model: mujoco.MjModel) -> None:
         rec = self.rec
         rec.send_property("run", rr.AnyValues(experiment=name, magnification=self.magnification))
         lines = [f"# {name}", "", f"3D displacement magnified x{self.magnification:g}.", "", description, ""]
@@ -94,15 +95,12 @@ class RerunStream:
             lines += [f"| {k} | {v} | {s} |" for k, v, s in params.describe()]
         rec.log("run/description", rr.TextDocument("\n".join(lines), media_type=rr.MediaType.MARKDOWN), static=True)
         rec.log("stage", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        for part in stage_parts():
-            mesh_path = MESH_DIR / f"{part.name}.stl"
-            mesh = trimesh.load_mesh(mesh_path) if mesh_path.is_file() else part.mesh
-            parent = "stage" if part.body == "stator" else f"stage/{part.body}"
-            color = MAGNET_RGB if part.name.startswith("magnet") else COLORS[part.body]
-            rec.log(f"{parent}/{part.name}", rr.Mesh3D(vertex_positions=mesh.vertices * 1e3,
-                                                       triangle_indices=mesh.faces,
-                                                       vertex_normals=mesh.vertex_normals,
-                                                       albedo_factor=color), static=True)
+        for path, vertices, faces, color in stage_meshes(model):
+            rec.log(path, rr.Mesh3D(vertex_positions=vertices, triangle_indices=faces, albedo_factor=color), static=True)
+        series = {"signals/position": ["reference", "measured", "true"], "signals/force": ["command", "lorentz", "ecoil"],
+                  "signals/current": ["command", "actual"], "signals/dac": ["dac1", "dac2"]}
+        for path, names in series.items():
+            rec.log(path, rr.SeriesLines(names=names), static=True)
 
     def on_samples(self, trace: Trace, start: int, stop: int, events: list[Event]) -> None:
         if stop <= start:
@@ -111,22 +109,17 @@ class RerunStream:
         sl = slice(start, stop)
         idx = [rr.TimeColumn(TIMELINE, duration=trace.t_s[sl]),
                rr.TimeColumn("tick", sequence=np.arange(start, stop))]
-        scalars = {
-            "signals/position/reference": trace.reference_m[sl] * 1e3,
-            "signals/position/measured": trace.measured_m[sl] * 1e3,
-            "signals/position/true": trace.true_position_m[sl] * 1e3,
-            "signals/error_nm": trace.error_m[sl] * 1e9,
-            "signals/force/command": trace.force_command_N[sl],
-            "signals/force/lorentz": trace.lorentz_force_N[sl],
-            "signals/force/ecoil": trace.force_ecoil_N[sl],
-            "signals/current/command": trace.current_command_A[sl],
-            "signals/current/actual": trace.current_A[sl],
-            "signals/dac/dac1": trace.dac1_code[sl].astype(float),
-            "signals/dac/dac2": trace.dac2_code[sl].astype(float),
-            "signals/drive_voltage": trace.drive_voltage_V[sl],
+        columns = {
+            "signals/position": [trace.reference_m[sl] * 1e3, trace.measured_m[sl] * 1e3, trace.true_position_m[sl] * 1e3],
+            "signals/error_nm": [trace.error_m[sl] * 1e9],
+            "signals/force": [trace.force_command_N[sl], trace.lorentz_force_N[sl], trace.force_ecoil_N[sl]],
+            "signals/current": [trace.current_command_A[sl], trace.current_A[sl]],
+            "signals/dac": [trace.dac1_code[sl], trace.dac2_code[sl]],
+            "signals/drive_voltage": [trace.drive_voltage_V[sl]],
         }
-        for path, values in scalars.items():
-            rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=values))
+        for path, values in columns.items():  # one row per sample, one scalar per series of the entity
+            rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(
+                scalars=np.column_stack(values).astype(float)).partition([len(values)] * (stop - start)))
         pose = np.arange(start + (-start) % TRANSFORM_EVERY, stop, TRANSFORM_EVERY)
         if pose.size:
             x = trace.true_position_m[pose] * 1e3 * self.magnification
@@ -145,15 +138,45 @@ class RerunStream:
         self._events_sent = len(events)
 
 
+def stage_meshes(model: mujoco.MjModel) -> list[tuple[str, np.ndarray, np.ndarray, tuple[int, int, int]]]:
+    """(entity path, vertices in the body frame (mm), faces, RGB) of every mesh geom of the model."""
+    out = []
+    for g in range(model.ngeom):
+        mesh = model.geom_dataid[g]
+        if model.geom_type[g] != mujoco.mjtGeom.mjGEOM_MESH or mesh < 0:
+            continue
+        v0, nv = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
+        f0, nf = model.mesh_faceadr[mesh], model.mesh_facenum[mesh]
+        rot = np.zeros(9)
+        mujoco.mju_quat2Mat(rot, model.geom_quat[g])
+        vertices = (model.mesh_vert[v0:v0 + nv] @ rot.reshape(3, 3).T + model.geom_pos[g]) * 1e3
+        body = model.body(model.geom_bodyid[g]).name
+        parent = "stage" if body == "stator" else f"stage/{body}"
+        rgba = model.mat_rgba[model.geom_matid[g]] if model.geom_matid[g] >= 0 else model.geom_rgba[g]
+        out.append((f"{parent}/{model.geom(g).name}", vertices, model.mesh_face[f0:f0 + nf],
+                    tuple(int(255 * c) for c in rgba[:3])))
+    return out
+
+
 def _free_loopback_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
 
 
+def rerun_binary() -> str:
+    """The viewer/server executable shipped with rerun-sdk (the ``rerun`` script on PATH only wraps it)."""
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec and spec.origin:
+        exe = Path(spec.origin).with_name("rerun")
+        if exe.is_file():
+            return str(exe)
+    return shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+
+
 def start_loopback_server(port: int | None = None) -> tuple[subprocess.Popen, str]:
     """Start ``rerun --serve-grpc`` bound to 127.0.0.1; returns the process and its proxy URL."""
-    exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    exe = rerun_binary()
     port = port or _free_loopback_port()
     proc = subprocess.Popen([exe, "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -173,7 +196,7 @@ def peak_magnification(peak_m: float) -> float:
 
 
 @contextmanager
-def stream_from_args(args: argparse.Namespace, name: str, params: TwinParams, *,
+def stream_from_args(args: argparse.Namespace, name: str, params: TwinParams, model: mujoco.MjModel, *,
                      peak_m: float = 5e-3, description: str = "") -> Iterator[tuple[RerunStream, ...]]:
     """The observers a CLI command passes to its runs: one ``RerunStream`` if a Rerun flag was given, else none."""
     if not wants_stream(args):
@@ -196,7 +219,8 @@ def stream_from_args(args: argparse.Namespace, name: str, params: TwinParams, *,
     else:  # --headless alone: record in memory only (nothing leaves the process)
         rec.memory_recording()
     try:
-        yield (RerunStream(rec, name=name, params=params, magnification=magnification, description=description),)
+        yield (RerunStream(rec, name=name, model=model, params=params, magnification=magnification,
+                           description=description),)
     finally:
         rec.flush()
         rec.disconnect()

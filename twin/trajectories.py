@@ -17,7 +17,7 @@ from controllers.errors import ConfigError, check_positive, check_range
 
 STROKE_M = 5e-3  # Sec. 5.3
 MAX_SPEED_M_PER_S = 0.065  # RGH240, Sec. 4.3
-_CHECK_DT = 1e-4  # s: speed is checked on this grid
+_CHECK_DT = 1e-3  # s: the controller's grid; a sine's speed from differences on it is exact to (w Ts)^2 / 24
 
 
 class Trajectory:

@@ -1,0 +1,149 @@
+"""Benchmarks: the closed loop's speed as ratios against raw MuJoCo stepping of the same model, same run.
+
+(a) raw: ``models/stage.xml`` at the twin's physics timestep, the coil switched to a fixed gain (no callback),
+    stepped in chunks of 10 steps (one controller sample) with a constant control;
+(b) loop: the full closed loop, electronic coil on, no Rerun (1 Hz, 0.5 mm sine);
+(c) rerun: the same, streamed to an .rrd file;
+(d) sweep: 8 closed-loop runs on 1 worker and on 2 workers;
+(e) memory: peak resident memory of a 60 s run with its full trace, in a fresh process.
+(a), (b) and (c) are timed in turn in each of ``--repeat`` rounds; each ratio is the median of the rounds'
+ratios, each time the median of the rounds. Ratios are what compare across machines; absolute
+times vary with the machine and its load. ``--json`` prints one JSON object.
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+import mujoco
+import numpy as np
+
+SIM_S = 5.0  # s simulated per timing: long enough that a run's fixed costs do not dominate
+
+
+def _median_time(fn, repeat: int) -> float:
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def raw_stepping(twin, sim_s: float) -> None:
+    model = copy.copy(twin.model)
+    model.actuator_gaintype[:] = mujoco.mjtGain.mjGAIN_FIXED
+    model.actuator_gainprm[:, 0] = 13.5
+    data = mujoco.MjData(model)
+    data.ctrl[:] = 0.05
+    substeps = int(round(twin.params.control.sample_time_s / model.opt.timestep))
+    for _ in range(int(round(sim_s / twin.params.control.sample_time_s))):
+        mujoco.mj_step(model, data, substeps)
+
+
+def closed_loop(twin, sim_s: float, observers=()) -> None:
+    from twin import Sine
+    twin.run(Sine(amplitude=0.5e-3, frequency=1.0), duration=sim_s, observers=observers)
+
+
+def with_rerun(twin, sim_s: float) -> None:
+    import rerun as rr
+    from twin.streaming import RerunStream
+    with tempfile.TemporaryDirectory() as tmp:
+        rec = rr.RecordingStream("twin_bench")
+        rec.save(os.path.join(tmp, "bench.rrd"))
+        stream = RerunStream(rec, name="bench", model=twin.model)
+        closed_loop(twin, sim_s, (stream,))
+        rec.flush()
+        rec.disconnect()
+
+
+def sweep_time(workers: int) -> float:
+    from twin import Sine
+    from twin.sweep import RunConfig, sweep
+    configs = [RunConfig(Sine(amplitude=0.5e-3, frequency=1.0), 1.0, gain_A=a, transient_s=0.0)
+               for a in (1, 2.2, 4.7, 10, 27, 47, 68, 100)]
+    t0 = time.perf_counter()
+    outcomes = sweep(configs, workers=workers)
+    elapsed = time.perf_counter() - t0
+    assert all(o.ok for o in outcomes), [o.error for o in outcomes if not o.ok]
+    return elapsed
+
+
+# VmHWM, not ru_maxrss: Linux carries ru_maxrss across exec, so a child would report the parent's peak
+MEMORY_SNIPPET = """
+from twin import Twin, Sine
+r = Twin().run(Sine(amplitude=0.5e-3, frequency=1.0), duration=60.0)
+assert len(r.trace) == 60000
+hwm = next(line for line in open("/proc/self/status") if line.startswith("VmHWM:"))
+print(int(hwm.split()[1]) / 1024.0)
+"""
+
+
+def peak_memory_mb() -> float:
+    out = subprocess.run([sys.executable, "-c", MEMORY_SNIPPET], capture_output=True, text=True, check=True)
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.splitlines()[0])
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--repeat", type=int, default=5, help="repetitions per timing (median), default 5")
+    args = parser.parse_args()
+    from twin import Twin
+    twin = Twin()
+    closed_loop(twin, 0.2)  # warm-up: imports, the compiled callback, caches
+    with_rerun(twin, 0.2)
+    raws, loops, reruns = [], [], []
+    for _ in range(args.repeat):  # interleaved, so that the machine's load affects (a), (b), (c) alike
+        raws.append(_median_time(lambda: raw_stepping(twin, SIM_S), 1))
+        loops.append(_median_time(lambda: closed_loop(twin, SIM_S), 1))
+        reruns.append(_median_time(lambda: with_rerun(twin, SIM_S), 1))
+    raw, loop, rerun = statistics.median(raws), statistics.median(loops), statistics.median(reruns)
+    loop_over_raw = statistics.median(b / a for a, b in zip(raws, loops))
+    rerun_over_loop = statistics.median(c / b for b, c in zip(loops, reruns))
+    sweep1 = statistics.median(sweep_time(1) for _ in range(max(1, args.repeat // 2)))
+    sweep2 = statistics.median(sweep_time(2) for _ in range(max(1, args.repeat // 2)))
+    memory = peak_memory_mb()
+    sim_ms = SIM_S * 1e3
+    result = {
+        "cores": os.cpu_count(),
+        "raw_us_per_sim_ms": raw / sim_ms * 1e6,
+        "us_per_sim_ms": loop / sim_ms * 1e6,
+        "rerun_us_per_sim_ms": rerun / sim_ms * 1e6,
+        "realtime_factor": SIM_S / loop,
+        "loop_over_raw": loop_over_raw,
+        "rerun_over_loop": rerun_over_loop,
+        "sweep_1_worker_s": sweep1,
+        "sweep_2_workers_s": sweep2,
+        "sweep_speedup_2_workers": sweep1 / sweep2,
+        "peak_memory_mb": memory,
+        "repeat": args.repeat,
+    }
+    if args.json:
+        print(json.dumps(result))
+        return
+    rows = [("cores", f"{result['cores']}"),
+            ("(a) raw MuJoCo stepping", f"{result['raw_us_per_sim_ms']:.1f} us per simulated ms"),
+            ("(b) closed loop, e-coil on", f"{result['us_per_sim_ms']:.1f} us per simulated ms, "
+                                           f"real-time factor {result['realtime_factor']:.1f}"),
+            ("(c) closed loop + Rerun to .rrd", f"{result['rerun_us_per_sim_ms']:.1f} us per simulated ms"),
+            ("(b) / (a)", f"{result['loop_over_raw']:.2f}   (target <= 2.0)"),
+            ("(c) / (b)", f"{result['rerun_over_loop']:.2f}   (target <= 1.2)"),
+            ("(d) sweep of 8 runs, 1 / 2 workers", f"{sweep1:.2f} s / {sweep2:.2f} s, speedup "
+                                                    f"{result['sweep_speedup_2_workers']:.2f} (target >= 1.7)"),
+            ("(e) peak memory, 60 s run + trace", f"{memory:.0f} MB   (target <= 100)")]
+    width = max(len(r[0]) for r in rows)
+    for name, value in rows:
+        print(f"{name:{width}s}  {value}")
+
+
+if __name__ == "__main__":
+    main()
