@@ -6,7 +6,7 @@ A code c in [-2^(bits-1), 2^(bits-1) - 1] stands for c * LSB volts with LSB = 2 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from controllers.errors import check_range
 
@@ -18,23 +18,20 @@ class DacScale:
     bits: int = 16  # NI 6229, Sec. 2.2
     half_range_V: float = 10.0  # +-10 V, Sec. 2.2
 
+    lsb_V: float = field(init=False)
+    code_min: int = field(init=False)
+    code_max: int = field(init=False)
+
     def __post_init__(self) -> None:
         check_range("dac bits", self.bits, 2, 24, hint="a real DAC has 8 to 20 bits")
         check_range("dac half_range_V", self.half_range_V, 1e-3, 100.0, unit="V")
-
-    @property
-    def lsb_V(self) -> float:
-        return 2.0 * self.half_range_V / 2 ** self.bits
-
-    @property
-    def code_min(self) -> int:
-        return -(2 ** (self.bits - 1))
-
-    @property
-    def code_max(self) -> int:
-        return 2 ** (self.bits - 1) - 1
+        object.__setattr__(self, "lsb_V", 2.0 * self.half_range_V / 2 ** self.bits)
+        object.__setattr__(self, "code_min", -(2 ** (self.bits - 1)))
+        object.__setattr__(self, "code_max", 2 ** (self.bits - 1) - 1)
 
     def code(self, volts: float) -> int:
         """Nearest code for ``volts``, clipped to the DAC's range."""
         c = math.floor(volts / self.lsb_V + 0.5)
-        return min(max(c, self.code_min), self.code_max)
+        if c < self.code_min:
+            return self.code_min
+        return self.code_max if c > self.code_max else c

@@ -58,6 +58,7 @@ class ForceConstantTable:
         object.__setattr__(self, "position_m", x)
         object.__setattr__(self, "push_N_per_A", push)
         object.__setattr__(self, "pull_N_per_A", pull)
+        object.__setattr__(self, "_flat", table_vector(x, push, pull, 0.0))  # a list: fast scalar indexing
 
     @classmethod
     def from_csv(cls, path: str | Path) -> "ForceConstantTable":
@@ -94,8 +95,7 @@ class ForceConstantTable:
 
         Zero takes the push constant; the choice does not matter there because current = force / Kf = 0.
         """
-        col = self.push_N_per_A if force_sign >= 0 else self.pull_N_per_A
-        return float(np.interp(position_m, self.position_m, col))
+        return kf_from_table(self._flat, position_m, force_sign)
 
     def average(self) -> float:
         """Mean of push and pull over the +-5 mm stroke (N/A): the single constant used without the block."""
@@ -107,6 +107,44 @@ class ForceConstantTable:
         """The same table with both constants multiplied by ``factor`` (a force-constant error, d4)."""
         return ForceConstantTable(self.position_m, self.push_N_per_A * factor, self.pull_N_per_A * factor,
                                   source=f"{self.source} x {factor:g}")
+
+
+def table_vector(position_m: np.ndarray, push: np.ndarray, pull: np.ndarray, gap_widening_per_A: float) -> list[float]:
+    """The flat layout of the numeric table."""
+    return [float(len(position_m)), float(gap_widening_per_A), *map(float, position_m), *map(float, push),
+            *map(float, pull)]
+
+
+def kf_from_table(table: np.ndarray, position_m: float, current_A: float) -> float:
+    """Kf (N/A) from a flat table (``table_vector``) at a position (m) and a current or force (its sign).
+
+    Linear interpolation, held beyond the ends. ``twin/lorentz_gain.c`` is the same function in C, line for
+    line (the plant's compiled callback); this one serves the controller and the reference callback.
+    ``lorentz_gain.c`` is the same function in C, line for line.
+    """
+    n = int(table[0])
+    lo, hi = 0, n - 1
+    if position_m <= table[2]:
+        j, frac = 0, 0.0
+    elif position_m >= table[1 + n]:
+        j, frac = n - 2, 1.0
+    else:
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if table[2 + mid] <= position_m:
+                lo = mid
+            else:
+                hi = mid
+        j = lo
+        frac = (position_m - table[2 + j]) / (table[3 + j] - table[2 + j])
+    push = table[2 + n + j] + frac * (table[3 + n + j] - table[2 + n + j])
+    pull = table[2 + 2 * n + j] + frac * (table[3 + 2 * n + j] - table[2 + 2 * n + j])
+    widening = table[1] * abs(current_A)
+    if widening != 0.0:
+        mean = 0.5 * (push + pull)
+        push = mean + (push - mean) * (1.0 + widening)
+        pull = mean + (pull - mean) * (1.0 + widening)
+    return push if current_A >= 0.0 else pull
 
 
 def shaped_table(*, average_N_per_A: float, half_gap_fraction: float, gap_slope: float = 0.4,

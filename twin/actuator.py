@@ -33,45 +33,10 @@ from pathlib import Path
 from typing import Iterator
 
 import mujoco
-import numpy as np
+
+from controllers.force_constant import kf_from_table
 
 TABLE_NAME = "kf_table"
-
-def table_vector(position_m: np.ndarray, push: np.ndarray, pull: np.ndarray, gap_widening_per_A: float) -> list[float]:
-    """The flat layout of the numeric table."""
-    return [float(len(position_m)), float(gap_widening_per_A), *map(float, position_m), *map(float, push),
-            *map(float, pull)]
-
-
-def kf_from_table(table: np.ndarray, position_m: float, current_A: float) -> float:
-    """Kf (N/A) from a flat table at a position (m) and a current (A); linear, held beyond the ends.
-
-    ``lorentz_gain.c`` is the same function in C, line for line.
-    """
-    n = int(table[0])
-    lo, hi = 0, n - 1
-    if position_m <= table[2]:
-        j, frac = 0, 0.0
-    elif position_m >= table[1 + n]:
-        j, frac = n - 2, 1.0
-    else:
-        while hi - lo > 1:
-            mid = (lo + hi) // 2
-            if table[2 + mid] <= position_m:
-                lo = mid
-            else:
-                hi = mid
-        j = lo
-        frac = (position_m - table[2 + j]) / (table[3 + j] - table[2 + j])
-    push = table[2 + n + j] + frac * (table[3 + n + j] - table[2 + n + j])
-    pull = table[2 + 2 * n + j] + frac * (table[3 + 2 * n + j] - table[2 + 2 * n + j])
-    widening = table[1] * abs(current_A)
-    if widening != 0.0:
-        mean = 0.5 * (push + pull)
-        push = mean + (push - mean) * (1.0 + widening)
-        pull = mean + (pull - mean) * (1.0 + widening)
-    return push if current_A >= 0.0 else pull
-
 
 def model_table(model: mujoco.MjModel, actuator_id: int = 0) -> np.ndarray:
     """The numeric table an actuator's gain reads (a view into the model)."""
@@ -110,18 +75,21 @@ def compiled_lorentz_gain():
     include = Path(mujoco.__file__).parent / "include"
     key = hashlib.sha256(SOURCE.read_bytes() + mujoco.__version__.encode()).hexdigest()[:16]
     lib_path = _cache_dir() / f"lorentz_gain-{key}.so"
-    if not lib_path.is_file():
-        compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
-        if compiler is None:
-            return None
-        lib_path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = lib_path.with_name(f"{lib_path.name}.{os.getpid()}.tmp")
-        done = subprocess.run([compiler, "-O2", "-shared", "-fPIC", f"-I{include}", str(SOURCE), "-o", str(tmp), "-lm"],
-                              capture_output=True, text=True)
-        if done.returncode != 0:
-            return None
-        os.replace(tmp, lib_path)  # atomic: parallel workers may race to build it
-    lib = ctypes.CDLL(str(lib_path))
+    try:
+        if not lib_path.is_file():
+            compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+            if compiler is None:
+                return None
+            lib_path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = lib_path.with_name(f"{lib_path.name}.{os.getpid()}.tmp")
+            done = subprocess.run([compiler, "-O2", "-shared", "-fPIC", f"-I{include}", str(SOURCE), "-o", str(tmp),
+                                   "-lm"], capture_output=True, text=True)
+            if done.returncode != 0:
+                return None
+            os.replace(tmp, lib_path)  # atomic: parallel workers may race to build it
+        lib = ctypes.CDLL(str(lib_path))
+    except OSError:  # no writable cache, or a library that will not load: the Python callback serves
+        return None
     return GAIN_CALLBACK(ctypes.cast(lib.twin_lorentz_gain, ctypes.c_void_p).value)
 
 

@@ -70,7 +70,10 @@ class RunResult:
 class Twin:
     """The digital twin of the stage: parameters, plant model, and runs of the closed loop."""
 
-    def __init__(self, params: TwinParams | None = None, *, toml: str | Path | None = None, **overrides: Any) -> None:
+    def __init__(self, params: TwinParams | None = None, *, toml: str | Path | None = None,
+                 compiled_gain: bool = True, **overrides: Any) -> None:
+        """``compiled_gain=False`` runs the Python reference of the Lorentz-gain callback (same results, slower)."""
+        self.compiled_gain = compiled_gain
         base = params if params is not None else (TwinParams.from_toml(toml) if toml else TwinParams.default())
         self.params = base.with_overrides(**overrides) if overrides else base
         self.plant_table = ForceConstantTable.from_csv(self.params.resolve(self.params.coil.force_table))
@@ -79,7 +82,7 @@ class Twin:
         self.model: mujoco.MjModel = build_model(self.params, self.plant_table)
 
     def with_overrides(self, **overrides: Any) -> "Twin":
-        return Twin(self.params.with_overrides(**overrides))
+        return Twin(self.params.with_overrides(**overrides), compiled_gain=self.compiled_gain)
 
     def controller_config(self, *, ecoil: bool = True, kp: float | None = None, ki: float | None = None,
                           kd: float | None = None, gain_A: float | None = None,
@@ -136,7 +139,7 @@ class Twin:
                                         force_to_current=force_to_current)
         controller = StageController(config, self.controller_table)
         hardware = self.hardware(seed=int(seed), gain_A=config.gain_A)
-        with lorentz_gain_installed():
+        with lorentz_gain_installed(compiled=self.compiled_gain):
             trace = run_closed_loop(hardware, controller, reference, observers=observers, progress=progress)
         return RunResult(trace, metrics(trace, transient_s), list(hardware.events.events), trajectory.describe(),
                          ecoil, int(seed), config)
@@ -156,7 +159,7 @@ class Twin:
         if not np.isfinite(peak) or peak > limit:
             raise ConfigError(f"current must be within +-{limit:g} A (the TA115's limit), got {peak:g} A")
         hardware = self.hardware(seed=seed)
-        with lorentz_gain_installed():
+        with lorentz_gain_installed(compiled=self.compiled_gain):
             trace = run_closed_loop(hardware, OpenLoopCurrent(config, currents), np.zeros(len(currents)),
                                     observers=observers, progress=progress, lost_tracking_m=math.inf)
         return trace, list(hardware.events.events)

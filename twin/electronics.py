@@ -40,10 +40,11 @@ class Dac:
 
     def volts(self, code: int) -> tuple[float, bool]:
         """(output voltage, clipped?) for a code."""
-        c = min(max(int(code), self.scale.code_min), self.scale.code_max)
-        v = c * self.scale.lsb_V
+        s = self.scale
+        c = s.code_min if code < s.code_min else (s.code_max if code > s.code_max else code)
+        v = c * s.lsb_V
         if self.error_V is not None:
-            v += self.error_V[c - self.scale.code_min]
+            v += self.error_V[c - s.code_min]
         return v, c != code
 
 

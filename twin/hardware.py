@@ -51,6 +51,8 @@ class EventLog:
     _open: dict[str, Event] = field(default_factory=dict)
 
     def mark(self, kind: str, active: bool, time_s: float) -> None:
+        if not active and not self._open:
+            return
         ev = self._open.get(kind)
         if active:
             if ev is None:
@@ -122,6 +124,14 @@ class StageHardware:
             self._noise = self._noise_offset + self._noise_level * self.rng.standard_normal((_CHUNK, len(NOISE_COLUMNS)))
         return self._noise[i]
 
+    def _force_constant(self) -> float:
+        """Kf (N/A) the coil has now: the gain MuJoCo applied in the last step, F / i (the table at i = 0)."""
+        ph = self.physics
+        i = ph.coil_current_A
+        if i != 0.0:
+            return ph.lorentz_force_N / i
+        return force_constant(ph.model, ph.head_position_m, 0.0)
+
     def advance(self) -> None:
         """Run the electronics on the held codes and the physics for one controller sample."""
         d1, d2a, d2b, d3, d5, d6, d7 = self._noise_row()
@@ -130,8 +140,7 @@ class StageHardware:
         v2, clip2 = self.dac2.volts(self.codes[1])
         vd, rail = self.summer.drive_voltage(v1 + d1, v2 + d6, d2a, d2b, d7)
         ph = self.physics
-        x, v, i = ph.head_position_m, ph.head_velocity_m_per_s, ph.coil_current_A
-        back_emf = force_constant(ph.model, x, i) * v
+        back_emf = self._force_constant() * ph.head_velocity_m_per_s
         current, limited = self.drive.current(vd, d3, back_emf)
         ph.data.ctrl[ph.actuator] = current
         ph.data.xfrc_applied[ph.head_body, 0] = d5

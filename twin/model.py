@@ -16,7 +16,8 @@ import numpy as np
 
 from controllers.errors import ConfigError
 from controllers.force_constant import ForceConstantTable
-from twin.actuator import TABLE_NAME, table_vector
+from controllers.force_constant import table_vector
+from twin.actuator import TABLE_NAME
 from twin.mechanics import derive_chain
 from twin.params import MODEL_PATH, TwinParams
 
@@ -122,8 +123,8 @@ class StagePhysics:
         self.encoder_site = model.site("encoder_scale").id
         self.head_body = model.body("head").id
         jac = tendon_jacobian(model, self.tendon)
-        self._dofs = np.flatnonzero(jac)  # slide joints: qpos and qvel share these indices
-        self._jacobian = jac[self._dofs]
+        # (dof, coefficient) of the tendon's slide joints, whose qpos and qvel share the index
+        self._terms = [(int(i), float(jac[i])) for i in np.flatnonzero(jac)]
         self.reset()
 
     def reset(self) -> None:
@@ -137,11 +138,13 @@ class StagePhysics:
 
         Read from qpos, not ``ten_length``: after ``mj_step`` the derived quantities are one step old.
         """
-        return float(self._jacobian @ self.data.qpos[self._dofs])
+        q = self.data.qpos
+        return sum(c * q[i] for i, c in self._terms)
 
     @property
     def head_velocity_m_per_s(self) -> float:
-        return float(self._jacobian @ self.data.qvel[self._dofs])
+        v = self.data.qvel
+        return sum(c * v[i] for i, c in self._terms)
 
     def sync(self) -> None:
         """Recompute positions (sites, tendons) for the present qpos after stepping."""
