@@ -1,4 +1,6 @@
 """The MJCF plant: compilation, modes, low-frequency m, c, k, and the Lorentz force's static balance."""
+import shutil
+
 import mujoco
 import numpy as np
 import pytest
@@ -109,7 +111,9 @@ def test_callback_context_restores_the_previous_callback():
 
 def test_compiled_callback_equals_the_python_one(twin):
     """The numba-compiled C callback is the same function: the same forces to the last bit."""
-    assert compiled_lorentz_gain() is not None, "numba and the pointer offsets should be available here"
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("no C compiler: the twin runs the Python callback")
+    assert compiled_lorentz_gain() is not None
     traces = []
     for compiled in (False, True):
         ph = StagePhysics(twin.model)
