@@ -46,97 +46,99 @@ def _ratio(twin: float | None, paper: float | None) -> str:
     return f"{twin / paper:.2f}"
 
 
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    """A Markdown table; every row has the header's number of cells."""
+    return (["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+            + ["| " + " | ".join(row) + " |" for row in rows] + [""])
+
+
+def _config(row: dict) -> str:
+    return "coil + e-coil" if row["ecoil"] else "coil"
+
+
+def _design(d: dict) -> list[str]:
+    return _table(["quantity", "twin", "paper", "ratio", "note"],
+                  [[k, f"{v['twin']:.4g}", "—" if v["paper"] is None else f"{v['paper']:g}",
+                    "—" if v["paper"] is None else _ratio(v["twin"], v["paper"]), v["note"]] for k, v in d["values"].items()])
+
+
+def _identify(d: dict) -> list[str]:
+    p, tf = d["paper"], d["transfer_function"]
+    keys = [("m_kg", "m (kg)"), ("c_N_s_per_m", "c (N s/m)"), ("k_N_per_m", "k (N/m)"),
+            ("natural_frequency_hz", "natural frequency (Hz)"), ("fit_percent", "fit (%)")]
+    return _table(["quantity", "twin", "paper", "ratio"],
+                  [[label, f"{d[k]:.4g}", f"{p[k]:g}", f"{d[k] / p[k]:.3f}"] for k, label in keys]) + [
+        f"Twin TF = {tf['b0']:.2f} / (s^2 + {tf['a1']:.1f} s + {tf['a0']:.0f}); paper Eq. 5 = 11.76 / "
+        f"(s^2 + 108.7 s + 18720). {d['eq5_note']}.", "", "![Bode](fig8_bode.png)", ""]
+
+
+def _table1(d: dict) -> list[str]:
+    rows = []
+    for coil, both in zip(d["rows"][0::2], d["rows"][1::2]):
+        rows.append([f"{coil['amplitude_m'] * 1e3:g}", f"{coil['frequency_hz']:g}", f"{coil['kp']:g}",
+                     _um(coil["rmse_m"]), _um(coil["paper_rmse_m"]), _ratio(coil["rmse_m"], coil["paper_rmse_m"]),
+                     _um(coil["maxe_m"]), _um(coil["paper_maxe_m"]), _ratio(coil["maxe_m"], coil["paper_maxe_m"]),
+                     _um(both["rmse_m"]), "withheld", _um(both["maxe_m"]), "withheld"])
+    header = ["stroke (mm)", "f (Hz)", "Kp", "RMSE coil (um) twin", "paper", "ratio", "MAXE coil (um) twin", "paper",
+              "ratio", "RMSE coil+e-coil (um) twin", "paper", "MAXE coil+e-coil (um) twin", "paper"]
+    return _table(header, rows) + [f"RMSE/MAXE over [{d['window_start_s']:g}, {d['duration_s']:g}] s.", "",
+                                   "![Table 1 errors](fig9_10_table1.png)", ""]
+
+
+def _step(d: dict) -> list[str]:
+    return _table(["configuration", "twin error band (nm)", "paper", "ratio"],
+                  [[_config(r), f"+-{_nm(r['error_band_m'])}", f"+-{_nm(r['paper_error_band_m'])}",
+                    _ratio(r["error_band_m"], r["paper_error_band_m"])] for r in d["rows"]]) + [
+        f"Band: 99 % of |e| from {d['settled_from_s']:g} s on.", "", "![step](fig11_step.png)", ""]
+
+
+def _resolution(d: dict) -> list[str]:
+    return _table(["configuration", "twin resolution (nm)", "paper", "ratio", "twin 10 nm staircase RMSE (nm)"],
+                  [[_config(r), _nm(r["resolution_m"]), _nm(r["paper_resolution_m"]),
+                    _ratio(r["resolution_m"], r["paper_resolution_m"]), _nm(r["rmse_m"])] for r in d["rows"]]) + [
+        "![resolution](fig12_resolution.png)", ""]
+
+
+def _gain_sweep(d: dict) -> list[str]:
+    best = min(d["rows"], key=lambda r: r["rmse_m"])
+    return _table(["A", "twin RMSE (nm)", "paper"], [[f"{r['gain']:g}", _nm(r["rmse_m"]), "withheld"] for r in d["rows"]]) + [
+        f"Lowest RMSE at A = {best['gain']:g}. {d['note']}.", "", "![gain sweep](fig13_gain_sweep.png)", ""]
+
+
+def _random_path(d: dict) -> list[str]:
+    return _table(["configuration", "twin RMSE (um)", "twin MAXE (um)", "paper"],
+                  [[_config(r), _um(r["rmse_m"]), _um(r["maxe_m"]), "withheld"] for r in d["rows"]]) + [
+        f"Path: {d['path']}.", "", "![random path](fig14_random_path.png)", ""]
+
+
+def _ablation(d: dict) -> list[str]:
+    return _table(["force-to-current", "RMSE twin (um)", "paper", "ratio", "MAXE twin (um)", "paper", "ratio"],
+                  [["on" if r["force_to_current"] else "off", _um(r["rmse_m"]), _um(r["paper_rmse_m"]),
+                    _ratio(r["rmse_m"], r["paper_rmse_m"]), _um(r["maxe_m"]), _um(r["paper_maxe_m"]),
+                    _ratio(r["maxe_m"], r["paper_maxe_m"])] for r in d["rows"]]) + ["![ablation](fig6b_ablation.png)", ""]
+
+
+SECTIONS = [
+    ("design", "Design equations (Sec. 2.1-2.3)", _design),
+    ("identify", "System identification (Sec. 4.1, Fig. 8)", _identify),
+    ("table1", "Table 1: sinusoidal tracking (Sec. 4.2, Figs. 9-10)", _table1),
+    ("step", "5 mm step as a 0.0625 m/s ramp (Sec. 4.3, Fig. 11)", _step),
+    ("resolution", "Resolution (Sec. 4.4, Fig. 12)", _resolution),
+    ("gain-sweep", "Amplification factor A (Sec. 4.4, Fig. 13)", _gain_sweep),
+    ("random-path", "Random path (Sec. 4.5, Fig. 14)", _random_path),
+    ("ablation", "Force-to-current ablation (Sec. 3.2, Fig. 6b): 2.5 mm, 1 Hz, e-coil on", _ablation),
+]
+
+
 def render_markdown(results: dict[str, dict], *, quick: bool, elapsed_s: float) -> str:
-    """The report's text from the results (a dict of experiment name -> data)."""
+    """The report's text from the results (a dict of experiment name -> data); missing ones show "not run"."""
     out = ["# Twin vs paper: reproduction report", "",
            f"{'Quick' if quick else 'Full'} run, {elapsed_s:.0f} s. Twin numbers come from the physics and the one "
            "calibrated parameter set (`assets/calibrated.toml`); ratio = twin / paper; "
            "\"withheld\" = the paper withholds the number.", ""]
-    d = results.get("design")
-    if d:
-        out += ["## Design equations (Sec. 2.1-2.3)", "", "| quantity | twin | paper | ratio | note |", "| --- | --- | --- | --- | --- |"]
-        for k, v in d["values"].items():
-            out.append(f"| {k} | {v['twin']:.4g} | {v['paper'] if v['paper'] is not None else '—'} | "
-                       f"{_ratio(v['twin'], v['paper']) if v['paper'] is not None else '—'} | {v['note']} |")
-        out.append("")
-    ident = results.get("identify")
-    out += ["## System identification (Sec. 4.1, Fig. 8)", ""]
-    if ident:
-        p = ident["paper"]
-        out += ["| quantity | twin | paper | ratio |", "| --- | --- | --- | --- |"]
-        for key, label in (("m_kg", "m (kg)"), ("c_N_s_per_m", "c (N s/m)"), ("k_N_per_m", "k (N/m)"),
-                           ("natural_frequency_hz", "natural frequency (Hz)"), ("fit_percent", "fit (%)")):
-            out.append(f"| {label} | {ident[key]:.4g} | {p[key]:g} | {ident[key] / p[key]:.3f} |")
-        tf = ident["transfer_function"]
-        out += ["", f"Twin TF = {tf['b0']:.2f} / (s^2 + {tf['a1']:.1f} s + {tf['a0']:.0f}); paper Eq. 5 = 11.76 / "
-                f"(s^2 + 108.7 s + 18720). {ident['eq5_note']}.", "", "![Bode](fig8_bode.png)", ""]
-    else:
-        out += ["not run", ""]
-    t1 = results.get("table1")
-    out += ["## Table 1: sinusoidal tracking (Sec. 4.2, Figs. 9-10)", ""]
-    if t1:
-        out += ["| stroke (mm) | f (Hz) | Kp | RMSE coil (um) twin | paper | ratio | MAXE coil (um) twin | paper | ratio | "
-                "RMSE coil+e-coil (um) twin | paper | MAXE coil+e-coil (um) twin | paper |",
-                "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-        rows = t1["rows"]
-        for coil, both in zip(rows[0::2], rows[1::2]):
-            out.append(f"| {coil['amplitude_m'] * 1e3:g} | {coil['frequency_hz']:g} | {coil['kp']:g} | "
-                       f"{_um(coil['rmse_m'])} | {_um(coil['paper_rmse_m'])} | {_ratio(coil['rmse_m'], coil['paper_rmse_m'])} | "
-                       f"{_um(coil['maxe_m'])} | {_um(coil['paper_maxe_m'])} | {_ratio(coil['maxe_m'], coil['paper_maxe_m'])} | "
-                       f"{_um(both['rmse_m'])} | withheld | {_um(both['maxe_m'])} | withheld |")
-        out += ["", f"RMSE/MAXE over [{t1['window_start_s']:g}, {t1['duration_s']:g}] s.", "",
-                "![Table 1 errors](fig9_10_table1.png)", ""]
-    else:
-        out += ["not run", ""]
-    for name, title, fig, rows_fmt in (
-            ("step", "5 mm step as a 0.0625 m/s ramp (Sec. 4.3, Fig. 11)", "fig11_step.png",
-             lambda r: (f"| {'coil + e-coil' if r['ecoil'] else 'coil'} | +-{_nm(r['error_band_m'])} | "
-                        f"+-{_nm(r['paper_error_band_m'])} | {_ratio(r['error_band_m'], r['paper_error_band_m'])} |")),
-            ("resolution", "Resolution (Sec. 4.4, Fig. 12)", "fig12_resolution.png",
-             lambda r: (f"| {'coil + e-coil' if r['ecoil'] else 'coil'} | {_nm(r['resolution_m'])} | "
-                        f"{_nm(r['paper_resolution_m'])} | {_ratio(r['resolution_m'], r['paper_resolution_m'])} |"))):
-        data = results.get(name)
-        out += [f"## {title}", ""]
-        if not data:
-            out += ["not run", ""]
-            continue
-        unit = "error band (nm)" if name == "step" else "resolution (nm)"
-        out += [f"| configuration | twin {unit} | paper | ratio |", "| --- | --- | --- | --- |"]
-        out += [rows_fmt(r) for r in data["rows"]]
-        if name == "resolution":
-            out += ["", "10 nm staircase RMSE: " + ", ".join(
-                f"{'coil + e-coil' if r['ecoil'] else 'coil'} {_nm(r['rmse_m'])} nm" for r in data["rows"])]
-        out += ["", f"![{name}]({fig})", ""]
-    gs = results.get("gain-sweep")
-    out += ["## Amplification factor A (Sec. 4.4, Fig. 13)", ""]
-    if gs:
-        out += ["| A | twin RMSE (nm) | paper |", "| --- | --- | --- |"]
-        out += [f"| {r['gain']:g} | {_nm(r['rmse_m'])} | withheld |" for r in gs["rows"]]
-        best = min(gs["rows"], key=lambda r: r["rmse_m"])
-        out += ["", f"Lowest RMSE at A = {best['gain']:g}. {gs['note']}.", "", "![gain sweep](fig13_gain_sweep.png)", ""]
-    else:
-        out += ["not run", ""]
-    rp = results.get("random-path")
-    out += ["## Random path (Sec. 4.5, Fig. 14)", ""]
-    if rp:
-        out += ["| configuration | twin RMSE (um) | twin MAXE (um) | paper |", "| --- | --- | --- | --- |"]
-        out += [f"| {'coil + e-coil' if r['ecoil'] else 'coil'} | {_um(r['rmse_m'])} | {_um(r['maxe_m'])} | withheld |"
-                for r in rp["rows"]]
-        out += ["", f"Path: {rp['path']}.", "", "![random path](fig14_random_path.png)", ""]
-    else:
-        out += ["not run", ""]
-    ab = results.get("ablation")
-    out += ["## Force-to-current ablation (Sec. 3.2, Fig. 6b): 2.5 mm, 1 Hz, e-coil on", ""]
-    if ab:
-        out += ["| force-to-current | RMSE twin (um) | paper | ratio | MAXE twin (um) | paper | ratio |",
-                "| --- | --- | --- | --- | --- | --- | --- |"]
-        out += [f"| {'on' if r['force_to_current'] else 'off'} | {_um(r['rmse_m'])} | {_um(r['paper_rmse_m'])} | "
-                f"{_ratio(r['rmse_m'], r['paper_rmse_m'])} | {_um(r['maxe_m'])} | {_um(r['paper_maxe_m'])} | "
-                f"{_ratio(r['maxe_m'], r['paper_maxe_m'])} |" for r in ab["rows"]]
-        out += ["", "![ablation](fig6b_ablation.png)", ""]
-    else:
-        out += ["not run", ""]
-    return "\n".join(out) + "\n"
+    for key, title, render in SECTIONS:
+        out += [f"## {title}", ""] + (render(results[key]) if results.get(key) else ["not run", ""])
+    return "\n".join(out)
 
 
 def write_figures(name: str, result: ExperimentResult, out_dir: Path) -> None:
