@@ -60,6 +60,9 @@ def test_cli_sine_json_and_trace(tmp_path):
     (["file", "/nonexistent.csv"], "not found"),
     (["spiral"], "invalid choice"),
     (["sine", "--set", "mechanics.stiffness_N_per_m=-5"], "stiffness"),
+    (["sine", "--set", "coil.force_table=/nonexistent/kf.csv"], "not found"),
+    (["open-loop", "--current", "4.5A"], "4 A"),
+    (["sine", "--kp", "-3"], "kp"),
 ])
 def test_cli_bad_input_is_a_clear_error_without_traceback(args, message):
     out = run_cli("run", *args)

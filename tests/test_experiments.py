@@ -97,3 +97,20 @@ def test_experiment_cli_json():
     assert out.returncode == 0, out.stderr
     rows = json.loads(out.stdout)["rows"]
     assert [r["force_to_current"] for r in rows] == [True, False]
+
+
+def test_interrupted_reproduce_keeps_what_finished(tmp_path, monkeypatch):
+    from twin import report
+
+    def interrupted(**_):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(report, "ORDER", ["ablation", "identify"])
+    monkeypatch.setitem(report.EXPERIMENTS, "identify", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        report.reproduce(tmp_path, quick=True, workers=1, progress_enabled=False)
+    saved = json.loads((tmp_path / "results.json").read_text())
+    assert [r["force_to_current"] for r in saved["ablation"]["rows"]] == [True, False]
+    text = (tmp_path / "report.md").read_text()
+    assert "## System identification" in text and "not run" in text
+    assert not list(tmp_path.glob("*.tmp"))

@@ -59,6 +59,7 @@ def test_saved_recording_holds_every_signal_and_the_final_position(twin, tmp_pat
     assert last["value"] == pytest.approx(result.trace.true_position_m[-1] * 1e3, rel=1e-12)
 
 
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")  # the proxy's stream is cut, not closed
 def test_cli_streams_to_a_real_loopback_server(tmp_path):
     server, url = start_loopback_server()
     download = None
@@ -101,3 +102,12 @@ def test_no_rerun_flag_streams_nothing(twin):
     saving = build_parser().parse_args(["run", "sine", "--save", "/dev/null"])
     with stream_from_args(saving, "run sine", twin.params, twin.model) as observers:
         assert len(observers) == 1
+
+
+def test_experiment_streams_its_runs_to_a_recording(tmp_path):
+    path = tmp_path / "ablation.rrd"
+    out = run_cli("experiment", "ablation", "--quick", "--workers", "1", "--save", str(path), "--quiet", "--json")
+    assert out.returncode == 0, out.stderr
+    rows, _, _ = _read(path)
+    for label in ("force-to-current_on", "force-to-current_off"):
+        assert rows[f"/runs/{label}/signals/error_nm"] == 2000  # the quick ablation: 2 s at 1 kHz

@@ -27,15 +27,20 @@ def _q(dimension: str, name: str):
     return parse
 
 
-def _twin(args: argparse.Namespace):
-    from twin.api import Twin
+def parse_set(items: list[str] | None) -> dict[str, Any]:
+    """``--set KEY=VALUE`` options as parameter overrides."""
     overrides: dict[str, Any] = {}
-    for item in getattr(args, "set", None) or []:
+    for item in items or []:
         key, sep, value = item.partition("=")
         if not sep:
             raise ConfigError(f"--set expects KEY=VALUE (e.g. control.kd=0.5), got {item!r}")
         overrides[key.strip()] = _literal(value.strip())
-    return Twin(toml=getattr(args, "params", None), **overrides)
+    return overrides
+
+
+def _twin(args: argparse.Namespace):
+    from twin.api import Twin
+    return Twin(toml=getattr(args, "params", None), **parse_set(getattr(args, "set", None)))
 
 
 def _literal(text: str) -> Any:

@@ -262,15 +262,14 @@ def _fmt(key: str, value: Any) -> str:
 
 def _cmd_experiment(args: argparse.Namespace) -> None:
     from twin.progress import Progress
-    overrides = {}
-    for item in args.set or []:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise ConfigError(f"--set expects KEY=VALUE, got {item!r}")
-        overrides[key.strip()] = float(value) if _is_number(value) else value.strip()
+    from twin.cli import parse_set
+    overrides = parse_set(args.set)
     progress = Progress(f"experiment {args.name}", enabled=not args.quiet)
     result = EXPERIMENTS[args.name](quick=args.quick, overrides=overrides, workers=args.workers, progress=progress)
     _print(args, result)
+    from twin.params import TwinParams
+    from twin.streaming import stream_results
+    stream_results(args, args.name, result.traces, TwinParams.default().with_overrides(overrides))
 
 
 def _cmd_design(args: argparse.Namespace) -> None:
@@ -284,14 +283,6 @@ def _print(args: argparse.Namespace, result: ExperimentResult) -> None:
         print("\n".join(summary_lines(result)))
 
 
-def _is_number(text: str) -> bool:
-    try:
-        float(text)
-        return True
-    except ValueError:
-        return False
-
-
 def add_cli(sub: argparse._SubParsersAction, add_common, add_rerun) -> None:
     """Register ``twin experiment NAME``, ``twin design`` and ``twin reproduce``."""
     exp = sub.add_parser("experiment", help="run one of the paper's experiments")
@@ -299,6 +290,7 @@ def add_cli(sub: argparse._SubParsersAction, add_common, add_rerun) -> None:
     exp.add_argument("--quick", action="store_true", help="shorter runs (same physics)")
     exp.add_argument("--workers", type=int, default=None, help="parallel processes (default: one per core)")
     add_common(exp)
+    add_rerun(exp)
     exp.set_defaults(func=_cmd_experiment)
 
     des = sub.add_parser("design", help="the design equations of Sec. 2.1-2.3 next to the paper's values")

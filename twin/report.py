@@ -14,7 +14,7 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -225,8 +225,12 @@ def write_figures(name: str, result: ExperimentResult, out_dir: Path) -> None:
         save(fig, "fig13_gain_sweep.png")
 
 
-def reproduce(out_dir: Path, *, quick: bool, workers: int | None = None, progress_enabled: bool = True) -> dict:
-    """Run every experiment, writing results and report after each one; returns the results."""
+def reproduce(out_dir: Path, *, quick: bool, workers: int | None = None, progress_enabled: bool = True,
+              on_result: Callable[[ExperimentResult], None] | None = None) -> dict:
+    """Run every experiment, writing results and report after each one; returns the results.
+
+    ``on_result`` sees each experiment's result as it finishes (the CLI streams it to Rerun).
+    """
     from twin.progress import Progress
     out_dir.mkdir(parents=True, exist_ok=True)
     start = time.monotonic()
@@ -243,12 +247,18 @@ def reproduce(out_dir: Path, *, quick: bool, workers: int | None = None, progres
         results[name] = result.data
         write_figures(name, result, out_dir)
         flush()
+        if on_result is not None:
+            on_result(result)
     return results
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> None:
+    from twin.params import TwinParams
+    from twin.streaming import stream_results
     out = Path(args.out or ("out/quick" if args.quick else "out/full"))
-    reproduce(out, quick=args.quick, workers=args.workers, progress_enabled=not args.quiet)
+    params = TwinParams.default()
+    reproduce(out, quick=args.quick, workers=args.workers, progress_enabled=not args.quiet,
+              on_result=lambda r: stream_results(args, r.name, r.traces, params))
     print(f"wrote {out / 'report.md'}, {out / 'results.json'} and figures", file=sys.stderr)
     if args.json:
         print(json.dumps({"report": str(out / "report.md"), "results": str(out / "results.json")}))
@@ -260,4 +270,5 @@ def add_cli(sub: argparse._SubParsersAction, add_common, add_rerun) -> None:
     rep.add_argument("--quick", action="store_true", help="shorter runs: about 2 minutes on 2 cores")
     rep.add_argument("--workers", type=int, default=None, help="parallel processes (default: one per core)")
     add_common(rep)
+    add_rerun(rep)
     rep.set_defaults(func=_cmd_reproduce)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import re
 import shutil
 import socket
 import subprocess
@@ -77,30 +78,39 @@ def blueprint(magnification: float) -> rrb.Blueprint:
 class RerunStream:
     """Streams a run to a ``rr.RecordingStream`` in batches (an ``Observer`` of ``run_closed_loop``)."""
 
-    def __init__(self, recording: rr.RecordingStream, *, name: str, model: mujoco.MjModel,
-                 params: TwinParams | None = None, magnification: float = 1.0, description: str = "") -> None:
+    def __init__(self, recording: rr.RecordingStream, *, name: str, model: mujoco.MjModel | None = None,
+                 params: TwinParams | None = None, magnification: float = 1.0, description: str = "",
+                 prefix: str = "") -> None:
+        """``model=None`` streams the signals only (no 3D stage); ``prefix`` puts every entity below a path."""
         if not magnification > 0:
             raise ConfigError(f"magnification must be positive, got {magnification:g}")
         self.rec = recording
         self.magnification = magnification
+        self.prefix = prefix
+        self.stage = model is not None
         self._events_sent = 0
         self._log_static(name, params, description, model)
 
-    def _log_static(self, name: str, params: TwinParams | None, description: str, model: mujoco.MjModel) -> None:
-        rec = self.rec
-        rec.send_property("run", rr.AnyValues(experiment=name, magnification=self.magnification))
-        lines = [f"# {name}", "", f"3D displacement magnified x{self.magnification:g}.", "", description, ""]
+    def _log_static(self, name: str, params: TwinParams | None, description: str, model: mujoco.MjModel | None) -> None:
+        rec, pre = self.rec, self.prefix
+        if not pre:
+            rec.send_property("run", rr.AnyValues(experiment=name, magnification=self.magnification))
+        lines = [f"# {name}", "", f"3D displacement magnified x{self.magnification:g}." if self.stage else "",
+                 "", description, ""]
         if params is not None:
             lines += ["| parameter | value | source |", "| --- | --- | --- |"]
             lines += [f"| {k} | {v} | {s} |" for k, v, s in params.describe()]
-        rec.log("run/description", rr.TextDocument("\n".join(lines), media_type=rr.MediaType.MARKDOWN), static=True)
-        rec.log("stage", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        for path, vertices, faces, color in stage_meshes(model):
-            rec.log(path, rr.Mesh3D(vertex_positions=vertices, triangle_indices=faces, albedo_factor=color), static=True)
+        rec.log(f"{pre}run/description", rr.TextDocument("\n".join(lines), media_type=rr.MediaType.MARKDOWN),
+                static=True)
+        if model is not None:
+            rec.log("stage", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+            for path, vertices, faces, color in stage_meshes(model):
+                rec.log(path, rr.Mesh3D(vertex_positions=vertices, triangle_indices=faces, albedo_factor=color),
+                        static=True)
         series = {"signals/position": ["reference", "measured", "true"], "signals/force": ["command", "lorentz", "ecoil"],
                   "signals/current": ["command", "actual"], "signals/dac": ["dac1", "dac2"]}
         for path, names in series.items():
-            rec.log(path, rr.SeriesLines(names=names), static=True)
+            rec.log(pre + path, rr.SeriesLines(names=names), static=True)
 
     def on_samples(self, trace: Trace, start: int, stop: int, events: list[Event]) -> None:
         if stop <= start:
@@ -118,15 +128,16 @@ class RerunStream:
             "signals/drive_voltage": [trace.drive_voltage_V[sl]],
         }
         for path, values in columns.items():  # one row per sample, one scalar per series of the entity
-            rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(
+            rec.send_columns(self.prefix + path, indexes=idx, columns=rr.Scalars.columns(
                 scalars=np.column_stack(values).astype(float)).partition([len(values)] * (stop - start)))
         pose = np.arange(start + (-start) % TRANSFORM_EVERY, stop, TRANSFORM_EVERY)
-        if pose.size:
+        if self.stage and pose.size:
             x = trace.true_position_m[pose] * 1e3 * self.magnification
             pidx = [rr.TimeColumn(TIMELINE, duration=trace.t_s[pose]), rr.TimeColumn("tick", sequence=pose)]
             zeros = np.zeros_like(x)
             rec.send_columns("stage/head", indexes=pidx,
                              columns=rr.Transform3D.columns(translation=np.column_stack([x, zeros, zeros])))
+            # the intermediate stage drawn at its quasi-static share of the stroke (alpha = 1/2)
             rec.send_columns("stage/flexure_stage", indexes=pidx,
                              columns=rr.Transform3D.columns(translation=np.column_stack([x / 2, zeros, zeros])))
             force = trace.lorentz_force_N[pose] * 10.0  # 10 mm of arrow per newton
@@ -134,7 +145,7 @@ class RerunStream:
                 vectors=np.column_stack([force, zeros, zeros]), origins=np.tile([8.0, 0.0, 0.0], (pose.size, 1))))
         for ev in events[self._events_sent:]:
             rec.set_time(TIMELINE, duration=ev.start_s)
-            rec.log("events", rr.TextLog(f"{ev.kind} at {ev.start_s:.3f} s", level=rr.TextLogLevel.WARN))
+            rec.log(f"{self.prefix}events", rr.TextLog(f"{ev.kind} at {ev.start_s:.3f} s", level=rr.TextLogLevel.WARN))
         self._events_sent = len(events)
 
 
@@ -195,16 +206,26 @@ def peak_magnification(peak_m: float) -> float:
     return max(1.0, 5e-3 / peak_m) if peak_m > 0 else 1.0
 
 
-@contextmanager
-def stream_from_args(args: argparse.Namespace, name: str, params: TwinParams, model: mujoco.MjModel, *,
-                     peak_m: float = 5e-3, description: str = "") -> Iterator[tuple[RerunStream, ...]]:
-    """The observers a CLI command passes to its runs: one ``RerunStream`` if a Rerun flag was given, else none."""
-    if not wants_stream(args):
-        yield ()
+def stream_results(args: argparse.Namespace, name: str, traces: dict[str, Trace], params: TwinParams) -> None:
+    """Log an experiment's finished runs, each below ``runs/<label>/``, to the recording the flags ask for.
+
+    The runs of an experiment go through a process pool, so they are streamed when the experiment ends.
+    """
+    if not wants_stream(args) or not traces:
         return
-    magnification = args.magnify if getattr(args, "magnify", None) else peak_magnification(peak_m)
+    with _recording(args, None) as rec:
+        rec.log("experiment", rr.TextDocument(f"# {name}\n\n" + "\n".join(f"- {label}" for label in traces)),
+                static=True)
+        for label, trace in traces.items():
+            part = re.sub(r"[^A-Za-z0-9_.+-]+", "_", label).strip("_")
+            stream = RerunStream(rec, name=f"{name}: {label}", params=params, prefix=f"runs/{part}/")
+            stream.on_samples(trace, 0, len(trace), [])
+
+
+@contextmanager
+def _recording(args: argparse.Namespace, bp: rrb.Blueprint | None) -> Iterator[rr.RecordingStream]:
+    """A recording sent where Rerun's standard flags say; flushed and closed at the end."""
     rec = rr.RecordingStream("lorentz_stage_twin", recording_id=None)
-    bp = blueprint(magnification)
     if args.stdout:
         rec.stdout(default_blueprint=bp)
     elif args.serve:
@@ -219,8 +240,20 @@ def stream_from_args(args: argparse.Namespace, name: str, params: TwinParams, mo
     else:  # --headless alone: record in memory only (nothing leaves the process)
         rec.memory_recording()
     try:
-        yield (RerunStream(rec, name=name, model=model, params=params, magnification=magnification,
-                           description=description),)
+        yield rec
     finally:
         rec.flush()
         rec.disconnect()
+
+
+@contextmanager
+def stream_from_args(args: argparse.Namespace, name: str, params: TwinParams, model: mujoco.MjModel, *,
+                     peak_m: float = 5e-3, description: str = "") -> Iterator[tuple[RerunStream, ...]]:
+    """The observers a CLI command passes to its runs: one ``RerunStream`` if a Rerun flag was given, else none."""
+    if not wants_stream(args):
+        yield ()
+        return
+    magnification = args.magnify if getattr(args, "magnify", None) else peak_magnification(peak_m)
+    with _recording(args, blueprint(magnification)) as rec:
+        yield (RerunStream(rec, name=name, model=model, params=params, magnification=magnification,
+                           description=description),)
