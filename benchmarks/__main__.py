@@ -68,7 +68,7 @@ def with_rerun(twin, sim_s: float) -> None:
 def sweep_time(workers: int) -> float:
     from twin import Sine
     from twin.sweep import RunConfig, sweep
-    configs = [RunConfig(Sine(amplitude=0.5e-3, frequency=1.0), 1.0, gain_A=a, transient_s=0.0)
+    configs = [RunConfig(Sine(amplitude=0.5e-3, frequency=1.0), 3.0, gain_A=a, transient_s=0.0)
                for a in (1, 2.2, 4.7, 10, 27, 47, 68, 100)]
     t0 = time.perf_counter()
     outcomes = sweep(configs, workers=workers)
@@ -109,8 +109,9 @@ def main() -> None:
     raw, loop, rerun = statistics.median(raws), statistics.median(loops), statistics.median(reruns)
     loop_over_raw = statistics.median(b / a for a, b in zip(raws, loops))
     rerun_over_loop = statistics.median(c / b for b, c in zip(loops, reruns))
-    sweep1 = statistics.median(sweep_time(1) for _ in range(max(1, args.repeat // 2)))
-    sweep2 = statistics.median(sweep_time(2) for _ in range(max(1, args.repeat // 2)))
+    pairs = [(sweep_time(1), sweep_time(2)) for _ in range(args.repeat)]  # interleaved like (a)-(c)
+    sweep1, sweep2 = statistics.median(p[0] for p in pairs), statistics.median(p[1] for p in pairs)
+    speedup = statistics.median(p[0] / p[1] for p in pairs)
     memory = peak_memory_mb()
     sim_ms = SIM_S * 1e3
     result = {
@@ -123,7 +124,7 @@ def main() -> None:
         "rerun_over_loop": rerun_over_loop,
         "sweep_1_worker_s": sweep1,
         "sweep_2_workers_s": sweep2,
-        "sweep_speedup_2_workers": sweep1 / sweep2,
+        "sweep_speedup_2_workers": speedup,
         "peak_memory_mb": memory,
         "repeat": args.repeat,
     }

@@ -149,3 +149,23 @@ def test_bad_inputs_name_the_parameter():
         ForceConstantTable.from_csv("/nonexistent/table.csv")
     with pytest.raises(ConfigError, match="unknown parameter"):
         TwinParams().with_overrides(**{"mechanics.stifness": 1.0})
+
+
+def test_meshes_are_reproducible_from_the_generator(tmp_path):
+    from twin.geometry import MESH_DIR, build_assets, mover_mass
+    for path in build_assets(tmp_path):
+        assert path.read_bytes() == (MESH_DIR / path.name).read_bytes(), path.name
+    assert 0.03 < mover_mass()["total"] < 0.089  # the modelled parts; fasteners, glue and wires are not drawn
+
+
+def test_toml_overrides(tmp_path):
+    from twin import Twin
+    toml = tmp_path / "p.toml"
+    toml.write_text("[control]\ngain_A = 27\n\n[mechanics]\nstiffness_N_per_m = 1700.0\n")
+    tw = Twin(toml=toml)
+    assert tw.params.control.gain_A == 27.0
+    assert low_frequency_plant(tw.model).stiffness_N_per_m == pytest.approx(1700.0, rel=1e-9)
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[control\n")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        Twin(toml=bad)

@@ -6,7 +6,7 @@ import time
 
 
 class Progress:
-    """Prints 'label: 40% (3.1 s)' to stderr at most every ``interval_s`` seconds, and at the end."""
+    """Prints 'label [########------------]  40% (3.1 s)' to stderr at most every ``interval_s`` s, and at the end."""
 
     def __init__(self, label: str, *, enabled: bool = True, interval_s: float = 2.0) -> None:
         self.label, self.enabled, self.interval_s = label, enabled, interval_s
@@ -19,4 +19,6 @@ class Progress:
         now = time.monotonic()
         if fraction >= 1.0 or now - self.last >= self.interval_s:
             self.last = now
-            print(f"{self.label}: {100 * fraction:3.0f}% ({now - self.start:.1f} s)", file=sys.stderr, flush=True)
+            filled = int(round(20 * min(max(fraction, 0.0), 1.0)))
+            print(f"{self.label} [{'#' * filled}{'-' * (20 - filled)}] {100 * fraction:3.0f}% "
+                  f"({now - self.start:.1f} s)", file=sys.stderr, flush=True)
