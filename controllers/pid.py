@@ -13,8 +13,9 @@ Difference equations (I and D are the integrator and filtered-derivative states)
 with P = Kp, Ki' = Kp*Ki, Kd' = Kp*Kd for the printed form and P, Ki', Kd' = Kp, Ki, Kd for the parallel one.
 The derivative filter is stable for 0 <= N*Ts < 2.
 
-N is not given in the paper. Default N = 100 1/s: Simulink's PID block default, which the printed
-form (Simulink's ideal form with forward-Euler integrator and filter) suggests the authors used.
+N is not given in the paper. This class defaults to N = 100 1/s, Simulink's PID block default, which the
+printed form (Simulink's ideal form with forward-Euler integrator and filter) suggests the authors used;
+the twin runs the value its global calibration found (``assets/calibrated.toml``).
 """
 from __future__ import annotations
 

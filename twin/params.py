@@ -170,13 +170,13 @@ class Disturbances:
     """d1-d7 where Sec. 3.3 puts them; units per entry."""
 
     d1: Disturbance = _v(Disturbance(), "DAC1 output noise (V rms) beyond its quantization; none known")
-    d2: Disturbance = _v(Disturbance(), f"U1/U2 buffer noise and offset (V); {CALIBRATED}")
+    d2: Disturbance = _v(Disturbance(), "U1/U2 buffer noise and offset (V); none: the AD817s are offset-trimmed (Sec. 2.3)")
     d3: Disturbance = _v(Disturbance(), f"current-drive output noise (A rms); {CALIBRATED}")
     d4: Disturbance = _v(Disturbance(), "relative force-constant error of the plant vs its table; "
                                         "level = rms drawn once per run, offset = fixed")
     d5: Disturbance = _v(Disturbance(), f"environmental force on the head (N rms); {CALIBRATED}")
     d6: Disturbance = _v(Disturbance(), "DAC2 output noise (V rms) beyond its quantization; none known")
-    d7: Disturbance = _v(Disturbance(), f"U3 summer output noise and offset (V); {CALIBRATED}")
+    d7: Disturbance = _v(Disturbance(), "U3 summer output noise and offset (V); none: offset-trimmed (Sec. 2.3)")
 
 
 @dataclass(frozen=True)
@@ -186,7 +186,8 @@ class Control:
     kp: float = _v(15.0, "Sec. 4.2 (125 at 5 Hz, 175 at 10 Hz)")
     ki: float = _v(11500.0, "Sec. 4.2")
     kd: float = _v(1.0, "Sec. 4.2")
-    derivative_filter_per_s: float = _v(100.0, "assumed: Simulink PID default N (DESIGN.md item 2)")
+    derivative_filter_per_s: float = _v(100.0, f"not in the paper (DESIGN.md item 2): {CALIBRATED}; 100 (Simulink's "
+                                              "default) before calibration")
     pid_form: str = _v("printed", "Sec. 3.3 as printed (DESIGN.md item 1); 'parallel' optional")
     ecoil_kp: float = _v(1.0, "Sec. 4.2")
     ecoil_ki: float = _v(19.0, "Sec. 4.2")
