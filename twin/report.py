@@ -118,6 +118,42 @@ def _ablation(d: dict) -> list[str]:
                     _ratio(r["maxe_m"], r["paper_maxe_m"])] for r in d["rows"]]) + ["![ablation](fig6b_ablation.png)", ""]
 
 
+# Table 3's "improvement by this work" over Yang et al. (2022), coil column (%): with Table 1's coil-only values
+# it gives Yang's own errors, value / (1 - improvement), against which the twin's errors are compared
+PAPER_TABLE3_COIL_PERCENT = {(0.5e-3, 5.0): (48.7, 42.3), (0.5e-3, 10.0): (23.9, 17.4), (1.0e-3, 1.0): (20.0, 33.7),
+                             (5.0e-3, 1.0): (52.5, 35.8)}
+
+
+def _improvement(value: float, reference: float) -> str:
+    return f"{100 * (1 - value / reference):.1f}"
+
+
+def _table3(results: dict) -> list[str]:
+    rows = {(r["amplitude_m"], r["frequency_hz"], r["ecoil"]): r for r in results["rows"]}
+    out = []
+    for (a, f), (imp_rmse, imp_maxe) in PAPER_TABLE3_COIL_PERCENT.items():
+        coil, both = rows[(a, f, False)], rows[(a, f, True)]
+        yang_rmse = coil["paper_rmse_m"] / (1 - imp_rmse / 100)
+        yang_maxe = coil["paper_maxe_m"] / (1 - imp_maxe / 100)
+        out.append([f"{f:g}", f"{a * 1e3:g}", _improvement(coil["rmse_m"], yang_rmse), f"{imp_rmse:g}",
+                    _improvement(coil["maxe_m"], yang_maxe), f"{imp_maxe:g}", _improvement(both["rmse_m"], yang_rmse),
+                    "withheld", _improvement(both["maxe_m"], yang_maxe), "withheld"])
+    return _table(["f (Hz)", "stroke (mm)", "coil RMSE twin (%)", "paper", "coil MAXE twin (%)", "paper",
+                   "coil+e-coil RMSE twin (%)", "paper", "coil+e-coil MAXE twin (%)", "paper"], out) + [
+        "Improvement over Yang et al. (2022), 100 (1 - twin / Yang); Yang's errors follow from the paper's Table 1 "
+        "coil-only values and Table 3's coil column.", ""]
+
+
+def _table2(results: dict) -> list[str]:
+    resolution = next((r["resolution_m"] for r in results["resolution"]["rows"] if r["ecoil"]), None)
+    fn = results["identify"]["natural_frequency_hz"]
+    stroke_mm = 10.0
+    share = "—" if resolution is None else f"{resolution / (stroke_mm * 1e-3) * 100:.4f}"
+    return _table(["reference", "stroke (mm)", "resolution (nm)", "percentage of stroke (%)", "natural frequency (Hz)"],
+                  [["this work (paper)", "10", "10", "0.0001", "22.45"],
+                   ["this work (twin)", f"{stroke_mm:g}", _nm(resolution), share, f"{fn:.2f}"]])
+
+
 SECTIONS = [
     ("design", "Design equations (Sec. 2.1-2.3)", _design),
     ("identify", "System identification (Sec. 4.1, Fig. 8)", _identify),
@@ -138,6 +174,10 @@ def render_markdown(results: dict[str, dict], *, quick: bool, elapsed_s: float) 
            "\"withheld\" = the paper withholds the number.", ""]
     for key, title, render in SECTIONS:
         out += [f"## {title}", ""] + (render(results[key]) if results.get(key) else ["not run", ""])
+    out += ["## Table 2: comparison with previous works (this work's row)", ""]
+    out += _table2(results) if results.get("resolution") and results.get("identify") else ["not run", ""]
+    out += ["## Table 3: sinusoidal tracking against Yang et al. (2022)", ""]
+    out += _table3(results["table1"]) if results.get("table1") else ["not run", ""]
     return "\n".join(out)
 
 
