@@ -38,6 +38,7 @@ class Trace:
     reference_m: np.ndarray
     measured_m: np.ndarray
     true_position_m: np.ndarray
+    intermediate_position_m: np.ndarray
     error_m: np.ndarray
     force_command_N: np.ndarray
     force_measured_N: np.ndarray
@@ -132,6 +133,7 @@ def run_closed_loop(hardware: StageHardware, controller: StageController, refere
         tr.reference_m[k] = r
         tr.measured_m[k] = count * res
         tr.true_position_m[k] = x
+        tr.intermediate_position_m[k] = ph.intermediate_position_m
         tr.force_command_N[k] = s.force_command_N
         tr.force_measured_N[k] = s.force_measured_N
         tr.force_ecoil_N[k] = s.force_ecoil_N

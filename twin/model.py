@@ -122,6 +122,7 @@ class StagePhysics:
         self.act_adr = model.actuator_actadr[self.actuator]
         self.encoder_site = model.site("encoder_scale").id
         self.head_body = model.body("head").id
+        self._intermediate_qpos = model.jnt_qposadr[model.joint("flexure_outer").id]
         jac = tendon_jacobian(model, self.tendon)
         # (dof, coefficient) of the tendon's slide joints, whose qpos and qvel share the index
         self._terms = [(int(i), float(jac[i])) for i in np.flatnonzero(jac)]
@@ -145,6 +146,11 @@ class StagePhysics:
     def head_velocity_m_per_s(self) -> float:
         v = self.data.qvel
         return sum(c * v[i] for i, c in self._terms)
+
+    @property
+    def intermediate_position_m(self) -> float:
+        """Position of the flexures' intermediate stage (its slide joint), for drawing."""
+        return float(self.data.qpos[self._intermediate_qpos])
 
     def sync(self) -> None:
         """Recompute positions (sites, tendons) for the present qpos after stepping."""

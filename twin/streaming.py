@@ -133,13 +133,13 @@ class RerunStream:
         pose = np.arange(start + (-start) % TRANSFORM_EVERY, stop, TRANSFORM_EVERY)
         if self.stage and pose.size:
             x = trace.true_position_m[pose] * 1e3 * self.magnification
+            xi = trace.intermediate_position_m[pose] * 1e3 * self.magnification
             pidx = [rr.TimeColumn(TIMELINE, duration=trace.t_s[pose]), rr.TimeColumn("tick", sequence=pose)]
             zeros = np.zeros_like(x)
             rec.send_columns("stage/head", indexes=pidx,
                              columns=rr.Transform3D.columns(translation=np.column_stack([x, zeros, zeros])))
-            # the intermediate stage drawn at its quasi-static share of the stroke (alpha = 1/2)
             rec.send_columns("stage/flexure_stage", indexes=pidx,
-                             columns=rr.Transform3D.columns(translation=np.column_stack([x / 2, zeros, zeros])))
+                             columns=rr.Transform3D.columns(translation=np.column_stack([xi, zeros, zeros])))
             force = trace.lorentz_force_N[pose] * 10.0  # 10 mm of arrow per newton
             rec.send_columns("stage/head/force", indexes=pidx, columns=rr.Arrows3D.columns(
                 vectors=np.column_stack([force, zeros, zeros]), origins=np.tile([8.0, 0.0, 0.0], (pose.size, 1))))
