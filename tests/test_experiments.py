@@ -114,3 +114,14 @@ def test_interrupted_reproduce_keeps_what_finished(tmp_path, monkeypatch):
     text = (tmp_path / "report.md").read_text()
     assert "## System identification" in text and "not run" in text
     assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_experiment_cli_applies_overrides_and_rejects_unknown_ones(tmp_path):
+    toml = tmp_path / "p.toml"
+    toml.write_text("[control]\nforce_to_current = false\n")
+    out = run_cli("experiment", "ablation", "--quick", "--json", "--quiet", "--workers", "1", "--params", str(toml))
+    rows = json.loads(out.stdout)["rows"]
+    # the override switches the block off in both rows; the run's own choice (on / off) wins per row
+    assert [r["force_to_current"] for r in rows] == [True, False]
+    bad = run_cli("experiment", "step", "--quick", "--set", "mechanics.stifness=3")
+    assert bad.returncode == 2 and "unknown parameter 'mechanics.stifness'" in bad.stderr and "Traceback" not in bad.stderr

@@ -38,9 +38,17 @@ def parse_set(items: list[str] | None) -> dict[str, Any]:
     return overrides
 
 
+def overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
+    """Parameter overrides of ``--params FILE.toml`` then ``--set KEY=VALUE`` (later wins), as dotted keys."""
+    from twin.params import toml_overrides
+    overrides = toml_overrides(args.params) if getattr(args, "params", None) else {}
+    overrides.update(parse_set(getattr(args, "set", None)))
+    return overrides
+
+
 def _twin(args: argparse.Namespace):
     from twin.api import Twin
-    return Twin(toml=getattr(args, "params", None), **parse_set(getattr(args, "set", None)))
+    return Twin(**overrides_from_args(args))
 
 
 def _literal(text: str) -> Any:

@@ -262,14 +262,15 @@ def _fmt(key: str, value: Any) -> str:
 
 def _cmd_experiment(args: argparse.Namespace) -> None:
     from twin.progress import Progress
-    from twin.cli import parse_set
-    overrides = parse_set(args.set)
+    from twin.cli import overrides_from_args
+    from twin.params import TwinParams
+    from twin.streaming import stream_results
+    overrides = overrides_from_args(args)
+    params = TwinParams.default().with_overrides(overrides)  # a bad override fails here, before any run
     progress = Progress(f"experiment {args.name}", enabled=not args.quiet)
     result = EXPERIMENTS[args.name](quick=args.quick, overrides=overrides, workers=args.workers, progress=progress)
     _print(args, result)
-    from twin.params import TwinParams
-    from twin.streaming import stream_results
-    stream_results(args, args.name, result.traces, TwinParams.default().with_overrides(overrides))
+    stream_results(args, args.name, result.traces, params)
 
 
 def _cmd_design(args: argparse.Namespace) -> None:

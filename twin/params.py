@@ -253,6 +253,11 @@ class TwinParams:
         return p if p.is_absolute() else ROOT / p
 
 
+def toml_overrides(path: str | Path) -> dict[str, Any]:
+    """The overrides of a TOML parameter file as dotted keys."""
+    return dict(_flatten(_read_toml(Path(path))))
+
+
 def _read_toml(path: Path) -> dict[str, Any]:
     if not path.is_file():
         raise ConfigError(f"parameter file not found: {path}")

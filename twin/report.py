@@ -266,10 +266,12 @@ def write_figures(name: str, result: ExperimentResult, out_dir: Path) -> None:
 
 
 def reproduce(out_dir: Path, *, quick: bool, workers: int | None = None, progress_enabled: bool = True,
+              overrides: dict[str, Any] | None = None,
               on_result: Callable[[ExperimentResult], None] | None = None) -> dict:
     """Run every experiment, writing results and report after each one; returns the results.
 
-    ``on_result`` sees each experiment's result as it finishes (the CLI streams it to Rerun).
+    ``overrides`` (dotted parameter keys) apply to every experiment; ``on_result`` sees each experiment's
+    result as it finishes (the CLI streams it to Rerun).
     """
     from twin.progress import Progress
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -283,7 +285,8 @@ def reproduce(out_dir: Path, *, quick: bool, workers: int | None = None, progres
     flush()
     for i, name in enumerate(ORDER, start=1):
         label = f"reproduce [{i}/{len(ORDER)}] {name}"
-        result = EXPERIMENTS[name](quick=quick, workers=workers, progress=Progress(label, enabled=progress_enabled))
+        result = EXPERIMENTS[name](quick=quick, workers=workers, overrides=overrides,
+                                   progress=Progress(label, enabled=progress_enabled))
         results[name] = result.data
         write_figures(name, result, out_dir)
         flush()
@@ -293,11 +296,13 @@ def reproduce(out_dir: Path, *, quick: bool, workers: int | None = None, progres
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> None:
+    from twin.cli import overrides_from_args
     from twin.params import TwinParams
     from twin.streaming import stream_results
     out = Path(args.out or ("out/quick" if args.quick else "out/full"))
-    params = TwinParams.default()
-    reproduce(out, quick=args.quick, workers=args.workers, progress_enabled=not args.quiet,
+    overrides = overrides_from_args(args)
+    params = TwinParams.default().with_overrides(overrides)  # also checks the overrides before any run
+    reproduce(out, quick=args.quick, workers=args.workers, progress_enabled=not args.quiet, overrides=overrides,
               on_result=lambda r: stream_results(args, r.name, r.traces, params))
     print(f"wrote {out / 'report.md'}, {out / 'results.json'} and figures", file=sys.stderr)
     if args.json:
