@@ -118,10 +118,10 @@ def test_interrupted_reproduce_keeps_what_finished(tmp_path, monkeypatch):
 
 def test_experiment_cli_applies_overrides_and_rejects_unknown_ones(tmp_path):
     toml = tmp_path / "p.toml"
-    toml.write_text("[control]\nforce_to_current = false\n")
-    out = run_cli("experiment", "ablation", "--quick", "--json", "--quiet", "--workers", "1", "--params", str(toml))
-    rows = json.loads(out.stdout)["rows"]
-    # the override switches the block off in both rows; the run's own choice (on / off) wins per row
-    assert [r["force_to_current"] for r in rows] == [True, False]
+    toml.write_text("[control]\ngain_A = 1.0\n")
+    runs = [run_cli("experiment", "ablation", "--quick", "--json", "--quiet", "--workers", "1", *extra)
+            for extra in ([], ["--params", str(toml)], ["--set", "control.gain_A=1"])]
+    default, from_toml, from_set = (json.loads(r.stdout)["rows"][0]["rmse_m"] for r in runs)
+    assert from_toml == from_set != default  # A = 1 leaves DAC2's resolution no better than DAC1's
     bad = run_cli("experiment", "step", "--quick", "--set", "mechanics.stifness=3")
     assert bad.returncode == 2 and "unknown parameter 'mechanics.stifness'" in bad.stderr and "Traceback" not in bad.stderr
