@@ -88,3 +88,15 @@ def test_same_seed_bit_identical_other_seed_different(twin):
     a, b, c = _noisy(twin, 7), _noisy(twin, 7), _noisy(twin, 8)
     assert np.array_equal(a, b)
     assert not np.array_equal(a, c)
+
+
+def test_force_constant_error_d4_scales_the_static_displacement(twin):
+    from twin.api import static_position_m
+    scaled = twin.with_overrides(**{"disturbances.d4.offset": 0.05})
+    base_trace, _ = twin.run_open_loop(0.1, duration=1.0)
+    d4_trace, _ = scaled.run_open_loop(0.1, duration=1.0)
+    k = twin.params.mechanics.stiffness_N_per_m
+    # the same DAC code, hence the same current, in both runs: the ratio of positions is the ratio of statics
+    i = base_trace.current_A[-1]
+    expected = static_position_m(twin.plant_table.scaled(1.05), i, k) / static_position_m(twin.plant_table, i, k)
+    assert d4_trace.true_position_m[-1] / base_trace.true_position_m[-1] == pytest.approx(expected, rel=1e-6)

@@ -21,7 +21,7 @@ import mujoco
 import numpy as np
 
 from controllers.errors import ConfigError
-from twin.actuator import TABLE_NAME, force_constant
+from twin.actuator import force_constant, model_table
 from twin.electronics import CurrentDriveModel, Dac, SummingAmplifierModel
 from twin.encoder import EncoderModel
 from twin.model import StagePhysics
@@ -64,12 +64,6 @@ class EventLog:
         elif ev is not None:
             del self._open[kind]
 
-    def counts(self) -> dict[str, int]:
-        out: dict[str, int] = {}
-        for ev in self.events:
-            out[ev.kind] = out.get(ev.kind, 0) + ev.samples
-        return out
-
 
 class StageHardware:
     """The simulated stage and electronics for one run (one seed)."""
@@ -86,9 +80,9 @@ class StageHardware:
         model = copy.copy(model)
         d4 = params.disturbances.d4
         if d4.enabled and (d4.level or d4.offset):
-            t = model.numeric(TABLE_NAME).data
-            n = int(t[0])
-            t[2 + n:] *= 1.0 + d4.offset + d4.level * self.rng.standard_normal()
+            table = model_table(model)  # a view: scaling it changes this run's model only (a copy)
+            n = int(table[0])
+            table[2 + n:] *= 1.0 + d4.offset + d4.level * self.rng.standard_normal()
         self.physics = StagePhysics(model)
         self.dac1 = Dac(params.dac, self.rng)
         self.dac2 = Dac(params.dac, self.rng)
