@@ -169,3 +169,20 @@ def test_toml_overrides(tmp_path):
     bad.write_text("[control\n")
     with pytest.raises(ConfigError, match="not valid TOML"):
         Twin(toml=bad)
+
+
+def test_mujoco_batch_accepts_the_compiled_callback_and_refuses_the_python_one(twin):
+    from mujoco.batch import Batch
+    if compiled_lorentz_gain() is None:
+        pytest.skip("no C compiler: the twin runs the Python callback")
+    with lorentz_gain_installed():
+        batch = Batch(twin.model, nsim=2, nthread=2)
+        ctrl, qpos = batch.bind("ctrl"), batch.bind("qpos")
+        ctrl[:, 0] = [0.1, -0.1]
+        for _ in range(15000):  # 1.5 s: static
+            batch.step()
+        heads = qpos[:, 0] + qpos[:, 1]  # head_x = q_outer + q_inner
+    assert heads == pytest.approx([twin.static_position_m(0.1), twin.static_position_m(-0.1)], rel=1e-6)
+    with lorentz_gain_installed(compiled=False):
+        with pytest.raises(ValueError, match="mjcb_act_gain"):
+            Batch(twin.model, nsim=1).step()
