@@ -23,7 +23,6 @@ import tempfile
 import time
 
 import mujoco
-import numpy as np
 
 SIM_S = 5.0  # s simulated per timing: long enough that a run's fixed costs do not dominate
 

@@ -33,10 +33,12 @@ from pathlib import Path
 from typing import Iterator
 
 import mujoco
+import numpy as np
 
 from controllers.force_constant import kf_from_table
 
 TABLE_NAME = "kf_table"
+
 
 def model_table(model: mujoco.MjModel, actuator_id: int = 0) -> np.ndarray:
     """The numeric table an actuator's gain reads (a view into the model)."""

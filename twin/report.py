@@ -16,7 +16,6 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
-import numpy as np
 
 from twin.experiments import EXPERIMENTS, ExperimentResult, design
 from twin.loop import Trace
