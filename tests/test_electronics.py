@@ -100,3 +100,33 @@ def test_force_constant_error_d4_scales_the_static_displacement(twin):
     i = base_trace.current_A[-1]
     expected = static_position_m(twin.plant_table.scaled(1.05), i, k) / static_position_m(twin.plant_table, i, k)
     assert d4_trace.true_position_m[-1] / base_trace.true_position_m[-1] == pytest.approx(expected, rel=1e-6)
+
+
+def _hold_codes(twin, code1: int, code2: int, samples: int = 1500) -> float:
+    from twin.actuator import lorentz_gain_installed
+    from twin.hardware import StageHardware
+    hw = StageHardware(twin.params, twin.model)
+    with lorentz_gain_installed():
+        for _ in range(samples):
+            hw.write_dacs(code1, code2)
+            hw.advance()
+    return hw.physics.head_position_m
+
+
+def test_one_dac_lsb_moves_the_head_by_eq2(twin):
+    """Eq. 2 in the simulation: one DAC1 LSB moves the head by LSB T Kf / k, one DAC2 LSB by A = 47 times less.
+
+    Exactly, the step is the difference of two static positions (k x = Kf(x) i): the table's slope makes it
+    2 % smaller than Eq. 2's constant-Kf value at 1.9 mm, where i dKf/dx = -36 N/m adds to k = 1691 N/m.
+    """
+    lsb, t, offset = 20.0 / 65536, 0.4217, -0.005
+    base = -2000  # V_drive = +0.61 V (the summer inverts): a push current of 0.25 A
+    i0 = t * (-base * lsb) + offset
+    x0 = _hold_codes(twin, base, 0)
+    assert x0 == pytest.approx(twin.static_position_m(i0), rel=1e-6)
+    step1 = _hold_codes(twin, base - 1, 0) - x0
+    step2 = _hold_codes(twin, base, -1) - x0
+    assert step1 == pytest.approx(twin.static_position_m(i0 + t * lsb) - x0, rel=1e-4)  # 0.92 um: coil only
+    assert step2 == pytest.approx(twin.static_position_m(i0 + t * lsb / 47.0) - x0, rel=1e-3)  # 20 nm: e-coil
+    kf = twin.plant_table.constant(x0, 1.0)
+    assert step1 == pytest.approx(lsb * t * kf / 1691.0, rel=0.025)  # Eq. 2 itself
