@@ -4,7 +4,7 @@
     stepped in chunks of 10 steps (one controller sample) with a constant control;
 (b) loop: the full closed loop, electronic coil on, no Rerun (1 Hz, 0.5 mm sine);
 (c) rerun: the same, streamed to an .rrd file;
-(d) sweep: 8 closed-loop runs on 1 worker and on 2 workers;
+(d) sweep: 8 closed-loop runs of the same length on 1 worker and on 2 workers;
 (e) memory: peak resident memory of a 60 s run with its full trace, in a fresh process.
 (a), (b) and (c) are timed in turn in each of ``--repeat`` rounds; each ratio is the median of the rounds'
 ratios, each time the median of the rounds. Ratios are what compare across machines; absolute
@@ -67,7 +67,7 @@ def with_rerun(twin, sim_s: float) -> None:
 def sweep_time(workers: int) -> float:
     from twin import Sine
     from twin.sweep import RunConfig, sweep
-    configs = [RunConfig(Sine(amplitude=0.5e-3, frequency=1.0), 3.0, gain_A=a, transient_s=0.0)
+    configs = [RunConfig(Sine(amplitude=0.5e-3, frequency=1.0), SIM_S, gain_A=a, transient_s=0.0)
                for a in (1, 2.2, 4.7, 10, 27, 47, 68, 100)]
     t0 = time.perf_counter()
     outcomes = sweep(configs, workers=workers)

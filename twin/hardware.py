@@ -98,7 +98,7 @@ class StageHardware:
         self.codes = (0, 0)
         self.drive_voltage_V = 0.0
         self.commanded_current_A = 0.0
-        self._noise = np.empty((0, len(NOISE_COLUMNS)))
+        self._noise: list[list[float]] = []
 
     @property
     def time_s(self) -> float:
@@ -112,10 +112,11 @@ class StageHardware:
         """Set both analog outputs (held until the next write)."""
         self.codes = (code1, code2)
 
-    def _noise_row(self) -> np.ndarray:
+    def _noise_row(self) -> list[float]:
         i = self.sample % _CHUNK
-        if i == 0 or self._noise.shape[0] == 0:
-            self._noise = self._noise_offset + self._noise_level * self.rng.standard_normal((_CHUNK, len(NOISE_COLUMNS)))
+        if i == 0 or not self._noise:
+            draw = self._noise_offset + self._noise_level * self.rng.standard_normal((_CHUNK, len(NOISE_COLUMNS)))
+            self._noise = draw.tolist()  # rows of Python floats: cheap to unpack once per sample
         return self._noise[i]
 
     def _force_constant(self) -> float:
@@ -136,8 +137,8 @@ class StageHardware:
         ph = self.physics
         back_emf = self._force_constant() * ph.head_velocity_m_per_s
         current, limited = self.drive.current(vd, d3, back_emf)
-        ph.data.ctrl[ph.actuator] = current
-        ph.data.xfrc_applied[ph.head_body, 0] = d5
+        ph.ctrl[ph.actuator] = current
+        ph.xfrc_applied[ph.head_body, 0] = d5
         mujoco.mj_step(ph.model, ph.data, self.substeps)
         ph.sync()
         self.drive_voltage_V, self.commanded_current_A = vd, current

@@ -94,7 +94,7 @@ class Observer(Protocol):
 
 
 def run_closed_loop(hardware: StageHardware, controller: StageController, reference_m: np.ndarray, *,
-                    observers: tuple[Observer, ...] = (), observe_every: int = 500,
+                    observers: tuple[Observer, ...] = (), observe_every: int = 1000,
                     lost_tracking_m: float = LOST_TRACKING_M,
                     progress: Callable[[float], None] | None = None) -> Trace:
     """Run ``len(reference_m)`` samples; ``reference_m[k]`` is r at t_k. Returns the full trace.
@@ -106,8 +106,8 @@ def run_closed_loop(hardware: StageHardware, controller: StageController, refere
     ph = hardware.physics
     res = controller.config.encoder_resolution_m
     ts = hardware.sample_time_s
-    ref = np.asarray(reference_m, dtype=float)
-    ref_next = np.append(ref[1:], ref[-1])
+    ref = np.asarray(reference_m, dtype=float).tolist()  # Python floats: cheap per-sample indexing
+    ref_next = ref[1:] + ref[-1:]
     last_flush = 0
     for k in range(n):
         count = hardware.read_encoder()

@@ -126,6 +126,11 @@ class StagePhysics:
         jac = tendon_jacobian(model, self.tendon)
         # (dof, coefficient) of the tendon's slide joints, whose qpos and qvel share the index
         self._terms = [(int(i), float(jac[i])) for i in np.flatnonzero(jac)]
+        # views into the MjData buffers, fixed for its lifetime: each attribute access would build a new one
+        d = self.data
+        self._qpos, self._qvel, self._act, self._force = d.qpos, d.qvel, d.act, d.actuator_force
+        self._site_xpos = d.site_xpos
+        self.ctrl, self.xfrc_applied = d.ctrl, d.xfrc_applied
         self.reset()
 
     def reset(self) -> None:
@@ -139,35 +144,39 @@ class StagePhysics:
 
         Read from qpos, not ``ten_length``: after ``mj_step`` the derived quantities are one step old.
         """
-        q = self.data.qpos
-        return sum(c * q[i] for i, c in self._terms)
+        q, x = self._qpos, 0.0
+        for i, c in self._terms:
+            x += c * q.item(i)
+        return x
 
     @property
     def head_velocity_m_per_s(self) -> float:
-        v = self.data.qvel
-        return sum(c * v[i] for i, c in self._terms)
+        qv, v = self._qvel, 0.0
+        for i, c in self._terms:
+            v += c * qv.item(i)
+        return v
 
     @property
     def intermediate_position_m(self) -> float:
         """Position of the flexures' intermediate stage (its slide joint), for drawing."""
-        return float(self.data.qpos[self._intermediate_qpos])
+        return self._qpos.item(self._intermediate_qpos)
 
     def sync(self) -> None:
-        """Recompute positions (sites, tendons) for the present qpos after stepping."""
+        """Recompute body and site positions for the present qpos after stepping (the encoder reads a site)."""
         mujoco.mj_kinematics(self.model, self.data)
 
     @property
     def scale_position_m(self) -> float:
         """Where the encoder reads the ruler: the scale site's x, includes the head's tilt (Abbe error)."""
-        return float(self.data.site_xpos[self.encoder_site, 0]) - self.encoder_home_m
+        return self._site_xpos.item(self.encoder_site, 0) - self.encoder_home_m
 
     @property
     def coil_current_A(self) -> float:
-        return float(self.data.act[self.act_adr])
+        return self._act.item(self.act_adr)
 
     @property
     def lorentz_force_N(self) -> float:
-        return float(self.data.actuator_force[self.actuator])
+        return self._force.item(self.actuator)
 
     def warnings(self) -> list[str]:
         """Names of MuJoCo warnings raised so far."""

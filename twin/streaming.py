@@ -1,8 +1,8 @@
 """Live visualization in the Rerun viewer: the 3D stage and every signal of the chain, streamed as it runs.
 
-The only module that imports rerun. ``RerunStream`` is a loop observer: every few hundred samples it sends
-the new samples with ``rr.send_columns`` (one call per signal, not one ``rr.log`` per sample), on the
-``sim_time`` (duration, s) and ``tick`` (sequence) timelines:
+The only module that imports rerun. ``RerunStream`` is a loop observer: every 1000 samples (one simulated
+second) it sends the new samples with ``rr.send_columns`` (one call per entity, not one ``rr.log`` per sample),
+on the ``sim_time`` (duration, s) and ``tick`` (sequence) timelines:
 
 - ``signals/position`` [reference, measured, true] (mm), ``signals/error_nm`` (nm),
   ``signals/force`` [command, lorentz, ecoil] (N), ``signals/current`` [command, actual] (A),
