@@ -106,7 +106,9 @@ def run_closed_loop(hardware: StageHardware, controller: StageController, refere
     ph = hardware.physics
     res = controller.config.encoder_resolution_m
     ts = hardware.sample_time_s
-    ref = np.asarray(reference_m, dtype=float).tolist()  # Python floats: cheap per-sample indexing
+    tr.t_s[:] = np.arange(n) * ts
+    tr.reference_m[:] = reference_m
+    ref = tr.reference_m.tolist()  # Python floats: cheap per-sample indexing
     ref_next = ref[1:] + ref[-1:]
     last_flush = 0
     for k in range(n):
@@ -129,8 +131,6 @@ def run_closed_loop(hardware: StageHardware, controller: StageController, refere
                               "or check the parameters", partial)
         code1, code2 = controller.step(count, r, ref_next[k])
         s = controller.last
-        tr.t_s[k] = k * ts
-        tr.reference_m[k] = r
         tr.measured_m[k] = count * res
         tr.true_position_m[k] = x
         tr.intermediate_position_m[k] = ph.intermediate_position_m
