@@ -144,17 +144,18 @@ class StagePhysics:
 
         Read from qpos, not ``ten_length``: after ``mj_step`` the derived quantities are one step old.
         """
-        q, x = self._qpos, 0.0
-        for i, c in self._terms:
-            x += c * q.item(i)
-        return x
+        return self._along_tendon(self._qpos)
 
     @property
     def head_velocity_m_per_s(self) -> float:
-        qv, v = self._qvel, 0.0
+        return self._along_tendon(self._qvel)
+
+    def _along_tendon(self, values: np.ndarray) -> float:
+        """The tendon's coefficients applied to joint values (qpos or qvel)."""
+        total = 0.0
         for i, c in self._terms:
-            v += c * qv.item(i)
-        return v
+            total += c * values.item(i)
+        return total
 
     @property
     def intermediate_position_m(self) -> float:
