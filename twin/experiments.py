@@ -221,9 +221,9 @@ def identify(*, quick: bool = False, overrides: dict | None = None, seed: int = 
             "eq5_note": ("Eq. 5's a0 = 18720 1/s^2 is not k/m = 1691/0.085 = 19894 1/s^2 (21.8 vs 22.45 Hz); "
                          "the twin uses the identified m, c, k (DESIGN.md item 6)"),
             "bode": {"frequency_hz": freqs.tolist(),
-                     "twin_magnitude_m_per_N": np.abs(h).tolist(), "twin_phase_deg": np.degrees(np.angle(h)).tolist(),
+                     "twin_magnitude_m_per_N": np.abs(h).tolist(), "twin_phase_deg": np.degrees(np.unwrap(np.angle(h))).tolist(),
                      "fit_magnitude_m_per_N": np.abs(model).tolist(),
-                     "fit_phase_deg": np.degrees(np.angle(model)).tolist()}}
+                     "fit_phase_deg": np.degrees(np.unwrap(np.angle(model))).tolist()}}
     return ExperimentResult("identify", data)
 
 

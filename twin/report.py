@@ -68,7 +68,10 @@ def _identify(d: dict) -> list[str]:
     return _table(["quantity", "twin", "paper", "ratio"],
                   [[label, f"{d[k]:.4g}", f"{p[k]:g}", f"{d[k] / p[k]:.3f}"] for k, label in keys]) + [
         f"Twin TF = {tf['b0']:.2f} / (s^2 + {tf['a1']:.1f} s + {tf['a0']:.0f}); paper Eq. 5 = 11.76 / "
-        f"(s^2 + 108.7 s + 18720). {d['eq5_note']}.", "", "![Bode](fig8_bode.png)", ""]
+        f"(s^2 + 108.7 s + 18720). {d['eq5_note']}.", "",
+        "The twin's points are the sampled response (encoder over commanded force), so they carry the zero-order "
+        "hold's half-sample delay (18 deg at 100 Hz) and the second mode's approach; the curve is the fitted "
+        "continuous m, c, k.", "", "![Bode](fig8_bode.png)", ""]
 
 
 def _table1(d: dict) -> list[str]:
