@@ -130,3 +130,21 @@ def test_one_dac_lsb_moves_the_head_by_eq2(twin):
     assert step2 == pytest.approx(twin.static_position_m(i0 + t * lsb / 47.0) - x0, rel=1e-3)  # 20 nm: e-coil
     kf = twin.plant_table.constant(x0, 1.0)
     assert step1 == pytest.approx(lsb * t * kf / 1691.0, rel=0.025)  # Eq. 2 itself
+
+
+def test_dac_dnl_option_draws_per_code_errors_of_the_stated_rms():
+    dac = Dac(Dacs(dnl_lsb=0.5), np.random.default_rng(1))
+    errors = dac.error_V / LSB
+    assert errors.size == 65536
+    assert np.std(errors) == pytest.approx(0.5, rel=0.02)  # 65536 draws: the rms is known to 0.3 %
+    assert dac.volts(1)[0] == pytest.approx(LSB * (1 + errors[32769]))
+
+
+def test_encoder_reads_the_scale_so_a_head_tilt_shows_as_abbe_error(twin):
+    """The scale sits 24.5 mm off the axis: a tilt theta about z moves its reading by -0.0245 m * theta."""
+    ph = StagePhysics(twin.model)
+    theta = 1e-6
+    ph.data.qpos[twin.model.jnt_qposadr[twin.model.joint("head_tilt_z").id]] = theta
+    ph.sync()
+    assert ph.head_position_m == 0.0
+    assert ph.scale_position_m == pytest.approx(-0.0245 * theta, rel=1e-6)

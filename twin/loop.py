@@ -115,12 +115,13 @@ def run_closed_loop(hardware: StageHardware, controller: StageController, refere
         count = hardware.read_encoder()
         x = ph.head_position_m
         r = ref[k]
-        lost = abs(count * res - r) > lost_tracking_m
+        y = count * res
+        lost = abs(y - r) > lost_tracking_m
         if not (abs(x) <= END_STOP_M) or lost or (k % 100 == 0 and ph.warnings()):
             if ph.warnings():
                 what = f"MuJoCo warning {ph.warnings()}"
             elif lost:
-                what = f"tracking error {(count * res - r) * 1e3:.3g} mm exceeds {lost_tracking_m * 1e3:g} mm"
+                what = f"tracking error {(y - r) * 1e3:.3g} mm exceeds {lost_tracking_m * 1e3:g} mm"
             else:
                 what = f"head position {x:.6g} m" + (" beyond the end stops at +-5.1 mm" if math.isfinite(x) else "")
             tr.error_m[:k] = tr.measured_m[:k] - tr.reference_m[:k]
@@ -131,7 +132,7 @@ def run_closed_loop(hardware: StageHardware, controller: StageController, refere
                               "or check the parameters", partial)
         code1, code2 = controller.step(count, r, ref_next[k])
         s = controller.last
-        tr.measured_m[k] = count * res
+        tr.measured_m[k] = y
         tr.true_position_m[k] = x
         tr.intermediate_position_m[k] = ph.intermediate_position_m
         tr.force_command_N[k] = s.force_command_N

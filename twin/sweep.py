@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import os
 import traceback
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
@@ -99,7 +99,6 @@ def sweep(configs: Sequence[RunConfig], *, executor: Executor | None = None, wor
     pool = executor or ProcessPoolExecutor(max_workers=n)
     try:
         futures = {pool.submit(run_config, cfg): i for i, cfg in enumerate(configs)}
-        from concurrent.futures import as_completed
         for done, fut in enumerate(as_completed(futures), start=1):
             i = futures[fut]
             try:
