@@ -24,7 +24,7 @@ bench: venv
 	$(BIN)/python -m benchmarks
 
 calibrate: venv
-	$(BIN)/python scripts/calibrate.py
+	$(BIN)/twin calibrate
 
 assets: venv
 	$(BIN)/twin assets build

@@ -54,7 +54,7 @@ def closed_loop(twin, sim_s: float, observers=()) -> None:
 
 def with_rerun(twin, sim_s: float) -> None:
     import rerun as rr
-    from twin.streaming import RerunStream
+    from twin.viz.streaming import RerunStream
     with tempfile.TemporaryDirectory() as tmp:
         rec = rr.RecordingStream("twin_bench")
         rec.save(os.path.join(tmp, "bench.rrd"))
@@ -66,7 +66,7 @@ def with_rerun(twin, sim_s: float) -> None:
 
 def sweep_time(workers: int) -> float:
     from twin import Sine
-    from twin.sweep import RunConfig, sweep
+    from twin.sim.sweep import RunConfig, sweep
     configs = [RunConfig(Sine(amplitude=0.5e-3, frequency=1.0), SIM_S, gain_A=a, transient_s=0.0)
                for a in (1, 2.2, 4.7, 10, 27, 47, 68, 100)]
     t0 = time.perf_counter()

@@ -1,6 +1,6 @@
 """Discrete PID (and PI) controller with a filtered derivative, sample time Ts; output in the caller's units.
 
-Forms (DESIGN.md item 1), both with forward-Euler integrator and derivative filter as printed in Sec. 3.3:
+Forms (docs/design.md, D1), both with forward-Euler integrator and derivative filter as printed in Sec. 3.3:
 
 - ``printed`` (default, the paper's and Simulink's "ideal" form):
   u = Kp * (1 + Ki*Ts/(z-1) + Kd*N/(1 + N*Ts/(z-1))) e  -- Kp multiplies every term.

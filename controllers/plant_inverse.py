@@ -1,6 +1,6 @@
 """Plant inverse m*x'' + c*x' + k*x of a sampled position signal, in newtons.
 
-One operator serves twice (Sec. 3.3, DESIGN.md item 3): as the feedforward on the reference r and as
+One operator serves twice (Sec. 3.3, docs/design.md, D3): as the feedforward on the reference r and as
 G^-1 on the measured position y for the electronic-coil loop. The paper's printed
 ``m (z-2)/(Ts z)`` is not a second difference; we use proper discrete derivatives:
 

@@ -1,7 +1,7 @@
 """The stage controller of Sec. 3.3 / Fig. 7 at 1 kHz: encoder count in, two DAC codes out.
 
 Signal flow per sample k (SI units; tracking error e = y - r as in the paper, the feedback acts on
-r - y so that all gains stay positive, DESIGN.md item 4):
+r - y so that all gains stay positive, docs/design.md, D4):
 
   main coil:  F_cmd = FF(r) + PID(r - y)
               V1 = -CurrentToVoltage(ForceToCurrent(F_cmd, y))            -> DAC1 code

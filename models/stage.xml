@@ -1,8 +1,9 @@
 <!--
   Lorentz-force (voice-coil) nanopositioning stage: +-5 mm stroke along x on three flexure guides.
-  Specification: shared/reference/paper.md (Goteea, Zhang, Dong). SI units.
+  Specification: Goteea, Zhang, Dong, "Electronically enhancing the long-range nanopositioning accuracy of a
+  Lorentz force actuator"; design decisions in docs/design.md. SI units.
 
-  Mechanics (derived by twin/mechanics.py; `python -m twin.mechanics` prints these numbers):
+  Mechanics (derived by twin/plant/mechanics.py; `python -m twin.plant.mechanics` prints these numbers):
     ground --k_outer-- flexure_stage (m_i) --k_inner-- head (m_h), fixed tendon head_x = q_outer + q_inner
     is the head's absolute position relative to the stator.
     Targets: low-frequency m = 0.085 kg, c = 9.243 N s/m, k = 1691 N/m (Sec. 4.1); modes 2-5 at
@@ -20,7 +21,7 @@
   Actuator `coil`: ctrl = commanded current (A, +-4 A TA115 limit, Sec. 3.3); act = coil current, a first-order
   5 kHz drive integrated exactly (tau = 1/(2 pi 5000) = 31.83 us; actearly: the force uses the current at the
   end of the step, so no extra step of delay is added to the drive's own lag); force = Kf(x, sign i) * i through
-  gaintype="user" (mjcb_act_gain, installed by twin.actuator). The callback reads the numeric whose index is
+  gaintype="user" (mjcb_act_gain, installed by twin.plant.actuator). The callback reads the numeric whose index is
   the actuator's gainprm[0] (0: `kf_table`):
     [n, gap_widening_per_A, x_1..x_n, push_1..push_n, pull_1..pull_n]
   This file carries a flat 13.5 N/A placeholder (Sec. 3.2 average); the twin replaces it with

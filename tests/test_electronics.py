@@ -5,9 +5,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from twin.electronics import CurrentDriveModel, Dac, SummingAmplifierModel
-from twin.encoder import EncoderModel
-from twin.model import StagePhysics
+from twin.hardware.electronics import CurrentDriveModel, Dac, SummingAmplifierModel
+from twin.hardware.encoder import EncoderModel
+from twin.plant.model import StagePhysics
 from twin.params import CurrentDrive, Dacs, Encoder, SummingAmplifier
 
 LSB = 20.0 / 65536
@@ -91,7 +91,7 @@ def test_same_seed_bit_identical_other_seed_different(twin):
 
 
 def test_force_constant_error_d4_scales_the_static_displacement(twin):
-    from twin.api import static_position_m
+    from twin.sim.api import static_position_m
     scaled = twin.with_overrides(**{"disturbances.d4.offset": 0.05})
     base_trace, _ = twin.run_open_loop(0.1, duration=1.0)
     d4_trace, _ = scaled.run_open_loop(0.1, duration=1.0)
@@ -103,8 +103,8 @@ def test_force_constant_error_d4_scales_the_static_displacement(twin):
 
 
 def _hold_codes(twin, code1: int, code2: int, samples: int = 1500) -> float:
-    from twin.actuator import lorentz_gain_installed
-    from twin.hardware import StageHardware
+    from twin.plant.actuator import lorentz_gain_installed
+    from twin.hardware.stage_hardware import StageHardware
     hw = StageHardware(twin.params, twin.model)
     with lorentz_gain_installed():
         for _ in range(samples):

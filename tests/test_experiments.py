@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from conftest import run_cli
-from twin import experiments as ex
-from twin.design import design_values, flexure_stiffness
-from twin.report import reproduce
+from twin.studies import experiments as ex
+from twin.studies.design import design_values, flexure_stiffness
+from twin.studies.report import reproduce
 
 
 @pytest.fixture(scope="module")
@@ -100,7 +100,7 @@ def test_experiment_cli_json():
 
 
 def test_interrupted_reproduce_keeps_what_finished(tmp_path, monkeypatch):
-    from twin import report
+    from twin.studies import report
 
     def interrupted(**_):
         raise KeyboardInterrupt

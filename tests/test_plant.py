@@ -7,16 +7,17 @@ import pytest
 
 from controllers import ForceConstantTable
 from controllers.errors import ConfigError
-from twin.actuator import compiled_lorentz_gain, lorentz_gain, lorentz_gain_installed
-from twin.mechanics import chain_frequencies_hz, derive_chain
-from twin.model import StagePhysics, build_model, low_frequency_plant, modal_frequencies_hz
-from twin.params import MODEL_PATH, Mechanics, TwinParams
+from twin.plant.actuator import compiled_lorentz_gain, lorentz_gain, lorentz_gain_installed
+from twin.plant.mechanics import chain_frequencies_hz, derive_chain
+from twin.plant.model import StagePhysics, build_model, low_frequency_plant, modal_frequencies_hz
+from twin.params import Mechanics, TwinParams
+from twin.resources import mesh_dir, model_path
 
 PAPER_MODES_HZ = [22.45, 117.47, 122.14, 203.5, 203.5]
 
 
 def test_standalone_model_loads_and_steps_without_warnings():
-    model = mujoco.MjModel.from_xml_path(str(MODEL_PATH))
+    model = mujoco.MjModel.from_xml_path(str(model_path()))
     data = mujoco.MjData(model)
     rng = np.random.default_rng(0)
     with lorentz_gain_installed():
@@ -28,7 +29,7 @@ def test_standalone_model_loads_and_steps_without_warnings():
 
 
 def test_standalone_model_matches_the_derivation():
-    standalone = mujoco.MjModel.from_xml_path(str(MODEL_PATH))
+    standalone = mujoco.MjModel.from_xml_path(str(model_path()))
     np.testing.assert_allclose(modal_frequencies_hz(standalone), chain_frequencies_hz(derive_chain(Mechanics())),
                                rtol=1e-5)
     lf = low_frequency_plant(standalone)
@@ -130,7 +131,7 @@ def test_compiled_callback_equals_the_python_one(twin):
 
 def test_gap_widening_option_widens_push_pull_gap_with_current(twin):
     wide = build_model(twin.params.with_overrides(**{"coil.gap_widening_per_A": 0.2}), twin.plant_table)
-    from twin.actuator import force_constant
+    from twin.plant.actuator import force_constant
     gap_low = force_constant(wide, 0.0, -0.1) - force_constant(wide, 0.0, 0.1)
     gap_high = force_constant(wide, 0.0, -2.0) - force_constant(wide, 0.0, 2.0)
     base_gap = twin.plant_table.constant(0.0, -1) - twin.plant_table.constant(0.0, 1)
@@ -152,9 +153,9 @@ def test_bad_inputs_name_the_parameter():
 
 
 def test_meshes_are_reproducible_from_the_generator(tmp_path):
-    from twin.geometry import MESH_DIR, build_assets, mover_mass
+    from twin.plant.geometry import build_assets, mover_mass
     for path in build_assets(tmp_path):
-        assert path.read_bytes() == (MESH_DIR / path.name).read_bytes(), path.name
+        assert path.read_bytes() == (mesh_dir() / path.name).read_bytes(), path.name
     assert 0.03 < mover_mass()["total"] < 0.089  # the modelled parts; fasteners, glue and wires are not drawn
 
 

@@ -12,7 +12,7 @@ from rerun.chunk import RrdReader
 
 from conftest import run_cli
 from twin import Sine
-from twin.streaming import RerunStream, rerun_binary, start_loopback_server
+from twin.viz.streaming import RerunStream, rerun_binary, start_loopback_server
 
 SIGNALS = {"/signals/position": 3, "/signals/error_nm": 1, "/signals/force": 3, "/signals/current": 2,
            "/signals/dac": 2, "/signals/drive_voltage": 1}  # entity: series per row
@@ -94,13 +94,13 @@ def test_cli_streams_to_a_real_loopback_server(tmp_path):
 
 
 def test_no_rerun_flag_streams_nothing(twin):
-    from twin.cli import build_parser
-    from twin.streaming import stream_from_args
-    plain = build_parser().parse_args(["run", "sine"])
-    with stream_from_args(plain, "run sine", twin.params, twin.model) as observers:
+    from twin.cli import _rerun_target, build_parser
+    from twin.viz.streaming import run_stream
+    plain = _rerun_target(build_parser().parse_args(["run", "sine"]))
+    with run_stream(plain, "run sine", twin.params, twin.model) as observers:
         assert observers == ()
-    saving = build_parser().parse_args(["run", "sine", "--save", "/dev/null"])
-    with stream_from_args(saving, "run sine", twin.params, twin.model) as observers:
+    saving = _rerun_target(build_parser().parse_args(["run", "sine", "--save", "/dev/null"]))
+    with run_stream(saving, "run sine", twin.params, twin.model) as observers:
         assert len(observers) == 1
 
 

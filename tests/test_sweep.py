@@ -5,7 +5,7 @@ from dataclasses import fields
 import numpy as np
 
 from twin import Sine, Staircase, Twin
-from twin.sweep import RunConfig, sweep
+from twin.sim.sweep import RunConfig, sweep
 
 
 def _same_trace(a, b) -> bool:

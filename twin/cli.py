@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
@@ -47,7 +48,7 @@ def overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _twin(args: argparse.Namespace):
-    from twin.api import Twin
+    from twin.sim.api import Twin
     return Twin(**overrides_from_args(args))
 
 
@@ -76,8 +77,8 @@ def _json_default(o: Any) -> Any:
 
 
 def _cmd_model(args: argparse.Namespace) -> None:
-    from twin.geometry import mover_mass
-    from twin.model import low_frequency_plant, modal_frequencies_hz
+    from twin.plant.geometry import mover_mass
+    from twin.plant.model import low_frequency_plant, modal_frequencies_hz
     tw = _twin(args)
     if args.what == "modes":
         f = [float(v) for v in modal_frequencies_hz(tw.model)]
@@ -98,14 +99,14 @@ def _cmd_model(args: argparse.Namespace) -> None:
 
 
 def _cmd_assets(args: argparse.Namespace) -> None:
-    from twin.geometry import build_assets, mover_mass
+    from twin.plant.geometry import build_assets, mover_mass
     paths = build_assets()
     print(f"wrote {len(paths)} meshes to {paths[0].parent}; mover mass {mover_mass()['total'] * 1e3:.1f} g",
           file=sys.stderr)
 
 
 def _trajectory(args: argparse.Namespace):
-    from twin.trajectories import FileReference, RandomPath, Sine, Staircase, Step
+    from twin.sim.trajectories import FileReference, RandomPath, Sine, Staircase, Step
     kind = args.trajectory
     if kind == "sine":
         return Sine(amplitude=args.amplitude, frequency=args.frequency, offset=args.offset)
@@ -120,12 +121,13 @@ def _trajectory(args: argparse.Namespace):
 
 def _cmd_run(args: argparse.Namespace) -> None:
     from twin.progress import Progress
-    from twin.streaming import stream_from_args
+    from twin.viz.streaming import run_stream
     tw = _twin(args)
+    target = _rerun_target(args)
     progress = Progress(f"run {args.trajectory}", enabled=not args.quiet)
     if args.trajectory == "open-loop":
         expected = tw.static_position_m(args.current)
-        with stream_from_args(args, "run open-loop", tw.params, tw.model, peak_m=abs(expected)) as observers:
+        with run_stream(target, "run open-loop", tw.params, tw.model, peak_m=abs(expected)) as observers:
             trace, events = tw.run_open_loop(args.current, duration=args.duration, seed=args.seed,
                                              progress=progress, observers=observers)
         payload = {"current_A": args.current, "duration_s": args.duration,
@@ -140,7 +142,7 @@ def _cmd_run(args: argparse.Namespace) -> None:
         traj = _trajectory(args)
         traj.validate(args.duration)
         peak = float(np.max(np.abs(traj.position(np.arange(0.0, args.duration, 1e-3)))))
-        with stream_from_args(args, f"run {args.trajectory}", tw.params, tw.model, peak_m=peak,
+        with run_stream(target, f"run {args.trajectory}", tw.params, tw.model, peak_m=peak,
                               description=str(traj.describe())) as observers:
             result = tw.run(traj, duration=args.duration, ecoil=args.ecoil, seed=args.seed,
                             kp=args.kp, ki=args.ki, kd=args.kd, gain_A=args.gain_a,
@@ -166,13 +168,68 @@ def _add_common(p: argparse.ArgumentParser) -> None:
 
 
 def _add_rerun(p: argparse.ArgumentParser) -> None:
-    from twin.streaming import add_rerun_args
+    from twin.viz.streaming import add_rerun_args
     add_rerun_args(p)
 
 
+def _rerun_target(args: argparse.Namespace):
+    """Rerun's standard flags as a plain ``RerunTarget``."""
+    from twin.viz.streaming import RerunTarget
+    return RerunTarget(connect=bool(args.connect), url=args.url, serve=bool(args.serve), save=args.save,
+                       stdout=bool(args.stdout), headless=bool(args.headless), magnify=args.magnify)
+
+
+def _cmd_experiment(args: argparse.Namespace) -> None:
+    from twin.params import TwinParams
+    from twin.progress import Progress
+    from twin.studies.experiments import EXPERIMENTS
+    from twin.viz.streaming import stream_results
+    overrides = overrides_from_args(args)
+    params = TwinParams.default().with_overrides(overrides)  # a bad override fails here, before any run
+    progress = Progress(f"experiment {args.name}", enabled=not args.quiet)
+    result = EXPERIMENTS[args.name](quick=args.quick, overrides=overrides, workers=args.workers, progress=progress)
+    _print_result(args, result)
+    stream_results(_rerun_target(args), args.name, result.traces, params)
+
+
+def _cmd_design(args: argparse.Namespace) -> None:
+    from twin.studies.experiments import design
+    _print_result(args, design())
+
+
+def _print_result(args: argparse.Namespace, result) -> None:
+    from twin.studies.experiments import summary_lines
+    if args.json:
+        print(json.dumps(result.data if result.name != "design" else result.data["values"]))
+    else:
+        print("\n".join(summary_lines(result)))
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> None:
+    from twin.params import TwinParams
+    from twin.studies.report import reproduce
+    from twin.viz.streaming import stream_results
+    out = Path(args.out or ("out/quick" if args.quick else "out/full"))
+    overrides = overrides_from_args(args)
+    params = TwinParams.default().with_overrides(overrides)  # also checks the overrides before any run
+    target = _rerun_target(args)
+    reproduce(out, quick=args.quick, workers=args.workers, progress_enabled=not args.quiet, overrides=overrides,
+              on_result=lambda r: stream_results(target, r.name, r.traces, params))
+    print(f"wrote {out / 'report.md'}, {out / 'results.json'} and figures", file=sys.stderr)
+    if args.json:
+        print(json.dumps({"report": str(out / "report.md"), "results": str(out / "results.json")}))
+
+
+def _cmd_calibrate(args: argparse.Namespace) -> None:
+    from twin.studies.calibration import calibrate
+    calibrate(Path(args.out) if args.out else None, log=lambda msg: print(msg, file=sys.stderr, flush=True))
+
+
 def build_parser() -> argparse.ArgumentParser:
+    from twin.version import __version__
     parser = argparse.ArgumentParser(prog="twin", description="Digital twin of a Lorentz-force nanopositioning "
                                      "stage with an electronic coil (MuJoCo physics).")
+    parser.add_argument("--version", action="version", version=f"twin {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     model = sub.add_parser("model", help="the MJCF model: modal frequencies, parameters and provenance")
@@ -232,8 +289,33 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("path", help="CSV file with header time_s,position_m")
     run.set_defaults(func=_cmd_run)
 
-    from twin import experiments
-    experiments.add_cli(sub, _add_common, _add_rerun)
+    from twin.studies.experiments import EXPERIMENTS
+    exp = sub.add_parser("experiment", help="run one of the paper's experiments")
+    exp.add_argument("name", choices=sorted(EXPERIMENTS))
+    exp.add_argument("--quick", action="store_true", help="shorter runs (same physics)")
+    exp.add_argument("--workers", type=int, default=None, help="parallel processes (default: one per core)")
+    _add_common(exp)
+    _add_rerun(exp)
+    exp.set_defaults(func=_cmd_experiment)
+
+    des = sub.add_parser("design", help="the design equations of Sec. 2.1-2.3 next to the paper's values")
+    des.add_argument("--json", action="store_true")
+    des.set_defaults(func=_cmd_design)
+
+    rep = sub.add_parser("reproduce", help="run every experiment and write report.md, results.json and figures")
+    rep.add_argument("--out", metavar="DIR", help="output folder (default out/quick or out/full)")
+    rep.add_argument("--quick", action="store_true", help="shorter runs: about 2 minutes on 2 cores")
+    rep.add_argument("--workers", type=int, default=None, help="parallel processes (default: one per core)")
+    _add_common(rep)
+    _add_rerun(rep)
+    rep.set_defaults(func=_cmd_reproduce)
+
+    cal = sub.add_parser("calibrate", help="re-run the one global calibration of the unknowns (minutes)",
+                         description="Calibrate the derivative filter N, the force-constant asymmetry and the "
+                                     "noise levels d3, d5 on the paper's visible data (docs/design.md, "
+                                     "Calibration protocol).")
+    cal.add_argument("--out", metavar="DIR", help="write the calibration files here (default: the data folder)")
+    cal.set_defaults(func=_cmd_calibrate)
     return parser
 
 

@@ -1,7 +1,7 @@
 """The twin's one parameter set: frozen dataclasses with the paper's values and a provenance per value.
 
 Every field carries ``metadata["source"]`` (paper section, or "assumed: why", or "calibrated").
-Values calibrated by ``scripts/calibrate.py`` live in ``assets/calibrated.toml`` and are applied on top
+Values calibrated by ``twin calibrate`` live in ``assets/calibrated.toml`` and are applied on top
 of the dataclass defaults by ``TwinParams.default()``; nothing else is tuned. Overrides come from a TOML
 file or keyword arguments with dotted keys (``{"mechanics.stiffness_N_per_m": 1700}``).
 SI units throughout; a field's name carries its unit.
@@ -15,12 +15,9 @@ from pathlib import Path
 from typing import Any, Iterator
 
 from controllers.errors import ConfigError, check_positive, check_range
+from twin import resources
 
-ROOT = Path(__file__).resolve().parent.parent
-ASSETS = ROOT / "assets"
-MODEL_PATH = ROOT / "models" / "stage.xml"
-CALIBRATED_PATH = ASSETS / "calibrated.toml"
-CALIBRATED = "calibrated: assets/calibrated.toml, written by scripts/calibrate.py"
+CALIBRATED = "calibrated: assets/calibrated.toml, written by `twin calibrate`"
 
 
 def _v(default: Any, source: str) -> Any:
@@ -70,9 +67,9 @@ class Coil:
     inductance_H: float = _v(1.060e-3, "Sec. 3.1")
     gap_field_T: float = _v(0.27, "Sec. 2.2")
     mean_circumference_m: float = _v(30.5e-3, "Sec. 2.2 ('averaged circumference'; only a mean diameter "
-                                              "of 30.5 mm gives N ~ 393, DESIGN.md item 9)")
+                                              "of 30.5 mm gives N ~ 393, docs/design.md, D9)")
     force_table: str = _v("assets/force_constant.csv", "shaped as Sec. 2.4/3.2 describe; asymmetry calibrated "
-                                                       "on the ablation (DESIGN.md item 7)")
+                                                       "on the ablation (docs/design.md, D7)")
     gap_widening_per_A: float = _v(0.0, "option (Sec. 2.4: saturation widens the push/pull gap at high "
                                         "current); off by default: the paper gives no number")
 
@@ -128,7 +125,7 @@ class SummingAmplifier:
     r1_ohm: float = _v(10e3, "Sec. 2.3")
     rf_ohm: float = _v(10e3, "Sec. 2.3")
     r2_ohm: float | None = _v(None, "Sec. 2.3: 470 kOhm for A = 47; None means R2 = A * RF so that the "
-                                    "attenuation equals the software gain (DESIGN.md item 5)")
+                                    "attenuation equals the software gain (docs/design.md, D5)")
     resistor_tolerance: float = _v(0.0, "option: 1 % parts (Sec. 2.3) drawn uniformly per run; off by default")
     rail_V: float = _v(15.0, "Sec. 2.3: +-15 V supplies")
 
@@ -186,16 +183,16 @@ class Control:
     kp: float = _v(15.0, "Sec. 4.2 (125 at 5 Hz, 175 at 10 Hz)")
     ki: float = _v(11500.0, "Sec. 4.2")
     kd: float = _v(1.0, "Sec. 4.2")
-    derivative_filter_per_s: float = _v(100.0, f"not in the paper (DESIGN.md item 2): {CALIBRATED}; 100 (Simulink's "
+    derivative_filter_per_s: float = _v(100.0, f"not in the paper (docs/design.md, D2): {CALIBRATED}; 100 (Simulink's "
                                               "default) before calibration")
-    pid_form: str = _v("printed", "Sec. 3.3 as printed (DESIGN.md item 1); 'parallel' optional")
+    pid_form: str = _v("printed", "Sec. 3.3 as printed (docs/design.md, D1); 'parallel' optional")
     ecoil_kp: float = _v(1.0, "Sec. 4.2")
     ecoil_ki: float = _v(19.0, "Sec. 4.2")
     gain_A: float = _v(47.0, "Sec. 2.3, 4.2")
-    feedforward_scheme: str = _v("backward", "DESIGN.md item 3; 'central' uses the next reference sample")
+    feedforward_scheme: str = _v("backward", "docs/design.md, D3; 'central' uses the next reference sample")
     force_to_current: bool = _v(True, "Sec. 3.2")
     average_N_per_A: float = _v(13.5, "Sec. 3.2: measured average")
-    force_table: str | None = _v(None, "the controller's own table; None = the plant's table (DESIGN.md item 7)")
+    force_table: str | None = _v(None, "the controller's own table; None = the plant's table (docs/design.md, D7)")
     model_mass_kg: float | None = _v(None, "None = mechanics.mass_kg (identified)")
     model_damping_N_s_per_m: float | None = _v(None, "None = mechanics.damping_N_s_per_m")
     model_stiffness_N_per_m: float | None = _v(None, "None = mechanics.stiffness_N_per_m")
@@ -225,8 +222,9 @@ class TwinParams:
     def default(cls) -> "TwinParams":
         """Paper values plus ``assets/calibrated.toml`` (if present)."""
         base = cls()
-        if CALIBRATED_PATH.is_file():
-            base = base.with_overrides(_read_toml(CALIBRATED_PATH))
+        path = resources.calibrated_path()
+        if path.is_file():
+            base = base.with_overrides(_read_toml(path))
         return base
 
     @classmethod
@@ -247,10 +245,9 @@ class TwinParams:
         """(dotted key, value, source) for every parameter."""
         yield from _describe(self, "")
 
-    def resolve(self, relative: str) -> Path:
-        """An asset path relative to the repository root (absolute paths pass through)."""
-        p = Path(relative)
-        return p if p.is_absolute() else ROOT / p
+    def resolve(self, path: str) -> Path:
+        """A data path of a parameter (``assets/NAME``: packaged data; other relative paths: the cwd)."""
+        return resources.resolve(path)
 
 
 def toml_overrides(path: str | Path) -> dict[str, Any]:

@@ -8,7 +8,6 @@ the paper withholds it.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import sys
@@ -17,8 +16,9 @@ from pathlib import Path
 from typing import Any, Callable
 
 
-from twin.experiments import EXPERIMENTS, ExperimentResult, design
-from twin.loop import Trace
+from twin.version import provenance
+from twin.studies.experiments import EXPERIMENTS, ExperimentResult, design
+from twin.sim.loop import Trace
 
 ORDER = ["identify", "table1", "step", "resolution", "gain-sweep", "random-path", "ablation"]
 
@@ -170,7 +170,9 @@ SECTIONS = [
 
 def render_markdown(results: dict[str, dict], *, quick: bool, elapsed_s: float) -> str:
     """The report's text from the results (a dict of experiment name -> data); missing ones show "not run"."""
+    prov = results.get("provenance") or {}
     out = ["# Twin vs paper: reproduction report", "",
+           f"stage twin {prov.get('version', '?')}, commit {prov.get('commit') or 'unknown'}.", "",
            f"{'Quick' if quick else 'Full'} run, {elapsed_s:.0f} s. Twin numbers come from the physics and the one "
            "calibrated parameter set (`assets/calibrated.toml`); ratio = twin / paper; "
            "\"withheld\" = the paper withholds the number.", ""]
@@ -278,7 +280,7 @@ def reproduce(out_dir: Path, *, quick: bool, workers: int | None = None, progres
     from twin.progress import Progress
     out_dir.mkdir(parents=True, exist_ok=True)
     start = time.monotonic()
-    results: dict[str, Any] = {"design": design().data, "quick": quick}
+    results: dict[str, Any] = {"provenance": provenance(), "design": design().data, "quick": quick}
 
     def flush() -> None:
         _atomic_write(out_dir / "results.json", json.dumps(results, indent=1))
@@ -295,27 +297,3 @@ def reproduce(out_dir: Path, *, quick: bool, workers: int | None = None, progres
         if on_result is not None:
             on_result(result)
     return results
-
-
-def _cmd_reproduce(args: argparse.Namespace) -> None:
-    from twin.cli import overrides_from_args
-    from twin.params import TwinParams
-    from twin.streaming import stream_results
-    out = Path(args.out or ("out/quick" if args.quick else "out/full"))
-    overrides = overrides_from_args(args)
-    params = TwinParams.default().with_overrides(overrides)  # also checks the overrides before any run
-    reproduce(out, quick=args.quick, workers=args.workers, progress_enabled=not args.quiet, overrides=overrides,
-              on_result=lambda r: stream_results(args, r.name, r.traces, params))
-    print(f"wrote {out / 'report.md'}, {out / 'results.json'} and figures", file=sys.stderr)
-    if args.json:
-        print(json.dumps({"report": str(out / "report.md"), "results": str(out / "results.json")}))
-
-
-def add_cli(sub: argparse._SubParsersAction, add_common, add_rerun) -> None:
-    rep = sub.add_parser("reproduce", help="run every experiment and write report.md, results.json and figures")
-    rep.add_argument("--out", metavar="DIR", help="output folder (default out/quick or out/full)")
-    rep.add_argument("--quick", action="store_true", help="shorter runs: about 2 minutes on 2 cores")
-    rep.add_argument("--workers", type=int, default=None, help="parallel processes (default: one per core)")
-    add_common(rep)
-    add_rerun(rep)
-    rep.set_defaults(func=_cmd_reproduce)

@@ -18,7 +18,7 @@ I * (2 pi f)^2 with the head's inertias.
 Flexure material damping (ratio zeta) is stiffness-proportional on the axial joints, c_j = (2 zeta / w2) k_j,
 so that the second mode has damping ratio zeta; it adds (2 zeta / w2) k to the low-frequency damping,
 which is taken off the head-to-ground air damper so that c stays exact. The rotational joints get
-c = 2 zeta I w. Run ``python -m twin.mechanics`` to print the derivation.
+c = 2 zeta I w. Run ``python -m twin.plant.mechanics`` to print the derivation.
 """
 from __future__ import annotations
 

@@ -13,8 +13,9 @@ on the ``sim_time`` (duration, s) and ``tick`` (sequence) timelines:
   ``stage/flexure_stage`` follow the simulated position, magnified by ``magnification`` (stated in the
   view's name and in ``run/description``); ``stage/head/force`` is the Lorentz force as an arrow.
 
-``stream_from_args`` maps Rerun's standard flags (``--headless --connect --serve --url --save --stdout``)
-to a recording. Without any of them nothing is streamed and nothing costs. ``--serve`` starts the
+``RerunTarget`` says where a recording goes (the CLI builds it from Rerun's standard flags
+``--headless --connect --serve --url --save --stdout``); ``run_stream`` and ``stream_results`` open it.
+With no target nothing is streamed and nothing costs. ``--serve`` starts the
 ``rerun`` binary as a gRPC server bound to 127.0.0.1 (loopback) and leaves it running for viewers.
 """
 from __future__ import annotations
@@ -28,6 +29,7 @@ import subprocess
 import sys
 import time
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
@@ -37,8 +39,8 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from controllers.errors import ConfigError
-from twin.hardware import Event
-from twin.loop import Trace
+from twin.hardware.stage_hardware import Event
+from twin.sim.loop import Trace
 from twin.params import TwinParams
 
 TIMELINE = "sim_time"
@@ -52,8 +54,21 @@ def add_rerun_args(parser: argparse.ArgumentParser) -> None:
                         help="3D displacement magnification (default: the run's peak reference shown as 5 mm)")
 
 
-def wants_stream(args: argparse.Namespace) -> bool:
-    return any(getattr(args, f, None) for f in ("connect", "serve", "url", "save", "stdout", "headless"))
+@dataclass(frozen=True)
+class RerunTarget:
+    """Where a recording goes, as Rerun's standard flags say; all unset: nowhere (nothing is streamed)."""
+
+    connect: bool = False
+    url: str | None = None
+    serve: bool = False
+    save: str | None = None
+    stdout: bool = False
+    headless: bool = False
+    magnify: float | None = None  # 3D displacement magnification; None: the run's peak shown as 5 mm
+
+    @property
+    def active(self) -> bool:
+        return bool(self.connect or self.url or self.serve or self.save or self.stdout or self.headless)
 
 
 def blueprint(magnification: float) -> rrb.Blueprint:
@@ -206,14 +221,14 @@ def peak_magnification(peak_m: float) -> float:
     return max(1.0, 5e-3 / peak_m) if peak_m > 0 else 1.0
 
 
-def stream_results(args: argparse.Namespace, name: str, traces: dict[str, Trace], params: TwinParams) -> None:
+def stream_results(target: RerunTarget, name: str, traces: dict[str, Trace], params: TwinParams) -> None:
     """Log an experiment's finished runs, each below ``runs/<label>/``, to the recording the flags ask for.
 
     The runs of an experiment go through a process pool, so they are streamed when the experiment ends.
     """
-    if not wants_stream(args) or not traces:
+    if not target.active or not traces:
         return
-    with _recording(args, None) as rec:
+    with _recording(target, None) as rec:
         rec.log("experiment", rr.TextDocument(f"# {name}\n\n" + "\n".join(f"- {label}" for label in traces)),
                 static=True)
         for label, trace in traces.items():
@@ -223,20 +238,20 @@ def stream_results(args: argparse.Namespace, name: str, traces: dict[str, Trace]
 
 
 @contextmanager
-def _recording(args: argparse.Namespace, bp: rrb.Blueprint | None) -> Iterator[rr.RecordingStream]:
-    """A recording sent where Rerun's standard flags say; flushed and closed at the end."""
+def _recording(target: RerunTarget, bp: rrb.Blueprint | None) -> Iterator[rr.RecordingStream]:
+    """A recording sent where ``target`` says; flushed and closed at the end."""
     rec = rr.RecordingStream("lorentz_stage_twin", recording_id=None)
-    if args.stdout:
+    if target.stdout:
         rec.stdout(default_blueprint=bp)
-    elif args.serve:
+    elif target.serve:
         proc, url = start_loopback_server()
         print(f"rerun server on {url} (pid {proc.pid}); open it with `rerun {url}`, stop it with "
               f"`kill {proc.pid}`", file=sys.stderr)
         rec.connect_grpc(url, default_blueprint=bp)
-    elif args.connect or args.url:
-        rec.connect_grpc(args.url, default_blueprint=bp)
-    elif args.save:
-        rec.save(args.save, default_blueprint=bp)
+    elif target.connect or target.url:
+        rec.connect_grpc(target.url, default_blueprint=bp)
+    elif target.save:
+        rec.save(target.save, default_blueprint=bp)
     else:  # --headless alone: record in memory only (nothing leaves the process)
         rec.memory_recording()
     try:
@@ -247,13 +262,13 @@ def _recording(args: argparse.Namespace, bp: rrb.Blueprint | None) -> Iterator[r
 
 
 @contextmanager
-def stream_from_args(args: argparse.Namespace, name: str, params: TwinParams, model: mujoco.MjModel, *,
-                     peak_m: float = 5e-3, description: str = "") -> Iterator[tuple[RerunStream, ...]]:
-    """The observers a CLI command passes to its runs: one ``RerunStream`` if a Rerun flag was given, else none."""
-    if not wants_stream(args):
+def run_stream(target: RerunTarget, name: str, params: TwinParams, model: mujoco.MjModel, *,
+               peak_m: float = 5e-3, description: str = "") -> Iterator[tuple[RerunStream, ...]]:
+    """The observers a run is given: one ``RerunStream`` to ``target`` if it is active, else none."""
+    if not target.active:
         yield ()
         return
-    magnification = args.magnify if getattr(args, "magnify", None) else peak_magnification(peak_m)
-    with _recording(args, blueprint(magnification)) as rec:
+    magnification = target.magnify if target.magnify else peak_magnification(peak_m)
+    with _recording(target, blueprint(magnification)) as rec:
         yield (RerunStream(rec, name=name, model=model, params=params, magnification=magnification,
                            description=description),)

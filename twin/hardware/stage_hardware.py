@@ -21,10 +21,10 @@ import mujoco
 import numpy as np
 
 from controllers.errors import ConfigError
-from twin.actuator import force_constant, model_table
-from twin.electronics import CurrentDriveModel, Dac, SummingAmplifierModel
-from twin.encoder import EncoderModel
-from twin.model import StagePhysics
+from twin.plant.actuator import force_constant, model_table
+from twin.hardware.electronics import CurrentDriveModel, Dac, SummingAmplifierModel
+from twin.hardware.encoder import EncoderModel
+from twin.plant.model import StagePhysics
 from twin.params import TwinParams
 
 NOISE_COLUMNS = ("d1", "d2_u1", "d2_u2", "d3", "d5", "d6", "d7")

@@ -1,7 +1,7 @@
 """The MJCF model of the stage: load ``models/stage.xml``, apply the parameters through ``mujoco.MjSpec``,
 and read it back (modal frequencies, low-frequency m, c, k) from the compiled model.
 
-``build_model(params, table)`` sets the masses and stiffnesses of ``twin.mechanics.derive_chain``, the
+``build_model(params, table)`` sets the masses and stiffnesses of ``twin.plant.mechanics.derive_chain``, the
 drive's time constant and current limit, the physics timestep and the force-constant table (numeric
 ``kf_table``), then compiles. ``StagePhysics`` is a thin wrapper with named read-outs (head position,
 velocity, coil current, Lorentz force, encoder-scale position) instead of raw indices.
@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -17,13 +18,15 @@ import numpy as np
 from controllers.errors import ConfigError
 from controllers.force_constant import ForceConstantTable
 from controllers.force_constant import table_vector
-from twin.actuator import TABLE_NAME
-from twin.mechanics import derive_chain
-from twin.params import MODEL_PATH, TwinParams
+from twin.plant.actuator import TABLE_NAME
+from twin.plant.mechanics import derive_chain
+from twin import resources
+from twin.params import TwinParams
 
 
-def build_model(params: TwinParams, table: ForceConstantTable, *, path=MODEL_PATH) -> mujoco.MjModel:
-    """Compile ``models/stage.xml`` with ``params`` and the plant's (true) force-constant ``table``."""
+def build_model(params: TwinParams, table: ForceConstantTable, *, path: Path | None = None) -> mujoco.MjModel:
+    """Compile ``models/stage.xml`` (or ``path``) with ``params`` and the plant's (true) force-constant ``table``."""
+    path = path if path is not None else resources.model_path()
     if not path.is_file():
         raise ConfigError(f"model file not found: {path}")
     spec = mujoco.MjSpec.from_file(str(path))

@@ -1,7 +1,7 @@
 """The paper's design equations (Sec. 2.1-2.3), each value next to the paper's.
 
 Eq. 1: flexure stiffness K = 2 E b h^3 / (5 l^3 + l1^3); the thickness h from the 9 N-per-amp / 5 mm requirement;
-coil turns from F = B I l N with l the mean turn length (pi x 30.5 mm, DESIGN.md item 9); Eq. 2 minimum open-loop
+coil turns from F = B I l N with l the mean turn length (pi x 30.5 mm, docs/design.md, D9); Eq. 2 minimum open-loop
 step X = (1/K)(1/2^(Nbits-1)) V_DAC T Kf; the micro coil's force constant for 20 nm per LSB and its turns;
 Eq. 3 amplification A = Kf / Kf_micro (43.4, set to the E-series 47).
 """
@@ -15,7 +15,7 @@ FLEXURES = 3
 PEAK_FORCE_PER_AMP_N = 9.0  # Sec. 2.1
 STROKE_M = 5e-3
 GAP_FIELD_T = 0.27  # Sec. 2.2
-MEAN_DIAMETER_M = 30.5e-3  # Sec. 2.2 ("averaged circumference"; taken as a diameter, DESIGN.md item 9)
+MEAN_DIAMETER_M = 30.5e-3  # Sec. 2.2 ("averaged circumference"; taken as a diameter, docs/design.md, D9)
 TARGET_KF_N_PER_A = 10.0  # Sec. 2.2: "at least 10 N/A"
 TURNS = 480
 KF_INDICATIVE = 12.6  # Sec. 2.2

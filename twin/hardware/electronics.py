@@ -4,7 +4,7 @@
   per-code DNL (LSB), output noise d1/d6 (V rms). Held constant between writes (zero-order hold).
 - ``SummingAmplifier``: U1, U2 buffers (noise/offset d2) and the U3 inverting summer of Eq. 4,
   V_drive = -(V1 RF/R1 + V2 RF/R2) + d7, clipped at the +-15 V rails. With R2 = A RF the e-coil's
-  DAC2 voltage is attenuated by exactly the software gain A (DESIGN.md item 5); resistor tolerance optional.
+  DAC2 voltage is attenuated by exactly the software gain A (docs/design.md, D5); resistor tolerance optional.
 - ``CurrentDriveModel``: I = T V + I0 + d3 (T = 0.4217 A/V, I0 = -0.005 A, Sec. 3.1), limited to +-4 A and
   to the drive's voltage compliance |R i + Kf v| <= V_c (back-EMF Kf v of the moving coil).
 

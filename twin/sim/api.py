@@ -23,12 +23,12 @@ from controllers import (CurrentToVoltage, DacScale, ForceConstantTable, MassSpr
                          StageController, StageControllerConfig)
 from controllers.errors import ConfigError, check_range
 from controllers.open_loop import OpenLoopCurrent
-from twin.actuator import lorentz_gain_installed
-from twin.hardware import Event, StageHardware
-from twin.loop import Metrics, Observer, Trace, metrics, run_closed_loop
-from twin.model import build_model
+from twin.plant.actuator import lorentz_gain_installed
+from twin.hardware.stage_hardware import Event, StageHardware
+from twin.sim.loop import Metrics, Observer, Trace, metrics, run_closed_loop
+from twin.plant.model import build_model
 from twin.params import TwinParams
-from twin.trajectories import Trajectory
+from twin.sim.trajectories import Trajectory
 
 DEFAULT_TRANSIENT_S = 1.0  # s excluded from the metrics: the integrator's start-up (the 1 Hz sines' first period)
 
@@ -124,7 +124,7 @@ class Twin:
         ``transient_s`` (default 1 s, or 0 for runs shorter than 2 s) is excluded from RMSE/MAXE.
         """
         if not isinstance(trajectory, Trajectory):
-            raise ConfigError(f"trajectory must be a twin.trajectories.Trajectory, got {type(trajectory).__name__}")
+            raise ConfigError(f"trajectory must be a twin.sim.trajectories.Trajectory, got {type(trajectory).__name__}")
         ts = self.params.control.sample_time_s
         check_range("duration", duration, ts, 3600.0, unit="s", hint="give a duration of at least one sample")
         trajectory.validate(duration)

@@ -12,14 +12,12 @@ Closed-loop runs go through ``twin.sweep`` (a process pool by default). Definiti
   measured position rises or falls by the step height within +-50 % and the rms scatter of the position
   about its stair's mean (second half of each dwell) is below half a step: adjacent stairs are then
   distinguishable, as a reader of Fig. 12 judges. ``resolution_m`` is the smallest resolved height tried.
-- gain-sweep: RMSE of the 10 nm staircase for each A, with R2 = A RF (DESIGN.md item 5).
+- gain-sweep: RMSE of the 10 nm staircase for each A, with R2 = A RF (docs/design.md, D5).
 - random-path: a seeded band-limited path (2 mm peak, 2 Hz), RMSE/MAXE after its 0.5 s fade-in + 0.5 s.
 - ablation: the 2.5 mm 1 Hz sine with the electronic coil, force-to-current block on and off (Fig. 6b).
 """
 from __future__ import annotations
 
-import argparse
-import json
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -27,9 +25,9 @@ import numpy as np
 
 from controllers import paper_kp
 from controllers.errors import ConfigError
-from twin.loop import Trace
-from twin.sweep import RunConfig, SweepOutcome, sweep
-from twin.trajectories import RandomPath, Sine, Staircase, Step
+from twin.sim.loop import Trace
+from twin.sim.sweep import RunConfig, SweepOutcome, sweep
+from twin.sim.trajectories import RandomPath, Sine, Staircase, Step
 
 TABLE1_ROWS = [(0.5e-3, 1.0), (0.5e-3, 5.0), (0.5e-3, 10.0), (1.0e-3, 1.0), (2.5e-3, 1.0), (5.0e-3, 1.0)]
 PAPER_TABLE1_COIL_ONLY_UM = {(0.5e-3, 1.0): (0.119, 0.394), (0.5e-3, 5.0): (0.280, 0.547),
@@ -168,7 +166,7 @@ def gain_sweep(*, quick: bool = False, overrides: dict | None = None, **options:
                          overrides=_overrides(overrides), label=f"A = {a:g}") for a in GAINS_A]
     rows = [{"gain": cfg.gain_A, "rmse_m": out.result.rmse, "maxe_m": out.result.maxe}
             for cfg, out in zip(configs, _run_all(configs, options))]
-    return ExperimentResult("gain-sweep", {"rows": rows, "note": "R2 = A * RF for every A (DESIGN.md item 5)"})
+    return ExperimentResult("gain-sweep", {"rows": rows, "note": "R2 = A * RF for every A (docs/design.md, D5)"})
 
 
 def random_path(*, quick: bool = False, overrides: dict | None = None, seed: int = 0, **options: Any) -> ExperimentResult:
@@ -198,8 +196,8 @@ def ablation(*, quick: bool = False, overrides: dict | None = None, **options: A
 
 
 def identify(*, quick: bool = False, overrides: dict | None = None, seed: int = 0, **options: Any) -> ExperimentResult:
-    from twin.api import Twin
-    from twin.identification import fit_mass_spring_damper, frequency_response, log_chirp
+    from twin.sim.api import Twin
+    from twin.studies.identification import fit_mass_spring_damper, frequency_response, log_chirp
     twin = Twin(**(overrides or {}))
     f0, f1, duration = (1.0, 100.0, 10.0) if quick else (0.1, 100.0, 100.0)
     ts = twin.params.control.sample_time_s
@@ -219,7 +217,7 @@ def identify(*, quick: bool = False, overrides: dict | None = None, seed: int = 
             "paper": {"m_kg": 0.085, "c_N_s_per_m": 9.243, "k_N_per_m": 1691.0, "natural_frequency_hz": 22.45,
                       "fit_percent": 93.4, "eq5": {"b0": 11.76, "a1": 108.7, "a0": 18720.0}},
             "eq5_note": ("Eq. 5's a0 = 18720 1/s^2 is not k/m = 1691/0.085 = 19894 1/s^2 (21.8 vs 22.45 Hz); "
-                         "the twin uses the identified m, c, k (DESIGN.md item 6)"),
+                         "the twin uses the identified m, c, k (docs/design.md, D6)"),
             "bode": {"frequency_hz": freqs.tolist(),
                      "twin_magnitude_m_per_N": np.abs(h).tolist(), "twin_phase_deg": np.degrees(np.unwrap(np.angle(h))).tolist(),
                      "fit_magnitude_m_per_N": np.abs(model).tolist(),
@@ -228,7 +226,7 @@ def identify(*, quick: bool = False, overrides: dict | None = None, seed: int = 
 
 
 def design(**_: Any) -> ExperimentResult:
-    from twin.design import design_values
+    from twin.studies.design import design_values
     return ExperimentResult("design", {"values": design_values()})
 
 
@@ -258,46 +256,3 @@ def _fmt(key: str, value: Any) -> str:
     if isinstance(value, float) and key.endswith("_m"):
         return f"{value * 1e6:.4f} um"
     return f"{value:g}" if isinstance(value, float) else str(value)
-
-
-def _cmd_experiment(args: argparse.Namespace) -> None:
-    from twin.progress import Progress
-    from twin.cli import overrides_from_args
-    from twin.params import TwinParams
-    from twin.streaming import stream_results
-    overrides = overrides_from_args(args)
-    params = TwinParams.default().with_overrides(overrides)  # a bad override fails here, before any run
-    progress = Progress(f"experiment {args.name}", enabled=not args.quiet)
-    result = EXPERIMENTS[args.name](quick=args.quick, overrides=overrides, workers=args.workers, progress=progress)
-    _print(args, result)
-    stream_results(args, args.name, result.traces, params)
-
-
-def _cmd_design(args: argparse.Namespace) -> None:
-    _print(args, design())
-
-
-def _print(args: argparse.Namespace, result: ExperimentResult) -> None:
-    if args.json:
-        print(json.dumps(result.data if result.name != "design" else result.data["values"]))
-    else:
-        print("\n".join(summary_lines(result)))
-
-
-def add_cli(sub: argparse._SubParsersAction, add_common, add_rerun) -> None:
-    """Register ``twin experiment NAME``, ``twin design`` and ``twin reproduce``."""
-    exp = sub.add_parser("experiment", help="run one of the paper's experiments")
-    exp.add_argument("name", choices=sorted(EXPERIMENTS))
-    exp.add_argument("--quick", action="store_true", help="shorter runs (same physics)")
-    exp.add_argument("--workers", type=int, default=None, help="parallel processes (default: one per core)")
-    add_common(exp)
-    add_rerun(exp)
-    exp.set_defaults(func=_cmd_experiment)
-
-    des = sub.add_parser("design", help="the design equations of Sec. 2.1-2.3 next to the paper's values")
-    des.add_argument("--json", action="store_true")
-    des.set_defaults(func=_cmd_design)
-
-    from twin import report
-    report.add_cli(sub, add_common, add_rerun)
-

@@ -16,7 +16,7 @@ import numpy as np
 
 from controllers.errors import ConfigError
 from controllers.stage_controller import StageController
-from twin.hardware import Event, StageHardware
+from twin.hardware.stage_hardware import Event, StageHardware
 
 END_STOP_M = 5.1e-3  # assumed: end stops 0.1 mm beyond the rated +-5 mm stroke
 LOST_TRACKING_M = 1e-3  # an error of a fifth of the stroke: the loop oscillates against its saturations

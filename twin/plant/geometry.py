@@ -17,10 +17,9 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from twin.params import ASSETS
+from twin import resources
 
 MM = 1e-3
-MESH_DIR = ASSETS / "meshes"
 DENSITY = {  # kg/m^3
     "aluminium 2A21": 2780.0,  # Sec. 2.1
     "aluminium 6061": 2700.0,  # Sec. 2.5 (assembly), 2.4 (bobbin)
@@ -134,8 +133,9 @@ def stage_parts() -> list[Part]:
     return parts
 
 
-def build_assets(directory: Path = MESH_DIR) -> list[Path]:
-    """Write one binary STL per part; returns the paths written."""
+def build_assets(directory: Path | None = None) -> list[Path]:
+    """Write one binary STL per part (default: the packaged ``assets/meshes``); returns the paths written."""
+    directory = directory if directory is not None else resources.mesh_dir()
     directory.mkdir(parents=True, exist_ok=True)
     written = []
     for part in stage_parts():

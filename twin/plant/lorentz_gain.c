@@ -1,6 +1,6 @@
 /* The Lorentz-force gain as a C callback for mjcb_act_gain: the same function as
- * twin.actuator.kf_from_table / lorentz_gain (the Python reference), compiled at first use by
- * twin.actuator.compiled_lorentz_gain() and checked bit-for-bit against it by the tests.
+ * twin.plant.actuator.kf_from_table / lorentz_gain (the Python reference), compiled at first use by
+ * twin.plant.actuator.compiled_lorentz_gain() and checked bit-for-bit against it by the tests.
  *
  * The table is the numeric whose index is the actuator's gainprm[0], laid out as
  * [n, gap_widening_per_A, x_1..x_n, push_1..push_n, pull_1..pull_n]; x is the actuator's tendon length

@@ -1,0 +1,1 @@
+"""Data package: meshes, force-constant table, calibrated parameters (installed as ``twin.assets``)."""

@@ -1,0 +1,1 @@
+"""Visualization: live streaming of runs to the Rerun viewer and its blueprint (``streaming``)."""
