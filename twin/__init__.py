@@ -2,12 +2,21 @@
 
 Main entry points: ``Twin`` (parameters, model, runs), the trajectories ``Sine``, ``Step``, ``Staircase``,
 ``RandomPath``, ``FileReference``, and ``TwinParams`` (the one parameter set with provenance).
+The names load on first use, so ``import twin`` (and ``twin --version``) stays cheap.
 """
-from twin.version import __version__
-from twin.sim.api import RunResult, Twin
-from twin.sim.loop import RunDiverged, Trace
-from twin.params import TwinParams
-from twin.sim.trajectories import FileReference, RandomPath, Sine, Staircase, Step
+from importlib import import_module
 
-__all__ = ["__version__", "FileReference", "RandomPath", "RunDiverged", "RunResult", "Sine", "Staircase", "Step", "Trace",
-           "Twin", "TwinParams"]
+from twin.version import __version__
+
+_HOMES = {"RunResult": "twin.sim.api", "Twin": "twin.sim.api", "RunDiverged": "twin.sim.loop",
+          "Trace": "twin.sim.loop", "TwinParams": "twin.params", "FileReference": "twin.sim.trajectories",
+          "RandomPath": "twin.sim.trajectories", "Sine": "twin.sim.trajectories",
+          "Staircase": "twin.sim.trajectories", "Step": "twin.sim.trajectories"}
+
+__all__ = ["__version__", *sorted(_HOMES)]
+
+
+def __getattr__(name: str):
+    if name in _HOMES:
+        return getattr(import_module(_HOMES[name]), name)
+    raise AttributeError(f"module 'twin' has no attribute {name!r}")
