@@ -101,7 +101,8 @@ def test_every_in_repo_reference_resolves():
         if path.suffix in (".stl",) or not path.is_file():
             continue
         text = path.read_text(errors="replace")
-        assert "../shared" not in text and "shared/reference" not in text and "DESIGN.md item" not in text, name
+        outside = [w for w in ("../" + "shared", "shared" + "/reference", "DESIGN" + ".md item") if w in text]
+        assert not outside, f"{name} refers outside the repository: {outside}"
         for cited in set(__import__("re").findall(r"docs/design\.md, (D\d+)", text)):
             assert cited in headings, f"{name} cites docs/design.md {cited}, which has no heading"
 
