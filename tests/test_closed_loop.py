@@ -32,6 +32,17 @@ def test_unstable_gain_is_reported_as_divergence(twin):
         twin.run(Sine(amplitude=0.5e-3, frequency=1.0), duration=2.0, kp=3000.0)
 
 
+def test_a_limit_cycle_is_divergence_and_its_frequency_is_named(twin):
+    """Kp = 1500 keeps the error bounded (0.4 mm rms) by oscillating against DAC1's end codes."""
+    with pytest.raises(RunDiverged, match=r"limit cycle at (\d+) Hz") as caught:
+        twin.run(Sine(amplitude=0.5e-3, frequency=1.0), duration=2.0, kp=1500.0)
+    named = float(__import__("re").search(r"limit cycle at (\d+) Hz", str(caught.value)).group(1))
+    code = caught.value.trace.dac1_code.astype(float)
+    spectrum = np.abs(np.fft.rfft(code - code.mean()))  # independent: the DAC code's dominant frequency
+    peak_hz = np.fft.rfftfreq(code.size, 1e-3)[np.argmax(spectrum)]
+    assert named == pytest.approx(peak_hz, rel=0.1)
+
+
 def test_cli_open_loop_json():
     out = run_cli("run", "open-loop", "--current", "0.1A", "--duration", "1s", "--json", "--quiet")
     assert out.returncode == 0, out.stderr

@@ -187,3 +187,31 @@ def test_mujoco_batch_accepts_the_compiled_callback_and_refuses_the_python_one(t
     with lorentz_gain_installed(compiled=False):
         with pytest.raises(ValueError, match="mjcb_act_gain"):
             Batch(twin.model, nsim=1).step()
+
+
+FOREIGN_USER_GAIN = """<mujoco><worldbody><body><joint name="j" type="slide"/><geom size=".1" mass="1"/></body>
+</worldbody><custom>{numeric}</custom><actuator><general joint="j" gaintype="user" gainprm="0"/></actuator></mujoco>"""
+
+
+@pytest.mark.parametrize("numeric", ["", '<numeric name="other" data="2 0 -1 1 1 1 1 1"/>',
+                                     '<numeric name="kf_table" data="3 0 -1 1 1 1"/>'])
+@pytest.mark.parametrize("compiled", [True, False])
+def test_both_callbacks_refuse_a_model_that_is_not_the_twins(numeric, compiled):
+    if compiled and compiled_lorentz_gain() is None:
+        pytest.skip("no C compiler here")
+    model = mujoco.MjModel.from_xml_string(FOREIGN_USER_GAIN.format(numeric=numeric))
+    data = mujoco.MjData(model)
+    data.ctrl[0] = 1.0
+    with lorentz_gain_installed(compiled=compiled), pytest.raises((mujoco.FatalError, ConfigError),
+                                                                   match="kf_table"):
+        mujoco.mj_step(model, data)
+
+
+def test_a_failed_compile_is_a_visible_warning_with_the_compilers_message(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    broken = tmp_path / "cc"
+    broken.write_text("#!/bin/sh\necho 'cc: fatal error: this compiler is broken' >&2\nexit 1\n")
+    broken.chmod(0o755)
+    monkeypatch.setenv("CC", str(broken))
+    with pytest.warns(RuntimeWarning, match="this compiler is broken"):
+        assert compiled_lorentz_gain.__wrapped__() is None

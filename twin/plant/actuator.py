@@ -28,6 +28,7 @@ import os
 import shutil
 import subprocess
 import threading
+import warnings
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
@@ -35,16 +36,30 @@ from typing import Iterator
 import mujoco
 import numpy as np
 
+from controllers.errors import ConfigError
 from controllers.force_constant import kf_from_table
 
 TABLE_NAME = "kf_table"
 
 
 def model_table(model: mujoco.MjModel, actuator_id: int = 0) -> np.ndarray:
-    """The numeric table an actuator's gain reads (a view into the model)."""
-    k = int(model.actuator_gainprm[actuator_id, 0])
-    adr = model.numeric_adr[k]
-    return model.numeric_data[adr:adr + model.numeric_size[k]]
+    """The numeric table an actuator's gain reads (a view into the model); refuses a model that has none.
+
+    The same checks as ``lorentz_gain.c``: gainprm[0] is the index of the numeric ``kf_table``, whose size is
+    2 + 3 n for its header n >= 2.
+    """
+    index = float(model.actuator_gainprm[actuator_id, 0])
+    k = int(index)
+    if index != k or not 0 <= k < model.nnumeric or model.numeric(k).name != TABLE_NAME:
+        raise ConfigError(f"actuator {actuator_id}'s gainprm[0] = {index:g} names no numeric {TABLE_NAME!r} "
+                          f"(the model has {model.nnumeric} numerics): not a model of the stage twin")
+    adr, size = model.numeric_adr[k], model.numeric_size[k]
+    table = model.numeric_data[adr:adr + size]
+    n = int(table[0]) if size else 0
+    if n < 2 or size != 2 + 3 * n or table[0] != n:
+        raise ConfigError(f"numeric {TABLE_NAME!r} has {size} values, header n = {table[0] if size else 0:g}; "
+                          "expected 2 + 3 n with n >= 2")
+    return table
 
 
 def force_constant(model: mujoco.MjModel, position_m: float, current_A: float, actuator_id: int = 0) -> float:
@@ -67,30 +82,45 @@ def _cache_dir() -> Path:
     return Path(base) / "stage-twin"
 
 
+# no fused multiply-adds: on CPUs with FMA they would round differently from the Python reference
+CFLAGS = ["-O2", "-ffp-contract=off", "-shared", "-fPIC"]
+
+
 @functools.lru_cache(maxsize=1)
 def compiled_lorentz_gain():
-    """The C callback (a ctypes function pointer), or None when no C compiler is at hand.
+    """The C callback (a ctypes function pointer), or None (with a warning saying why) when it cannot be built.
 
-    ``twin/lorentz_gain.c`` is compiled against MuJoCo's own headers (shipped in the wheel) into
-    ``~/.cache/stage-twin`` (``$XDG_CACHE_HOME``), once per source and MuJoCo version.
+    ``lorentz_gain.c`` is compiled against MuJoCo's own headers (shipped in the wheel) into
+    ``~/.cache/stage-twin`` (``$XDG_CACHE_HOME``), once per source, flags and MuJoCo version.
     """
-    include = Path(mujoco.__file__).parent / "include"
-    key = hashlib.sha256(SOURCE.read_bytes() + mujoco.__version__.encode()).hexdigest()[:16]
+    package = Path(mujoco.__file__).parent
+    include = package / "include"
+    # linked against MuJoCo's own library for mju_error (ctypes loads the callback with local symbols only)
+    libraries = sorted(package.glob("libmujoco.so*")) + sorted(package.glob("libmujoco*.dylib"))
+    link = [str(libraries[0]), f"-Wl,-rpath,{package}"] if libraries else []
+    key = hashlib.sha256(SOURCE.read_bytes() + " ".join(CFLAGS + link).encode()
+                         + mujoco.__version__.encode()).hexdigest()[:16]
     lib_path = _cache_dir() / f"lorentz_gain-{key}.so"
+    fallback = "the Python Lorentz-gain callback runs instead (same forces, about twice slower)"
     try:
         if not lib_path.is_file():
             compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
             if compiler is None:
+                warnings.warn(f"no C compiler (cc, gcc or $CC) found; {fallback}", RuntimeWarning, stacklevel=2)
                 return None
             lib_path.parent.mkdir(parents=True, exist_ok=True)
             tmp = lib_path.with_name(f"{lib_path.name}.{os.getpid()}.tmp")
-            done = subprocess.run([compiler, "-O2", "-shared", "-fPIC", f"-I{include}", str(SOURCE), "-o", str(tmp),
-                                   "-lm"], capture_output=True, text=True)
+            done = subprocess.run([compiler, *CFLAGS, f"-I{include}", str(SOURCE), "-o", str(tmp), *link, "-lm"],
+                                  capture_output=True, text=True)
             if done.returncode != 0:
+                warnings.warn(f"compiling {SOURCE.name} with {compiler} failed; {fallback}:\n{done.stderr.strip()}",
+                              RuntimeWarning, stacklevel=2)
                 return None
             os.replace(tmp, lib_path)  # atomic: parallel workers may race to build it
         lib = ctypes.CDLL(str(lib_path))
-    except OSError:  # no writable cache, or a library that will not load: the Python callback serves
+    except OSError as exc:  # no writable cache, or a library that will not load
+        warnings.warn(f"the compiled Lorentz-gain callback is unavailable ({exc}); {fallback}", RuntimeWarning,
+                      stacklevel=2)
         return None
     return GAIN_CALLBACK(ctypes.cast(lib.twin_lorentz_gain, ctypes.c_void_p).value)
 

@@ -4,7 +4,13 @@ At sample k (t_k = k Ts) the controller reads the encoder count of the head's po
 two DAC codes that take effect at t_k and hold until t_{k+1} (``StageHardware``). The feedforward therefore
 uses r_k (and r_{k+1} with the ``central`` scheme). The loop records a ``Trace`` and stops with
 ``RunDiverged`` (when, and what) on NaN, a head position beyond the stroke's end stops, a tracking error
-above 1 mm (an unstable loop held in a limit cycle by the drive's saturation), or a MuJoCo warning.
+above 1 mm, a MuJoCo warning, or a limit cycle: an unstable loop held by the DAC's saturation, which keeps
+the error bounded (0.4 mm rms at Kp = 1500) but is no tracking. The limit cycle is recognised from what
+physics allows a tracking loop: within a window of ``LIMIT_CYCLE_WINDOW`` samples, DAC1 sits at an end code
+in at least ``LIMIT_CYCLE_SATURATED`` of them while its output reverses sign at least
+``LIMIT_CYCLE_REVERSALS`` times. A reference inside the stroke needs at most |k x| + |m a| ~ 9 N, i.e.
+0.7 A of the drive's 4.2 A at full scale, so a saturated, alternating DAC is the loop's own oscillation;
+its frequency (reversals / 2 per window) is named in the message.
 """
 from __future__ import annotations
 
@@ -20,6 +26,9 @@ from twin.hardware.stage_hardware import Event, StageHardware
 
 END_STOP_M = 5.1e-3  # assumed: end stops 0.1 mm beyond the rated +-5 mm stroke
 LOST_TRACKING_M = 1e-3  # an error of a fifth of the stroke: the loop oscillates against its saturations
+LIMIT_CYCLE_WINDOW = 200  # samples (0.2 s): two periods of anything above 10 Hz
+LIMIT_CYCLE_SATURATED = 0.2  # fraction of the window with DAC1 at an end code
+LIMIT_CYCLE_REVERSALS = 4  # sign reversals of the DAC1 code: two full oscillations
 
 
 class RunDiverged(ConfigError):
@@ -93,13 +102,23 @@ class Observer(Protocol):
     def on_samples(self, trace: Trace, start: int, stop: int, events: list[Event]) -> None: ...
 
 
+def limit_cycle_hz(dac1_code: np.ndarray, code_max: int, sample_time_s: float) -> float | None:
+    """The frequency (Hz) of a saturated oscillation of the DAC1 codes in this window, or None if there is none."""
+    saturated = np.count_nonzero(np.abs(dac1_code) >= code_max) / dac1_code.size
+    reversals = np.count_nonzero(np.diff(np.sign(dac1_code)) != 0)
+    if saturated >= LIMIT_CYCLE_SATURATED and reversals >= LIMIT_CYCLE_REVERSALS:
+        return reversals / 2.0 / (dac1_code.size * sample_time_s)
+    return None
+
+
 def run_closed_loop(hardware: StageHardware, controller: StageController, reference_m: np.ndarray, *,
                     observers: tuple[Observer, ...] = (), observe_every: int = 1000,
                     lost_tracking_m: float = LOST_TRACKING_M,
                     progress: Callable[[float], None] | None = None) -> Trace:
     """Run ``len(reference_m)`` samples; ``reference_m[k]`` is r at t_k. Returns the full trace.
 
-    ``lost_tracking_m`` is the error beyond which the run counts as diverged (``inf`` for open loop).
+    ``lost_tracking_m`` is the error beyond which the run counts as diverged; ``inf`` (open loop) also turns
+    off the limit-cycle check, since an open-loop current has no loop to oscillate.
     """
     n = len(reference_m)
     tr = Trace.empty(n)
@@ -111,17 +130,26 @@ def run_closed_loop(hardware: StageHardware, controller: StageController, refere
     ref = tr.reference_m.tolist()  # Python floats: cheap per-sample indexing
     ref_next = ref[1:] + ref[-1:]
     last_flush = 0
+    closed = math.isfinite(lost_tracking_m)
+    code_max = hardware.dac1.scale.code_max
     for k in range(n):
         count = hardware.read_encoder()
         x = ph.head_position_m
         r = ref[k]
         y = count * res
         lost = abs(y - r) > lost_tracking_m
-        if not (abs(x) <= END_STOP_M) or lost or (k % 100 == 0 and ph.warnings()):
+        cycle_hz = None
+        if k % 100 == 0:
+            if closed and k >= LIMIT_CYCLE_WINDOW:
+                cycle_hz = limit_cycle_hz(tr.dac1_code[k - LIMIT_CYCLE_WINDOW:k], code_max, ts)
+        if not (abs(x) <= END_STOP_M) or lost or cycle_hz is not None or (k % 100 == 0 and ph.warnings()):
             if ph.warnings():
                 what = f"MuJoCo warning {ph.warnings()}"
             elif lost:
                 what = f"tracking error {(y - r) * 1e3:.3g} mm exceeds {lost_tracking_m * 1e3:g} mm"
+            elif cycle_hz is not None:
+                what = (f"a limit cycle at {cycle_hz:.0f} Hz: DAC1 alternates between its end codes (the loop "
+                        "oscillates against the DAC's saturation)")
             else:
                 what = f"head position {x:.6g} m" + (" beyond the end stops at +-5.1 mm" if math.isfinite(x) else "")
             tr.error_m[:k] = tr.measured_m[:k] - tr.reference_m[:k]
