@@ -110,4 +110,16 @@ def test_experiment_streams_its_runs_to_a_recording(tmp_path):
     assert out.returncode == 0, out.stderr
     rows, _, _ = _read(path)
     for label in ("force-to-current_on", "force-to-current_off"):
-        assert rows[f"/runs/{label}/signals/error_nm"] == 2000  # the quick ablation: 2 s at 1 kHz
+        assert rows[f"/runs/ablation/{label}/signals/error_nm"] == 2000  # the quick ablation: 2 s at 1 kHz
+
+
+def test_reproduce_saves_every_experiment_into_one_recording(tmp_path, monkeypatch):
+    from twin.cli import main
+    from twin.studies import report
+    monkeypatch.setattr(report, "ORDER", ["ablation", "step"])
+    path = tmp_path / "all.rrd"
+    assert main(["reproduce", "--quick", "--workers", "1", "--quiet", "--out", str(tmp_path / "r"),
+                 "--save", str(path)]) == 0
+    rows, _, _ = _read(path)
+    assert rows["/runs/ablation/force-to-current_on/signals/error_nm"] == 2000
+    assert rows["/runs/step/step_coil/signals/error_nm"] == 1500  # the quick step: 1.5 s

@@ -183,13 +183,14 @@ def _cmd_experiment(args: argparse.Namespace) -> None:
     from twin.params import TwinParams
     from twin.progress import Progress
     from twin.studies.experiments import EXPERIMENTS
-    from twin.viz.streaming import stream_results
+    from twin.viz.streaming import recording, stream_results
     overrides = overrides_from_args(args)
     params = TwinParams.default().with_overrides(overrides)  # a bad override fails here, before any run
     progress = Progress(f"experiment {args.name}", enabled=not args.quiet)
     result = EXPERIMENTS[args.name](quick=args.quick, overrides=overrides, workers=args.workers, progress=progress)
     _print_result(args, result)
-    stream_results(_rerun_target(args), args.name, result.traces, params)
+    with recording(_rerun_target(args)) as rec:
+        stream_results(rec, args.name, result.traces, params)
 
 
 def _cmd_design(args: argparse.Namespace) -> None:
@@ -208,13 +209,13 @@ def _print_result(args: argparse.Namespace, result) -> None:
 def _cmd_reproduce(args: argparse.Namespace) -> None:
     from twin.params import TwinParams
     from twin.studies.report import reproduce
-    from twin.viz.streaming import stream_results
+    from twin.viz.streaming import recording, stream_results
     out = Path(args.out or ("out/quick" if args.quick else "out/full"))
     overrides = overrides_from_args(args)
     params = TwinParams.default().with_overrides(overrides)  # also checks the overrides before any run
-    target = _rerun_target(args)
-    reproduce(out, quick=args.quick, workers=args.workers, progress_enabled=not args.quiet, overrides=overrides,
-              on_result=lambda r: stream_results(target, r.name, r.traces, params))
+    with recording(_rerun_target(args)) as rec:  # one recording (one server for --serve) for every experiment
+        reproduce(out, quick=args.quick, workers=args.workers, progress_enabled=not args.quiet, overrides=overrides,
+                  on_result=lambda r: stream_results(rec, r.name, r.traces, params))
     print(f"wrote {out / 'report.md'}, {out / 'results.json'} and figures", file=sys.stderr)
     if args.json:
         print(json.dumps({"report": str(out / "report.md"), "results": str(out / "results.json")}))

@@ -221,20 +221,34 @@ def peak_magnification(peak_m: float) -> float:
     return max(1.0, 5e-3 / peak_m) if peak_m > 0 else 1.0
 
 
-def stream_results(target: RerunTarget, name: str, traces: dict[str, Trace], params: TwinParams) -> None:
-    """Log an experiment's finished runs, each below ``runs/<label>/``, to the recording the flags ask for.
+def stream_results(rec: rr.RecordingStream | None, name: str, traces: dict[str, Trace], params: TwinParams) -> None:
+    """Log an experiment's finished runs, each below ``runs/<experiment>/<label>/``, to ``rec`` (None: nowhere).
 
-    The runs of an experiment go through a process pool, so they are streamed when the experiment ends.
+    The runs of an experiment go through a process pool, so they are streamed when the experiment ends; a
+    command that runs several experiments streams them all into its one recording.
     """
-    if not target.active or not traces:
+    if rec is None or not traces:
+        return
+    exp = _entity_part(name)
+    rec.log(f"experiments/{exp}", rr.TextDocument(f"# {name}\n\n" + "\n".join(f"- {label}" for label in traces)),
+            static=True)
+    for label, trace in traces.items():
+        stream = RerunStream(rec, name=f"{name}: {label}", params=params, prefix=f"runs/{exp}/{_entity_part(label)}/")
+        stream.on_samples(trace, 0, len(trace), [])
+
+
+def _entity_part(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.+-]+", "_", text).strip("_")
+
+
+@contextmanager
+def recording(target: RerunTarget) -> Iterator[rr.RecordingStream | None]:
+    """One recording for a whole command (every experiment of a reproduce in it), or None if nothing streams."""
+    if not target.active:
+        yield None
         return
     with _recording(target, None) as rec:
-        rec.log("experiment", rr.TextDocument(f"# {name}\n\n" + "\n".join(f"- {label}" for label in traces)),
-                static=True)
-        for label, trace in traces.items():
-            part = re.sub(r"[^A-Za-z0-9_.+-]+", "_", label).strip("_")
-            stream = RerunStream(rec, name=f"{name}: {label}", params=params, prefix=f"runs/{part}/")
-            stream.on_samples(trace, 0, len(trace), [])
+        yield rec
 
 
 @contextmanager
