@@ -9,9 +9,8 @@ from controllers.errors import ConfigError
 from controllers.force_constant import ForceConstantTable, shaped_table
 from controllers.pid import PID, PIDGains
 from controllers.plant_inverse import MassSpringDamper, PlantInverse
-from controllers.stage_controller import (ControllerSignals, ElectronicCoil, StageController,
-                                          StageControllerConfig, paper_kp)
+from controllers.stage_controller import ControllerSignals, ElectronicCoil, StageController, StageControllerConfig
 
 __all__ = ["ConfigError", "ControllerSignals", "CurrentToVoltage", "DacScale", "ElectronicCoil",
            "ForceConstantTable", "ForceToCurrent", "MassSpringDamper", "PID", "PIDGains", "PlantInverse",
-           "StageController", "StageControllerConfig", "paper_kp", "shaped_table"]
+           "StageController", "StageControllerConfig", "shaped_table"]

@@ -1,4 +1,5 @@
-"""Volts to DAC codes, as the DAQ card's driver does it (NI 6229: 16 bit, +-10 V, Sec. 2.2/3.3).
+"""Volts to DAC codes, as the DAQ card's driver does it (the NI 6229's channels, Sec. 2.2/3.3;
+bits and range come from the parameter set).
 
 A code c in [-2^(bits-1), 2^(bits-1) - 1] stands for c * LSB volts with LSB = 2 * half_range / 2^bits
 (305.18 uV for 16 bit, +-10 V). Out-of-range voltages are clipped to the end codes.
@@ -15,8 +16,8 @@ from controllers.errors import check_range
 class DacScale:
     """Resolution and range of one bipolar DAC."""
 
-    bits: int = 16  # NI 6229, Sec. 2.2
-    half_range_V: float = 10.0  # +-10 V, Sec. 2.2
+    bits: int
+    half_range_V: float
 
     lsb_V: float = field(init=False)
     code_min: int = field(init=False)

@@ -4,10 +4,10 @@
 force-constant table. The position x is the *measured* head position: Kf depends on where the coil
 actually is, the encoder gives that to 10 nm, and at the micrometre tracking errors of interest the
 reference and the measurement pick the same Kf to better than 1e-6. Disabled (the ablation of
-Fig. 6b), it uses one average constant (13.5 N/A).
+Fig. 6b), it uses one average constant (the measured average of Sec. 3.2).
 
-``CurrentToVoltage`` inverts the drive's I = T*V + I0 (Sec. 3.1: T = 0.4217 A/V, I0 = -0.005 A) with the
-controller's own estimate. The drive's offset I0 belongs once to the summed drive voltage, so the
+``CurrentToVoltage`` inverts the drive's I = T*V + I0 (Sec. 3.1) with the controller's own estimate of T and I0.
+The values come from the parameter set (``twin.params``); these classes keep no defaults of their own. The drive's offset I0 belongs once to the summed drive voltage, so the
 electronic-coil path, whose voltage is added to the main path's by the summing amplifier, uses the
 incremental inverse V = I / T (``include_offset=False``): two offset corrections would double it.
 """
@@ -24,8 +24,8 @@ class ForceToCurrent:
     """Commanded current (A) for a force (N) at a measured position (m)."""
 
     table: ForceConstantTable
-    enabled: bool = True
-    average_N_per_A: float = 13.5  # measured average, Sec. 3.2
+    enabled: bool
+    average_N_per_A: float  # the one constant used when disabled
 
     def __post_init__(self) -> None:
         check_positive("average_N_per_A", self.average_N_per_A, unit="N/A")
@@ -40,8 +40,8 @@ class ForceToCurrent:
 class CurrentToVoltage:
     """Drive input voltage (V) for a current (A): the inverse of I = T*V + I0."""
 
-    transconductance_A_per_V: float = 0.4217  # Sec. 3.1
-    offset_A: float = -0.005  # Sec. 3.1
+    transconductance_A_per_V: float
+    offset_A: float
 
     def __post_init__(self) -> None:
         check_positive("transconductance_A_per_V", self.transconductance_A_per_V, unit="A/V")

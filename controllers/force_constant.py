@@ -2,8 +2,8 @@
 
 The paper (Sec. 2.4, 3.2, Fig. 6a) measures a pushing constant (current > 0, force toward +x) and a
 pulling constant (current < 0) that differ and vary along the stroke. ``ForceConstantTable`` holds
-such a table, validates it (covers the +-5 mm stroke, strictly increasing positions, positive
-constants) and interpolates it linearly. The CSV format is three columns with a header:
+such a table, validates it (strictly increasing positions, positive constants; ``check_covers`` for the
+stroke, which the parameter set knows) and interpolates it linearly. The CSV format is three columns with a header:
 ``position_m,push_N_per_A,pull_N_per_A``.
 
 This module imports no MuJoCo: the same table is the plant's "true" actuator (the twin writes it
@@ -18,8 +18,6 @@ from pathlib import Path
 import numpy as np
 
 from controllers.errors import ConfigError
-
-STROKE_M = 5e-3  # one-sided stroke, Sec. 5.3
 
 
 @dataclass(frozen=True, eq=False)
@@ -49,9 +47,6 @@ class ForceConstantTable:
             i = int(np.argmax(np.diff(x) <= 0))
             raise ConfigError(f"{where}: position_m must be strictly increasing, but row {i + 2} "
                               f"({x[i + 1]:g} m) does not exceed row {i + 1} ({x[i]:g} m)")
-        if x[0] > -STROKE_M or x[-1] < STROKE_M:
-            raise ConfigError(f"{where}: positions must cover the stroke [-0.005, 0.005] m, "
-                              f"got [{x[0]:g}, {x[-1]:g}] m; extend the table")
         for name, col in (("push_N_per_A", push), ("pull_N_per_A", pull)):
             if np.any(col <= 0):
                 raise ConfigError(f"{where}: {name} must be positive (a magnitude), got min {col.min():g}")
@@ -97,11 +92,13 @@ class ForceConstantTable:
         """
         return kf_from_table(self._flat, position_m, force_sign)
 
-    def average(self) -> float:
-        """Mean of push and pull over the +-5 mm stroke (N/A): the single constant used without the block."""
-        xs = np.linspace(-STROKE_M, STROKE_M, 1001)
-        return float(0.5 * (np.interp(xs, self.position_m, self.push_N_per_A).mean()
-                            + np.interp(xs, self.position_m, self.pull_N_per_A).mean()))
+    def check_covers(self, stroke_m: float) -> "ForceConstantTable":
+        """The table itself if its positions span [-stroke_m, stroke_m] (m), else a ``ConfigError``."""
+        x = self.position_m
+        if x[0] > -stroke_m or x[-1] < stroke_m:
+            raise ConfigError(f"force-constant table ({self.source}): positions must cover the stroke "
+                              f"[{-stroke_m:g}, {stroke_m:g}] m, got [{x[0]:g}, {x[-1]:g}] m; extend the table")
+        return self
 
     def scaled(self, factor: float) -> "ForceConstantTable":
         """The same table with both constants multiplied by ``factor`` (a force-constant error, d4)."""
@@ -147,16 +144,16 @@ def kf_from_table(table: np.ndarray, position_m: float, current_A: float) -> flo
     return push if current_A >= 0.0 else pull
 
 
-def shaped_table(*, average_N_per_A: float, half_gap_fraction: float, gap_slope: float = 0.4,
+def shaped_table(*, average_N_per_A: float, half_gap_fraction: float, stroke_m: float, gap_slope: float = 0.4,
                  end_droop: float = 0.03, span_m: float = 6e-3, points: int = 49) -> ForceConstantTable:
     """A table of the shape Sec. 2.4/3.2 describe, for when no measured table is at hand.
 
     Push and pull are mirror images about a common curve that averages ``average_N_per_A`` over the
-    stroke and droops by ``end_droop`` (fraction) at +-5 mm (fringing at the gap's ends). The back plate
-    lowers push and raises pull: pull - push = 2 * half_gap_fraction * average * (1 + gap_slope * x / 5 mm).
+    stroke and droops by ``end_droop`` (fraction) at +-``stroke_m`` (fringing at the gap's ends). The back plate
+    lowers push and raises pull: pull - push = 2 * half_gap_fraction * average * (1 + gap_slope * x / stroke_m).
     """
     x = np.linspace(-span_m, span_m, points)
-    u = x / STROKE_M
+    u = x / stroke_m
     common = average_N_per_A * (1.0 - end_droop * (u * u - 1.0 / 3.0))  # mean of u^2 over [-1, 1] is 1/3
     half_gap = half_gap_fraction * average_N_per_A * (1.0 + gap_slope * u)
     return ForceConstantTable(x, common - half_gap, common + half_gap, source="shaped_table")

@@ -13,9 +13,7 @@ Difference equations (I and D are the integrator and filtered-derivative states)
 with P = Kp, Ki' = Kp*Ki, Kd' = Kp*Kd for the printed form and P, Ki', Kd' = Kp, Ki, Kd for the parallel one.
 The derivative filter is stable for 0 <= N*Ts < 2.
 
-N is not given in the paper. This class defaults to N = 100 1/s, Simulink's PID block default, which the
-printed form (Simulink's ideal form with forward-Euler integrator and filter) suggests the authors used;
-the twin runs the value its global calibration found (``assets/calibrated.toml``).
+N is not given in the paper (docs/design.md, D2); the parameter set carries it (calibrated once, globally).
 """
 from __future__ import annotations
 
@@ -32,9 +30,9 @@ class PIDGains:
 
     kp: float
     ki: float
-    kd: float = 0.0
-    derivative_filter_per_s: float = 100.0  # assumed: Simulink default, see module docstring
-    form: str = "printed"
+    kd: float
+    derivative_filter_per_s: float
+    form: str
 
     def __post_init__(self) -> None:
         if self.form not in FORMS:

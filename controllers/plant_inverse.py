@@ -23,9 +23,9 @@ SCHEMES = ("backward", "central")
 class MassSpringDamper:
     """The controller's model of the stage: mass (kg), damping (N s/m), stiffness (N/m)."""
 
-    mass_kg: float = 0.085  # identified, Sec. 4.1
-    damping_N_s_per_m: float = 9.243  # identified, Sec. 4.1
-    stiffness_N_per_m: float = 1691.0  # identified, Sec. 4.1
+    mass_kg: float
+    damping_N_s_per_m: float
+    stiffness_N_per_m: float
 
     def __post_init__(self) -> None:
         check_positive("mass_kg", self.mass_kg, unit="kg")

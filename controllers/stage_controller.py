@@ -24,36 +24,26 @@ from controllers.force_constant import ForceConstantTable
 from controllers.pid import PID, PIDGains
 from controllers.plant_inverse import MassSpringDamper, PlantInverse
 
-PAPER_KP_BY_FREQUENCY_HZ = {1.0: 15.0, 5.0: 125.0, 10.0: 175.0}  # Sec. 4.2
-
-
-def paper_kp(frequency_hz: float) -> float:
-    """Kp the paper used for a sine of this frequency (15 at 1 Hz, 125 at 5 Hz, 175 at 10 Hz, Sec. 4.2).
-
-    Between the listed frequencies the next higher listed value applies; other trajectories use 15.
-    """
-    for f in sorted(PAPER_KP_BY_FREQUENCY_HZ):
-        if frequency_hz <= f + 1e-9:
-            return PAPER_KP_BY_FREQUENCY_HZ[f]
-    return PAPER_KP_BY_FREQUENCY_HZ[10.0]
-
-
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class StageControllerConfig:
-    """Everything the controller software knows: gains, models of the hardware, rates."""
+    """Everything the controller software knows: gains, models of the hardware, rates.
 
-    sample_time_s: float = 1e-3  # 1 kHz, Sec. 3.1
-    pid: PIDGains = PIDGains(kp=15.0, ki=11500.0, kd=1.0)  # Sec. 4.2 (1 Hz runs)
-    ecoil_pi: PIDGains = PIDGains(kp=1.0, ki=19.0, kd=0.0)  # Sec. 4.2
-    ecoil: bool = True
-    gain_A: float = 47.0  # Sec. 2.3 / 4.2
-    model: MassSpringDamper = MassSpringDamper()  # identified m, c, k, Sec. 4.1
-    feedforward_scheme: str = "backward"
-    force_to_current: bool = True
-    average_N_per_A: float = 13.5  # Sec. 3.2
-    drive: CurrentToVoltage = CurrentToVoltage()  # Sec. 3.1
-    dac: DacScale = DacScale()
-    encoder_resolution_m: float = 10e-9  # RGH240, Sec. 3.3
+    No defaults: the values come from the parameter set (``twin.Twin.controller_config`` builds this from
+    ``twin.params``), or, on the real stage, from its commissioning.
+    """
+
+    sample_time_s: float  # s
+    pid: PIDGains  # main coil
+    ecoil_pi: PIDGains  # electronic coil
+    ecoil: bool
+    gain_A: float  # the e-coil's software amplification A
+    model: MassSpringDamper  # identified m, c, k
+    feedforward_scheme: str
+    force_to_current: bool
+    average_N_per_A: float  # the one force constant used without the force-to-current block
+    drive: CurrentToVoltage  # the controller's estimate of the drive
+    dac: DacScale
+    encoder_resolution_m: float  # m per count
 
     def __post_init__(self) -> None:
         check_positive("sample_time_s", self.sample_time_s, unit="s")

@@ -11,6 +11,17 @@ from controllers import (PID, CurrentToVoltage, DacScale, ForceToCurrent, MassSp
 from controllers.errors import ConfigError
 
 TS = 1e-3
+PAPER_MODEL = MassSpringDamper(0.085, 9.243, 1691.0)  # Sec. 4.1
+STROKE = 5e-3  # Sec. 5.3
+
+
+def paper_config(**changes) -> StageControllerConfig:
+    """The controller as Sec. 3.3 / 4.2 set it up, literal values from the paper."""
+    values = dict(sample_time_s=TS, pid=PIDGains(15.0, 11500.0, 1.0, 100.0, "printed"),
+                  ecoil_pi=PIDGains(1.0, 19.0, 0.0, 100.0, "printed"), ecoil=True, gain_A=47.0, model=PAPER_MODEL,
+                  feedforward_scheme="backward", force_to_current=True, average_N_per_A=13.5,
+                  drive=CurrentToVoltage(0.4217, -0.005), dac=DacScale(16, 10.0), encoder_resolution_m=10e-9)
+    return StageControllerConfig(**{**values, **changes})
 
 
 def test_controllers_package_never_imports_mujoco():
@@ -36,7 +47,7 @@ def test_pid_printed_form_step_response():
 
 
 def test_pid_ramp_integrates_as_forward_euler():
-    pid = PID(PIDGains(2.0, 10.0, 0.0), TS)
+    pid = PID(PIDGains(2.0, 10.0, 0.0, 100.0, "printed"), TS)
     ramp = np.arange(6) * 1e-3
     out = [pid.step(e) for e in ramp]
     expected = [2.0 * e + 2.0 * 10.0 * TS * ramp[:k].sum() for k, e in enumerate(ramp)]
@@ -51,14 +62,14 @@ def test_pid_parallel_form_does_not_scale_integral_and_derivative_by_kp():
 
 
 def test_pid_reset_and_bad_gains():
-    pid = PID(PIDGains(1.0, 1.0, 0.0), TS)
+    pid = PID(PIDGains(1.0, 1.0, 0.0, 100.0, "printed"), TS)
     pid.step(1.0)
     pid.reset()
     assert (pid.integral, pid.derivative, pid.previous_error) == (0.0, 0.0, None)
     with pytest.raises(ConfigError, match="kp"):
-        PIDGains(-1.0, 0.0)
+        PIDGains(-1.0, 0.0, 0.0, 100.0, "printed")
     with pytest.raises(ConfigError, match="N\\*Ts"):
-        PID(PIDGains(1.0, 0.0, 1.0, derivative_filter_per_s=3000.0), TS)
+        PID(PIDGains(1.0, 0.0, 1.0, 3000.0, "printed"), TS)
 
 
 def test_feedforward_of_a_sine_is_the_backward_difference_plant_inverse():
@@ -78,7 +89,7 @@ def test_feedforward_of_a_sine_is_the_backward_difference_plant_inverse():
 
 
 def test_feedforward_central_scheme_needs_the_next_sample():
-    ff = PlantInverse(MassSpringDamper(), TS, "central")
+    ff = PlantInverse(PAPER_MODEL, TS, "central")
     with pytest.raises(ConfigError, match="next reference"):
         ff.step(0.0)
     ff.reset()
@@ -87,13 +98,13 @@ def test_feedforward_central_scheme_needs_the_next_sample():
 
 
 def test_force_to_current_uses_push_and_pull_on_either_side_of_zero():
-    table = shaped_table(average_N_per_A=13.5, half_gap_fraction=0.05)
-    block = ForceToCurrent(table)
+    table = shaped_table(average_N_per_A=13.5, half_gap_fraction=0.05, stroke_m=STROKE)
+    block = ForceToCurrent(table, True, 13.5)
     x = 1e-3
     assert block.current(1.0, x) == pytest.approx(1.0 / np.interp(x, table.position_m, table.push_N_per_A))
     assert block.current(-1.0, x) == pytest.approx(-1.0 / np.interp(x, table.position_m, table.pull_N_per_A))
     assert block.current(0.0, x) == 0.0
-    assert ForceToCurrent(table, enabled=False).current(1.35, x) == pytest.approx(0.1)
+    assert ForceToCurrent(table, False, 13.5).current(1.35, x) == pytest.approx(0.1)
 
 
 def test_current_to_voltage_inverts_the_drive():
@@ -104,15 +115,15 @@ def test_current_to_voltage_inverts_the_drive():
 
 
 def test_dac_scale_codes():
-    dac = DacScale()
+    dac = DacScale(16, 10.0)
     assert dac.lsb_V == pytest.approx(20.0 / 65536)
     assert dac.code(1.0) == round(1.0 / dac.lsb_V)
     assert dac.code(11.0) == 32767 and dac.code(-11.0) == -32768
 
 
 def test_electronic_coil_output_is_scaled_by_A():
-    table = shaped_table(average_N_per_A=13.5, half_gap_fraction=0.05)
-    cfg = StageControllerConfig(ecoil=True, gain_A=47.0)
+    table = shaped_table(average_N_per_A=13.5, half_gap_fraction=0.05, stroke_m=STROKE)
+    cfg = paper_config()
     ctl = StageController(cfg, table)
     for count, r in [(0, 0.0), (0, 1e-6), (50, 2e-6), (150, 3e-6)]:
         code1, code2 = ctl.step(count, r)
@@ -123,5 +134,5 @@ def test_electronic_coil_output_is_scaled_by_A():
     assert code2 == cfg.dac.code(-47.0 * i_e / 0.4217)
     assert code1 == cfg.dac.code(-(s.current_main_A + 0.005) / 0.4217)
     assert s.force_command_N == pytest.approx(s.force_feedforward_N + s.force_feedback_N)
-    off = StageController(StageControllerConfig(ecoil=False), table)
+    off = StageController(paper_config(ecoil=False), table)
     assert off.step(0, 1e-6)[1] == 0

@@ -143,7 +143,7 @@ def test_bad_inputs_name_the_parameter():
     with pytest.raises(ConfigError, match="stiffness_N_per_m.*-5"):
         TwinParams().with_overrides(**{"mechanics.stiffness_N_per_m": -5.0})
     with pytest.raises(ConfigError, match="cover the stroke"):
-        ForceConstantTable(np.array([-4e-3, 4e-3]), np.array([13.0, 13.0]), np.array([14.0, 14.0]))
+        ForceConstantTable(np.array([-4e-3, 4e-3]), np.array([13.0, 13.0]), np.array([14.0, 14.0])).check_covers(5e-3)
     with pytest.raises(ConfigError, match="strictly increasing"):
         ForceConstantTable(np.array([-6e-3, 1e-3, 0.0, 6e-3]), np.ones(4), np.ones(4))
     with pytest.raises(ConfigError, match="not found"):
@@ -168,7 +168,7 @@ def test_toml_overrides(tmp_path):
     assert low_frequency_plant(tw.model).stiffness_N_per_m == pytest.approx(1700.0, rel=1e-9)
     bad = tmp_path / "bad.toml"
     bad.write_text("[control\n")
-    with pytest.raises(ConfigError, match="not valid TOML"):
+    with pytest.raises(ConfigError, match="not a valid UTF-8 TOML"):
         Twin(toml=bad)
 
 

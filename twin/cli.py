@@ -119,6 +119,16 @@ def _trajectory(args: argparse.Namespace):
     return FileReference(args.path)
 
 
+def _scenario(args: argparse.Namespace):
+    """The run the options describe, as the one ``Scenario`` object."""
+    from twin.sim.scenario import Scenario
+    if args.trajectory == "scenario":
+        return Scenario.from_toml(args.path)
+    return Scenario(_trajectory(args), args.duration, ecoil=args.ecoil, seed=args.seed, kp=args.kp, ki=args.ki,
+                    kd=args.kd, gain_A=args.gain_a, force_to_current=False if args.no_force_to_current else None,
+                    transient_s=args.transient)
+
+
 def _cmd_run(args: argparse.Namespace) -> None:
     from twin.progress import Progress
     from twin.viz.streaming import run_stream
@@ -139,20 +149,19 @@ def _cmd_run(args: argparse.Namespace) -> None:
                 f"{payload['final_position_m'] * 1e3:.6f} mm (static Kf(x) I / k = {expected * 1e3:.6f} mm); "
                 f"{len(events)} events")
     else:
-        traj = _trajectory(args)
-        traj.validate(args.duration)
-        peak = float(np.max(np.abs(traj.position(np.arange(0.0, args.duration, 1e-3)))))
-        with run_stream(target, f"run {args.trajectory}", tw.params, tw.model, peak_m=peak,
-                              description=str(traj.describe())) as observers:
-            result = tw.run(traj, duration=args.duration, ecoil=args.ecoil, seed=args.seed,
-                            kp=args.kp, ki=args.ki, kd=args.kd, gain_A=args.gain_a,
-                            force_to_current=False if args.no_force_to_current else None,
-                            transient_s=args.transient, progress=progress, observers=observers)
+        scenario = _scenario(args)
+        traj, params = scenario.trajectory, tw.variant(scenario.overrides).params
+        traj.validate(scenario.duration, stroke_m=params.mechanics.stroke_m,
+                      max_speed_m_per_s=params.encoder.max_speed_m_per_s)  # before a viewer opens
+        peak = float(np.max(np.abs(traj.position(np.arange(0.0, scenario.duration, 1e-3)))))
+        with run_stream(target, f"run {traj.name}", params, tw.model, peak_m=peak,
+                        description=str(traj.describe())) as observers:
+            result = tw.run(scenario, progress=progress, observers=observers)
         trace = result.trace
         payload = result.to_json()
         text = (f"{traj.name}: RMSE {result.rmse * 1e6:.4f} um, MAXE {result.maxe * 1e6:.4f} um over "
                 f"[{result.metrics.window_start_s:g}, {result.metrics.window_end_s:g}] s, e-coil "
-                f"{'on' if args.ecoil else 'off'}, Kp {result.controller.pid.kp:g}; {len(result.events)} events")
+                f"{'on' if scenario.ecoil else 'off'}, Kp {result.controller.pid.kp:g}; {len(result.events)} events")
     if args.save_trace:
         trace.save(args.save_trace)
         payload["trace_file"] = args.save_trace
@@ -251,23 +260,31 @@ def build_parser() -> argparse.ArgumentParser:
         "staircase": "steps up then down (Sec. 4.4)",
         "random": "a seeded band-limited random path (Sec. 4.5)",
         "file": "a reference from a CSV file with columns time_s,position_m",
+        "scenario": "a whole run (trajectory, duration, gains, seed, parameters) from a TOML file",
     }
+    from twin.params import Control
+    paper = Control()
     for name, help_text in specs.items():
         p = traj.add_parser(name, help=help_text, description=help_text)
-        p.add_argument("--duration", type=_q("time", "--duration"), default=3.0, help="run length (default 3s)")
-        p.add_argument("--seed", type=int, default=0, help="seed of the run's noise (default 0)")
         p.add_argument("--save-trace", metavar="NPZ", help="write the trace arrays to this .npz file")
         _add_common(p)
         _add_rerun(p)
+        if name == "scenario":
+            p.add_argument("path", help="TOML file with [trajectory], [run], [controller], [parameters] tables")
+            continue
+        p.add_argument("--duration", type=_q("time", "--duration"), default=3.0, help="run length (default 3s)")
+        p.add_argument("--seed", type=int, default=0, help="seed of the run's noise (default 0)")
         if name == "open-loop":
             p.add_argument("--current", type=_q("current", "--current"), required=True, help="coil current, e.g. 0.1A")
             continue
         p.add_argument("--no-ecoil", dest="ecoil", action="store_false", help="coil only (no electronic coil)")
-        p.add_argument("--kp", type=float, help="PID Kp (default 15; the paper used 125 at 5 Hz, 175 at 10 Hz)")
-        p.add_argument("--ki", type=float, help="PID Ki (default 11500)")
-        p.add_argument("--kd", type=float, help="PID Kd (default 1)")
-        p.add_argument("--gain-a", type=float, help="electronic-coil amplification A (default 47)")
-        p.add_argument("--no-force-to-current", action="store_true", help="use the average 13.5 N/A (Fig. 6b ablation)")
+        p.add_argument("--kp", type=float, help=f"PID Kp (default {paper.kp:g}; the paper used 125 at 5 Hz, "
+                                                 "175 at 10 Hz)")
+        p.add_argument("--ki", type=float, help=f"PID Ki (default {paper.ki:g})")
+        p.add_argument("--kd", type=float, help=f"PID Kd (default {paper.kd:g})")
+        p.add_argument("--gain-a", type=float, help=f"electronic-coil amplification A (default {paper.gain_A:g})")
+        p.add_argument("--no-force-to-current", action="store_true",
+                       help=f"use the average {paper.average_N_per_A:g} N/A (Fig. 6b ablation)")
         p.add_argument("--transient", type=_q("time", "--transient"), default=None,
                        help="start-up excluded from RMSE/MAXE (default 1s; 0 for runs under 2 s)")
         if name == "sine":

@@ -9,6 +9,7 @@ SI units throughout; a field's name carries its unit.
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -28,6 +29,9 @@ def _v(default: Any, source: str) -> Any:
 class Mechanics:
     """Head on flexures: low-frequency m, c, k and the FEA modes 2-5 (Sec. 2.5, 4.1)."""
 
+    stroke_m: float = _v(5e-3, "Sec. 5.3, Table 2: +-5 mm (10 mm in all)")
+    end_stop_m: float = _v(5.1e-3, "assumed: end stops 0.1 mm beyond the rated stroke; a run that reaches "
+                                   "them has diverged")
     mass_kg: float = _v(0.085, "identified, Sec. 4.1 (actual 0.089 kg)")
     damping_N_s_per_m: float = _v(9.243, "identified, Sec. 4.1")
     stiffness_N_per_m: float = _v(1691.0, "identified, Sec. 4.1 (measured 1650-1655, FEA 1781, Eq. 1 1836)")
@@ -45,6 +49,9 @@ class Mechanics:
     physics_timestep_s: float = _v(1e-4, "assumed: Ts/10, 49 steps per period of the 203.5 Hz modes")
 
     def __post_init__(self) -> None:
+        check_range("mechanics.stroke_m", self.stroke_m, 1e-6, 0.1, unit="m")
+        check_range("mechanics.end_stop_m", self.end_stop_m, self.stroke_m, 0.2, unit="m",
+                    hint="the end stops lie beyond the stroke")
         check_positive("mechanics.mass_kg", self.mass_kg, unit="kg")
         check_range("mechanics.damping_N_s_per_m", self.damping_N_s_per_m, 0.0, 1e4, unit="N s/m")
         check_positive("mechanics.stiffness_N_per_m", self.stiffness_N_per_m, unit="N/m",
@@ -252,16 +259,39 @@ class TwinParams:
 
 def toml_overrides(path: str | Path) -> dict[str, Any]:
     """The overrides of a TOML parameter file as dotted keys."""
-    return dict(_flatten(_read_toml(Path(path))))
+    return flatten_overrides(_read_toml(Path(path)))
+
+
+def flatten_overrides(overrides: dict[str, Any]) -> dict[str, Any]:
+    """Nested tables (``{"control": {"kp": 5}}``) and dotted keys alike as dotted keys."""
+    return dict(_flatten(overrides))
+
+
+TRUE_WORDS, FALSE_WORDS = ("true", "yes", "on", "1"), ("false", "no", "off", "0")
+
+
+def parse_bool(value: Any, name: str) -> bool:
+    """A strict boolean: True/False, 1/0, or one of the words true/false, yes/no, on/off; anything else is refused."""
+    if isinstance(value, bool):
+        return value
+    if isinstance(value, int) and value in (0, 1):
+        return bool(value)
+    if isinstance(value, str):
+        word = value.strip().lower()
+        if word in TRUE_WORDS:
+            return True
+        if word in FALSE_WORDS:
+            return False
+    raise ConfigError(f"{name} must be true or false, got {value!r}")
 
 
 def _read_toml(path: Path) -> dict[str, Any]:
     if not path.is_file():
         raise ConfigError(f"parameter file not found: {path}")
     try:
-        return tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: not a valid UTF-8 TOML file: {exc}") from None
 
 
 def _flatten(d: dict[str, Any], prefix: str = "") -> Iterator[tuple[str, Any]]:
@@ -283,7 +313,7 @@ def _replace_path(obj: Any, parts: list[str], value: Any, full: str) -> Any:
         if dataclasses.is_dataclass(current):
             raise ConfigError(f"parameter {full!r} is a group; set one of its fields "
                               f"{[f.name for f in fields(current)]}")
-        new = _coerce(value, current, full)
+        new = _coerce(value, names[head].type, full)
     else:
         if not dataclasses.is_dataclass(current):
             raise ConfigError(f"unknown parameter {full!r}: {head!r} has no sub-fields")
@@ -291,22 +321,35 @@ def _replace_path(obj: Any, parts: list[str], value: Any, full: str) -> Any:
     return dataclasses.replace(obj, **{head: new})
 
 
-def _coerce(value: Any, current: Any, key: str) -> Any:
-    if current is None or value is None:
-        return value
-    try:
-        if isinstance(current, bool):
-            if isinstance(value, str):
-                return value.strip().lower() in ("1", "true", "yes", "on")
-            return bool(value)
-        if isinstance(current, int):
-            if float(value) != int(float(value)):
+def _coerce(value: Any, declared: Any, key: str) -> Any:
+    """``value`` as the field's declared type (``"float"``, ``"bool"``, ``"str | None"``, ...), strictly."""
+    text = declared if isinstance(declared, str) else getattr(declared, "__name__", str(declared))
+    kinds = [k.strip() for k in text.split("|")]
+    optional = "None" in kinds
+    kind = next((k for k in kinds if k != "None"), "")
+    if value is None or (optional and isinstance(value, str) and value.strip().lower() in ("none", "")):
+        if optional:
+            return None
+        raise ConfigError(f"parameter {key!r} must be a {kind}, got no value")
+    if kind == "bool":
+        return parse_bool(value, f"parameter {key!r}")
+    if kind in ("int", "float"):
+        try:
+            if isinstance(value, bool):
                 raise ValueError
-            return int(float(value))
-        if isinstance(current, float):
-            return float(value)
-    except (TypeError, ValueError):
-        raise ConfigError(f"parameter {key!r} must be a {type(current).__name__}, got {value!r}") from None
+            number = float(value)
+            if kind == "int":
+                if not math.isfinite(number) or number != int(number):
+                    raise ValueError
+                return int(number)
+            return number
+        except (TypeError, ValueError):
+            raise ConfigError(f"parameter {key!r} must be {'an integer' if kind == 'int' else 'a number'}, "
+                              f"got {value!r}") from None
+    if kind == "str":
+        if not isinstance(value, str):
+            raise ConfigError(f"parameter {key!r} must be a string, got {value!r}")
+        return value
     return value
 
 

@@ -1,9 +1,11 @@
-"""The Python API: ``Twin(...).run(trajectory, duration=..., ecoil=...)`` -> ``RunResult``.
+"""The Python API: ``Twin(...).run(scenario)`` or ``Twin(...).run(trajectory, duration=..., ...)`` -> ``RunResult``.
 
 A ``Twin`` holds one parameter set (``TwinParams.default()`` plus overrides by keyword or TOML file),
-the plant's force-constant table and the compiled MuJoCo model. ``run`` builds fresh hardware (one seeded
-generator) and a fresh controller, runs the sampled loop inside ``lorentz_gain_installed()`` and returns
-the trace with RMSE/MAXE over the window after the start-up transient.
+the plant's force-constant table and the compiled MuJoCo model. ``run`` takes a ``Scenario`` (or builds
+one from its keywords), builds fresh hardware (one seeded generator) and a fresh controller, runs the
+sampled loop inside ``lorentz_gain_installed()`` and returns the trace with RMSE/MAXE over the window after
+the start-up transient. A scenario's parameter overrides run on a variant of the twin, compiled once and
+kept (``Twin.variant``).
 
     >>> from twin import Twin, Sine
     >>> result = Twin().run(Sine(amplitude=0.5e-3, frequency=1.0), duration=3.0, ecoil=True)
@@ -28,6 +30,7 @@ from twin.hardware.stage_hardware import Event, StageHardware
 from twin.sim.loop import Metrics, Observer, Trace, metrics, run_closed_loop
 from twin.plant.model import build_model
 from twin.params import TwinParams
+from twin.sim.scenario import Scenario
 from twin.sim.trajectories import Trajectory
 
 DEFAULT_TRANSIENT_S = 1.0  # s excluded from the metrics: the integrator's start-up (the 1 Hz sines' first period)
@@ -44,6 +47,7 @@ class RunResult:
     ecoil: bool
     seed: int
     controller: StageControllerConfig
+    scenario: Scenario
 
     @property
     def rmse(self) -> float:
@@ -76,13 +80,26 @@ class Twin:
         self.compiled_gain = compiled_gain
         base = params if params is not None else (TwinParams.from_toml(toml) if toml else TwinParams.default())
         self.params = base.with_overrides(**overrides) if overrides else base
-        self.plant_table = ForceConstantTable.from_csv(self.params.resolve(self.params.coil.force_table))
+        stroke = self.params.mechanics.stroke_m
+        self.plant_table = ForceConstantTable.from_csv(self.params.resolve(self.params.coil.force_table)
+                                                       ).check_covers(stroke)
         ct = self.params.control.force_table
-        self.controller_table = ForceConstantTable.from_csv(self.params.resolve(ct)) if ct else self.plant_table
+        self.controller_table = (ForceConstantTable.from_csv(self.params.resolve(ct)).check_covers(stroke) if ct
+                                 else self.plant_table)
         self.model: mujoco.MjModel = build_model(self.params, self.plant_table)
+        self._variants: dict[tuple[tuple[str, Any], ...], Twin] = {}
 
     def with_overrides(self, **overrides: Any) -> "Twin":
         return Twin(self.params.with_overrides(**overrides), compiled_gain=self.compiled_gain)
+
+    def variant(self, overrides: tuple[tuple[str, Any], ...]) -> "Twin":
+        """This twin with ``overrides`` (dotted keys) applied; compiled once per distinct overrides and kept."""
+        if not overrides:
+            return self
+        if overrides not in self._variants:
+            self._variants[overrides] = Twin(self.params.with_overrides(dict(overrides)),
+                                             compiled_gain=self.compiled_gain)
+        return self._variants[overrides]
 
     def controller_config(self, *, ecoil: bool = True, kp: float | None = None, ki: float | None = None,
                           kd: float | None = None, gain_A: float | None = None,
@@ -114,35 +131,45 @@ class Twin:
             params = params.with_overrides(**{"control.gain_A": gain_A})
         return StageHardware(params, self.model, seed=seed)
 
-    def run(self, trajectory: Trajectory, *, duration: float, ecoil: bool = True, seed: int = 0,
-            kp: float | None = None, ki: float | None = None, kd: float | None = None,
-            gain_A: float | None = None, force_to_current: bool | None = None,
-            transient_s: float | None = None, observers: tuple[Observer, ...] = (),
-            progress: Callable[[float], None] | None = None) -> RunResult:
-        """Run the closed loop for ``duration`` seconds (s) and measure the tracking error.
+    def run(self, scenario: Scenario | Trajectory, *, duration: float | None = None,
+            observers: tuple[Observer, ...] = (), progress: Callable[[float], None] | None = None,
+            **choices: Any) -> RunResult:
+        """Run the closed loop for a ``Scenario``, or for a trajectory with ``duration`` (s) and the scenario's
+        keyword choices (``ecoil``, ``seed``, ``kp``, ``ki``, ``kd``, ``gain_A``, ``force_to_current``,
+        ``transient_s``), and measure the tracking error.
 
         ``transient_s`` (default 1 s, or 0 for runs shorter than 2 s) is excluded from RMSE/MAXE.
         """
-        if not isinstance(trajectory, Trajectory):
-            raise ConfigError(f"trajectory must be a twin.sim.trajectories.Trajectory, got {type(trajectory).__name__}")
+        if isinstance(scenario, Scenario):
+            if duration is not None or choices:
+                raise ConfigError("give either a Scenario or a trajectory with keywords, not both; "
+                                  f"got a Scenario and {sorted(choices) + (['duration'] if duration else [])}")
+        else:
+            if duration is None:
+                raise ConfigError("a run needs a duration (s), e.g. twin.run(Sine(...), duration=3.0)")
+            scenario = Scenario(scenario, duration, **choices)
+        return self.variant(scenario.overrides)._run(scenario, observers, progress)
+
+    def _run(self, sc: Scenario, observers: tuple[Observer, ...],
+             progress: Callable[[float], None] | None) -> RunResult:
         ts = self.params.control.sample_time_s
-        check_range("duration", duration, ts, 3600.0, unit="s", hint="give a duration of at least one sample")
-        trajectory.validate(duration)
+        check_range("duration", sc.duration, ts, 3600.0, unit="s", hint="give a duration of at least one sample")
+        sc.trajectory.validate(sc.duration, stroke_m=self.params.mechanics.stroke_m,
+                               max_speed_m_per_s=self.params.encoder.max_speed_m_per_s)
+        transient_s = sc.transient_s
         if transient_s is None:
-            transient_s = DEFAULT_TRANSIENT_S if duration >= 2 * DEFAULT_TRANSIENT_S else 0.0
-        check_range("transient_s", transient_s, 0.0, duration, unit="s")
-        if not isinstance(seed, (int, np.integer)) or seed < 0:
-            raise ConfigError(f"seed must be a non-negative integer, got {seed!r}")
-        n = int(math.floor(duration / ts + 1e-9))
-        reference = trajectory.position(np.arange(n) * ts)
-        config = self.controller_config(ecoil=ecoil, kp=kp, ki=ki, kd=kd, gain_A=gain_A,
-                                        force_to_current=force_to_current)
+            transient_s = DEFAULT_TRANSIENT_S if sc.duration >= 2 * DEFAULT_TRANSIENT_S else 0.0
+        check_range("transient_s", transient_s, 0.0, sc.duration, unit="s")
+        n = int(math.floor(sc.duration / ts + 1e-9))
+        reference = sc.trajectory.position(np.arange(n) * ts)
+        config = self.controller_config(ecoil=sc.ecoil, kp=sc.kp, ki=sc.ki, kd=sc.kd, gain_A=sc.gain_A,
+                                        force_to_current=sc.force_to_current)
         controller = StageController(config, self.controller_table)
-        hardware = self.hardware(seed=int(seed), gain_A=config.gain_A)
+        hardware = self.hardware(seed=sc.seed, gain_A=config.gain_A)
         with lorentz_gain_installed(compiled=self.compiled_gain):
             trace = run_closed_loop(hardware, controller, reference, observers=observers, progress=progress)
-        return RunResult(trace, metrics(trace, transient_s), list(hardware.events.events), trajectory.describe(),
-                         ecoil, int(seed), config)
+        return RunResult(trace, metrics(trace, transient_s), list(hardware.events.events),
+                         sc.trajectory.describe(), sc.ecoil, sc.seed, config, sc)
 
     def run_open_loop(self, current_A: float | np.ndarray, *, duration: float, seed: int = 0,
                       progress: Callable[[float], None] | None = None,

@@ -24,7 +24,6 @@ from controllers.errors import ConfigError
 from controllers.stage_controller import StageController
 from twin.hardware.stage_hardware import Event, StageHardware
 
-END_STOP_M = 5.1e-3  # assumed: end stops 0.1 mm beyond the rated +-5 mm stroke
 LOST_TRACKING_M = 1e-3  # an error of a fifth of the stroke: the loop oscillates against its saturations
 LIMIT_CYCLE_WINDOW = 200  # samples (0.2 s): two periods of anything above 10 Hz
 LIMIT_CYCLE_SATURATED = 0.2  # fraction of the window with DAC1 at an end code
@@ -132,6 +131,7 @@ def run_closed_loop(hardware: StageHardware, controller: StageController, refere
     last_flush = 0
     closed = math.isfinite(lost_tracking_m)
     code_max = hardware.dac1.scale.code_max
+    end_stop = hardware.params.mechanics.end_stop_m
     for k in range(n):
         count = hardware.read_encoder()
         x = ph.head_position_m
@@ -142,7 +142,7 @@ def run_closed_loop(hardware: StageHardware, controller: StageController, refere
         if k % 100 == 0:
             if closed and k >= LIMIT_CYCLE_WINDOW:
                 cycle_hz = limit_cycle_hz(tr.dac1_code[k - LIMIT_CYCLE_WINDOW:k], code_max, ts)
-        if not (abs(x) <= END_STOP_M) or lost or cycle_hz is not None or (k % 100 == 0 and ph.warnings()):
+        if not (abs(x) <= end_stop) or lost or cycle_hz is not None or (k % 100 == 0 and ph.warnings()):
             if ph.warnings():
                 what = f"MuJoCo warning {ph.warnings()}"
             elif lost:
@@ -151,7 +151,7 @@ def run_closed_loop(hardware: StageHardware, controller: StageController, refere
                 what = (f"a limit cycle at {cycle_hz:.0f} Hz: DAC1 alternates between its end codes (the loop "
                         "oscillates against the DAC's saturation)")
             else:
-                what = f"head position {x:.6g} m" + (" beyond the end stops at +-5.1 mm" if math.isfinite(x) else "")
+                what = f"head position {x:.6g} m" + (f" beyond the end stops at +-{end_stop * 1e3:g} mm" if math.isfinite(x) else "")
             tr.error_m[:k] = tr.measured_m[:k] - tr.reference_m[:k]
             partial = tr.truncated(k)
             for obs in observers:

@@ -1,8 +1,10 @@
 """Reference trajectories r(t) in metres: sine, the 5 mm step as a ramp, a staircase, a seeded random path,
-and a CSV file. Each checks that it stays inside the +-5 mm stroke and below the encoder's 0.065 m/s.
+and a CSV file. ``validate`` checks that it stays inside the stroke and below the encoder's speed limit,
+both from the parameter set (``mechanics.stroke_m``, ``encoder.max_speed_m_per_s``).
 
 A trajectory is a frozen dataclass with ``position(t)`` (vectorized over a numpy array of times, s)
-and ``validate(duration_s)``, which raises ``ConfigError`` naming the offending parameter.
+and ``validate(duration_s, stroke_m=..., max_speed_m_per_s=...)``, which raises ``ConfigError`` naming the
+offending parameter.
 """
 from __future__ import annotations
 
@@ -15,8 +17,6 @@ import numpy as np
 
 from controllers.errors import ConfigError, check_positive, check_range
 
-STROKE_M = 5e-3  # Sec. 5.3
-MAX_SPEED_M_PER_S = 0.065  # RGH240, Sec. 4.3
 _CHECK_DT = 1e-3  # s: the controller's grid; a sine's speed from differences on it is exact to (w Ts)^2 / 24
 
 
@@ -28,20 +28,21 @@ class Trajectory:
     def position(self, t: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
-    def validate(self, duration_s: float) -> None:
+    def validate(self, duration_s: float, *, stroke_m: float, max_speed_m_per_s: float) -> None:
         check_positive("duration", duration_s, unit="s", hint="give e.g. --duration 3s")
         t = np.arange(0.0, duration_s + _CHECK_DT, _CHECK_DT)
         r = self.position(t)
         if not np.all(np.isfinite(r)):
             raise ConfigError(f"{self.name}: the reference contains NaN or infinite values")
         peak = float(np.max(np.abs(r)))
-        if peak > STROKE_M * (1 + 1e-9):
-            raise ConfigError(f"{self.name}: the reference reaches {peak * 1e3:.4g} mm, beyond the +-5 mm stroke; "
+        if peak > stroke_m * (1 + 1e-9):
+            raise ConfigError(f"{self.name}: the reference reaches {peak * 1e3:.4g} mm, beyond the "
+                              f"+-{stroke_m * 1e3:g} mm stroke; "
                               "reduce the amplitude or offset")
         speed = float(np.max(np.abs(np.diff(r)))) / _CHECK_DT if r.size > 1 else 0.0
-        if speed > MAX_SPEED_M_PER_S * (1 + 1e-6):
+        if speed > max_speed_m_per_s * (1 + 1e-6):
             raise ConfigError(f"{self.name}: the reference moves at up to {speed:.4g} m/s, faster than the encoder's "
-                              f"{MAX_SPEED_M_PER_S} m/s (RGH240); reduce amplitude or frequency")
+                              f"{max_speed_m_per_s:g} m/s; reduce amplitude or frequency")
 
     def describe(self) -> dict:
         return {"name": self.name, **{k: v for k, v in self.__dict__.items() if not k.startswith("_")}}
@@ -57,9 +58,9 @@ class Sine(Trajectory):
     name: str = field(default="sine", init=False)
 
     def __post_init__(self) -> None:
-        check_range("amplitude", self.amplitude, 0.0, STROKE_M, unit="m", hint="the stroke is +-5 mm")
+        check_range("amplitude", self.amplitude, 0.0, 1.0, unit="m")
         check_positive("frequency", self.frequency, unit="Hz")
-        check_range("offset", self.offset, -STROKE_M, STROKE_M, unit="m")
+        check_range("offset", self.offset, -1.0, 1.0, unit="m")
 
     def position(self, t: np.ndarray) -> np.ndarray:
         return self.offset + self.amplitude * np.sin(2.0 * math.pi * self.frequency * np.asarray(t, float))
@@ -75,7 +76,7 @@ class Step(Trajectory):
     name: str = field(default="step", init=False)
 
     def __post_init__(self) -> None:
-        check_range("height", self.height, -2 * STROKE_M, 2 * STROKE_M, unit="m")
+        check_range("height", self.height, -1.0, 1.0, unit="m")
         check_positive("speed", self.speed, unit="m/s")
         check_range("start", self.start, 0.0, 1e6, unit="s")
 
@@ -99,7 +100,7 @@ class Staircase(Trajectory):
     name: str = field(default="staircase", init=False)
 
     def __post_init__(self) -> None:
-        check_range("step_height", self.step_height, 1e-10, STROKE_M, unit="m")
+        check_range("step_height", self.step_height, 1e-10, 1.0, unit="m")
         check_positive("dwell", self.dwell, unit="s")
         check_range("steps", self.steps, 1, 10000)
         check_range("start", self.start, 0.0, 1e6, unit="s")
@@ -127,7 +128,7 @@ class RandomPath(Trajectory):
     name: str = field(default="random", init=False)
 
     def __post_init__(self) -> None:
-        check_range("amplitude", self.amplitude, 0.0, STROKE_M, unit="m")
+        check_range("amplitude", self.amplitude, 0.0, 1.0, unit="m")
         check_positive("bandwidth", self.bandwidth, unit="Hz")
         check_range("components", self.components, 1, 1000)
 

@@ -26,18 +26,26 @@ from typing import Callable
 
 from controllers import shaped_table
 from twin import resources
+from twin.params import TwinParams
 from twin.studies import experiments as ex
 
-AVERAGE = 13.5  # Sec. 3.2
 N_GRID = [100.0, 150.0, 200.0, 300.0, 400.0, 600.0]
 D3_GRID = [0.0, 3e-6, 1e-5]
 D5_GRID = [0.0, 3e-5, 1e-4]
 
 
+PAPER = TwinParams()  # the paper's values: the table's average and the stroke it spans
+
+
+def _table(half_gap: float):
+    return shaped_table(average_N_per_A=PAPER.control.average_N_per_A, half_gap_fraction=half_gap,
+                        stroke_m=PAPER.mechanics.stroke_m)
+
+
 def table_path(half_gap: float, tmp: Path) -> str:
     path = tmp / f"kf_{half_gap:.6f}.csv"
     if not path.exists():
-        shaped_table(average_N_per_A=AVERAGE, half_gap_fraction=half_gap).to_csv(path)
+        _table(half_gap).to_csv(path)
     return str(path)
 
 
@@ -116,10 +124,10 @@ def _calibrate(out_dir: Path, tmp: Path, log: Callable[[str], None]) -> dict:
     gap = fit_asymmetry(n, d3, d5, tmp)
     log(f"final: N = {n:g}, d3 = {d3:g} A, d5 = {d5:g} N, half-gap {gap:.4f}")
 
-    table = shaped_table(average_N_per_A=AVERAGE, half_gap_fraction=gap)
+    table = _table(gap)
     table.to_csv(out_dir / "force_constant.csv", header_comment=(
         "Force constant of the voice coil (docs/design.md, D7): push/pull mirror images about a common curve\n"
-        f"averaging {AVERAGE} N/A over +-5 mm (Sec. 3.2), 3 % end droop, half-gap {gap:.5f} x average x (1 + 0.4 x/5mm);\n"
+        f"averaging {PAPER.control.average_N_per_A:g} N/A over +-5 mm (Sec. 3.2), 3 % end droop, half-gap {gap:.5f} x average x (1 + 0.4 x/5mm);\n"
         "the half-gap is calibrated by `twin calibrate` on the ablation's 3.775 um (Sec. 3.2).\n"
         "Replace with a measured table of the same columns."))
     toml = (f"# Written by `twin calibrate` ({time.strftime('%Y-%m-%d')}); re-run `make calibrate` to renew.\n"

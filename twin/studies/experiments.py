@@ -23,10 +23,11 @@ from typing import Any, Callable
 
 import numpy as np
 
-from controllers import paper_kp
 from controllers.errors import ConfigError
 from twin.sim.loop import Trace
-from twin.sim.sweep import RunConfig, SweepOutcome, sweep
+from twin.params import TwinParams
+from twin.sim.scenario import Scenario
+from twin.sim.sweep import SweepOutcome, sweep
 from twin.sim.trajectories import RandomPath, Sine, Staircase, Step
 
 TABLE1_ROWS = [(0.5e-3, 1.0), (0.5e-3, 5.0), (0.5e-3, 10.0), (1.0e-3, 1.0), (2.5e-3, 1.0), (5.0e-3, 1.0)]
@@ -37,6 +38,20 @@ GAINS_A = [1.0, 2.2, 4.7, 10.0, 27.0, 47.0, 68.0, 100.0]
 RESOLUTION_HEIGHTS_M = [10e-9, 20e-9, 30e-9, 40e-9, 50e-9, 70e-9, 100e-9, 150e-9, 200e-9]
 PAPER = {"step_band_m": {False: 50e-9, True: 10e-9}, "resolution_m": {False: 50e-9, True: 10e-9},
          "ablation_rmse_m": {True: 0.104e-6, False: 3.775e-6}, "ablation_maxe_m": {True: 0.2937e-6, False: 10.37e-6}}
+
+
+PAPER_KP_BY_FREQUENCY_HZ = {1.0: 15.0, 5.0: 125.0, 10.0: 175.0}  # Sec. 4.2
+
+
+def paper_kp(frequency_hz: float) -> float:
+    """Kp the paper used for a sine of this frequency (15 at 1 Hz, 125 at 5 Hz, 175 at 10 Hz, Sec. 4.2).
+
+    Between the listed frequencies the next higher listed value applies; beyond 10 Hz, 175.
+    """
+    for f in sorted(PAPER_KP_BY_FREQUENCY_HZ):
+        if frequency_hz <= f + 1e-9:
+            return PAPER_KP_BY_FREQUENCY_HZ[f]
+    return PAPER_KP_BY_FREQUENCY_HZ[max(PAPER_KP_BY_FREQUENCY_HZ)]
 
 
 @dataclass
@@ -53,7 +68,7 @@ def _overrides(overrides: dict[str, Any] | None) -> tuple[tuple[str, Any], ...]:
     return tuple(sorted((overrides or {}).items()))
 
 
-def _run_all(configs: list[RunConfig], options: Options) -> list[SweepOutcome]:
+def _run_all(configs: list[Scenario], options: Options) -> list[SweepOutcome]:
     outcomes = sweep(configs, executor=options.get("executor"), workers=options.get("workers"),
                      progress=options.get("progress"))
     failed = [o for o in outcomes if not o.ok]
@@ -65,7 +80,7 @@ def _run_all(configs: list[RunConfig], options: Options) -> list[SweepOutcome]:
 def table1(*, quick: bool = False, overrides: dict | None = None, **options: Any) -> ExperimentResult:
     duration = 2.0 if quick else 5.0
     ov = _overrides(overrides)
-    configs = [RunConfig(Sine(amplitude=a, frequency=f), duration, ecoil=ec, kp=paper_kp(f), transient_s=1.0,
+    configs = [Scenario(Sine(amplitude=a, frequency=f), duration, ecoil=ec, kp=paper_kp(f), transient_s=1.0,
                          overrides=ov, label=f"{a * 1e3:g} mm {f:g} Hz {'coil+ecoil' if ec else 'coil'}")
                for a, f in TABLE1_ROWS for ec in (False, True)]
     rows, traces = [], {}
@@ -87,10 +102,10 @@ def error_band(trace: Trace, start_s: float, fraction: float = 0.99) -> float:
 
 
 def step(*, quick: bool = False, overrides: dict | None = None, **options: Any) -> ExperimentResult:
-    traj = Step(height=5e-3, speed=0.0625, start=0.1)
+    traj = Step()  # the paper's 5 mm at 0.0625 m/s
     duration = 1.5 if quick else 3.0
     settle = traj.ramp_end_s + 0.5
-    configs = [RunConfig(traj, duration, ecoil=ec, transient_s=settle, overrides=_overrides(overrides),
+    configs = [Scenario(traj, duration, ecoil=ec, transient_s=settle, overrides=_overrides(overrides),
                          label=f"step {'coil+ecoil' if ec else 'coil'}") for ec in (False, True)]
     rows, traces = [], {}
     for cfg, out in zip(configs, _run_all(configs, options)):
@@ -136,7 +151,7 @@ def resolution(*, quick: bool = False, overrides: dict | None = None, **options:
     for ec in (False, True):
         for h in heights:
             st = _stairs(h, quick)
-            configs.append(RunConfig(st, _stairs_duration(st), ecoil=ec, transient_s=st.start, overrides=ov,
+            configs.append(Scenario(st, _stairs_duration(st), ecoil=ec, transient_s=st.start, overrides=ov,
                                      label=f"{h * 1e9:g} nm {'coil+ecoil' if ec else 'coil'}"))
     outcomes = _run_all(configs, options)
     rows, traces, per_height = [], {}, []
@@ -162,7 +177,7 @@ def resolution(*, quick: bool = False, overrides: dict | None = None, **options:
 
 def gain_sweep(*, quick: bool = False, overrides: dict | None = None, **options: Any) -> ExperimentResult:
     st = _stairs(10e-9, quick)
-    configs = [RunConfig(st, _stairs_duration(st), ecoil=True, gain_A=a, transient_s=st.start,
+    configs = [Scenario(st, _stairs_duration(st), ecoil=True, gain_A=a, transient_s=st.start,
                          overrides=_overrides(overrides), label=f"A = {a:g}") for a in GAINS_A]
     rows = [{"gain": cfg.gain_A, "rmse_m": out.result.rmse, "maxe_m": out.result.maxe}
             for cfg, out in zip(configs, _run_all(configs, options))]
@@ -172,7 +187,7 @@ def gain_sweep(*, quick: bool = False, overrides: dict | None = None, **options:
 def random_path(*, quick: bool = False, overrides: dict | None = None, seed: int = 0, **options: Any) -> ExperimentResult:
     path = RandomPath(amplitude=2e-3, bandwidth=2.0, seed=seed)
     duration = 3.0 if quick else 10.0
-    configs = [RunConfig(path, duration, ecoil=ec, transient_s=1.0, overrides=_overrides(overrides),
+    configs = [Scenario(path, duration, ecoil=ec, transient_s=1.0, overrides=_overrides(overrides),
                          label=f"random {'coil+ecoil' if ec else 'coil'}") for ec in (False, True)]
     rows, traces = [], {}
     for cfg, out in zip(configs, _run_all(configs, options)):
@@ -183,7 +198,7 @@ def random_path(*, quick: bool = False, overrides: dict | None = None, seed: int
 
 def ablation(*, quick: bool = False, overrides: dict | None = None, **options: Any) -> ExperimentResult:
     duration = 2.0 if quick else 5.0
-    configs = [RunConfig(Sine(amplitude=2.5e-3, frequency=1.0), duration, ecoil=True, force_to_current=f2c,
+    configs = [Scenario(Sine(amplitude=2.5e-3, frequency=1.0), duration, ecoil=True, force_to_current=f2c,
                          transient_s=1.0, overrides=_overrides(overrides),
                          label=f"force-to-current {'on' if f2c else 'off'}") for f2c in (True, False)]
     rows, traces = [], {}
@@ -209,20 +224,28 @@ def identify(*, quick: bool = False, overrides: dict | None = None, seed: int = 
     fit = fit_mass_spring_damper(force, trace.measured_m, ts, f0, f1)
     freqs, h = frequency_response(force, trace.measured_m, ts, f0, f1)
     model = fit.response(freqs)
+    paper = paper_identified()
     data = {"m_kg": fit.mass_kg, "c_N_s_per_m": fit.damping_N_s_per_m, "k_N_per_m": fit.stiffness_N_per_m,
             "natural_frequency_hz": fit.natural_frequency_hz, "fit_percent": fit.fit_percent,
             "sweep": {"amplitude_N": 0.1, "f0_hz": f0, "f1_hz": f1, "duration_s": duration},
             "transfer_function": {"b0": 1 / fit.mass_kg, "a1": fit.damping_N_s_per_m / fit.mass_kg,
                                   "a0": fit.stiffness_N_per_m / fit.mass_kg},
-            "paper": {"m_kg": 0.085, "c_N_s_per_m": 9.243, "k_N_per_m": 1691.0, "natural_frequency_hz": 22.45,
-                      "fit_percent": 93.4, "eq5": {"b0": 11.76, "a1": 108.7, "a0": 18720.0}},
-            "eq5_note": ("Eq. 5's a0 = 18720 1/s^2 is not k/m = 1691/0.085 = 19894 1/s^2 (21.8 vs 22.45 Hz); "
+            "paper": {**paper, "natural_frequency_hz": 22.45, "fit_percent": 93.4,
+                      "eq5": {"b0": 11.76, "a1": 108.7, "a0": 18720.0}},
+            "eq5_note": (f"Eq. 5's a0 = 18720 1/s^2 is not k/m = {paper['k_N_per_m']:g}/{paper['m_kg']:g} = "
+                         f"{paper['k_N_per_m'] / paper['m_kg']:.0f} 1/s^2 (21.8 vs 22.45 Hz); "
                          "the twin uses the identified m, c, k (docs/design.md, D6)"),
             "bode": {"frequency_hz": freqs.tolist(),
                      "twin_magnitude_m_per_N": np.abs(h).tolist(), "twin_phase_deg": np.degrees(np.unwrap(np.angle(h))).tolist(),
                      "fit_magnitude_m_per_N": np.abs(model).tolist(),
                      "fit_phase_deg": np.degrees(np.unwrap(np.angle(model))).tolist()}}
     return ExperimentResult("identify", data)
+
+
+def paper_identified() -> dict[str, float]:
+    """The paper's identified m, c, k (Sec. 4.1), as the parameter set carries them (its defaults, uncalibrated)."""
+    mech = TwinParams().mechanics
+    return {"m_kg": mech.mass_kg, "c_N_s_per_m": mech.damping_N_s_per_m, "k_N_per_m": mech.stiffness_N_per_m}
 
 
 def design(**_: Any) -> ExperimentResult:
@@ -240,9 +263,11 @@ def summary_lines(result: ExperimentResult) -> list[str]:
     """Human-readable lines for a result (the CLI's text output)."""
     d = result.data
     if result.name == "identify":
+        p = d["paper"]
         return [f"m = {d['m_kg']:.4f} kg, c = {d['c_N_s_per_m']:.3f} N s/m, k = {d['k_N_per_m']:.1f} N/m, "
-                f"fn = {d['natural_frequency_hz']:.2f} Hz, fit {d['fit_percent']:.1f} % (paper: 0.085, 9.243, 1691, "
-                f"22.45 Hz, 93.4 %)", d["eq5_note"]]
+                f"fn = {d['natural_frequency_hz']:.2f} Hz, fit {d['fit_percent']:.1f} % (paper: {p['m_kg']:g}, "
+                f"{p['c_N_s_per_m']:g}, {p['k_N_per_m']:g}, {p['natural_frequency_hz']:g} Hz, {p['fit_percent']:g} %)",
+                d["eq5_note"]]
     if result.name == "design":
         return [f"{k:40s} twin {v['twin']:.5g} {v['unit']:6s} paper {v['paper'] if v['paper'] is not None else '-'}"
                 f"  ({v['note']})" for k, v in d["values"].items()]

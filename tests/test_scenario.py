@@ -1,0 +1,90 @@
+"""The one description of a run (Scenario), strict parameter parsing, and one source for the paper's constants."""
+import ast
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from controllers.errors import ConfigError
+from twin import Sine, TwinParams
+from twin.sim.scenario import Scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_a_scenario_runs_exactly_as_the_same_keywords(twin):
+    sine = Sine(amplitude=0.5e-3, frequency=5.0)
+    by_keywords = twin.run(sine, duration=0.5, kp=125.0, seed=3, ecoil=False)
+    by_scenario = twin.run(Scenario(sine, 0.5, kp=125.0, seed=3, ecoil=False))
+    np.testing.assert_array_equal(by_keywords.trace.error_m, by_scenario.trace.error_m)
+    with pytest.raises(ConfigError, match="not both"):
+        twin.run(Scenario(sine, 0.5), kp=3.0)
+
+
+def test_scenario_overrides_run_on_a_variant_compiled_once(twin):
+    sc = Scenario(Sine(amplitude=0.5e-3, frequency=1.0), 0.3, overrides={"control": {"gain_A": 10.0}})
+    assert sc.overrides == (("control.gain_A", 10.0),)  # a dict is accepted and stored hashable
+    result = twin.run(sc)
+    assert result.controller.gain_A == 10.0
+    assert twin.variant(sc.overrides) is twin.variant(sc.overrides)
+    assert twin.variant(()) is twin
+
+
+def test_scenario_from_toml_with_units(tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_text('[trajectory]\nkind = "sine"\namplitude = "0.5mm"\nfrequency = "10Hz"\n\n'
+                    '[run]\nduration = "1500ms"\necoil = false\nseed = 4\n\n[controller]\nkp = 175\n\n'
+                    '[parameters]\ncontrol.kd = 0.5\n')
+    sc = Scenario.from_toml(path)
+    assert (sc.trajectory.amplitude, sc.trajectory.frequency) == (0.5e-3, 10.0)
+    assert (sc.duration, sc.ecoil, sc.seed, sc.kp) == (1.5, False, 4, 175.0)
+    assert sc.overrides == (("control.kd", 0.5),)
+
+
+@pytest.mark.parametrize("text, message", [
+    ('[trajectory]\nkind = "sin"\n[run]\nduration = 1\n', "kind must be one of"),
+    ('[trajectory]\nkind = "sine"\namplitude = "3s"\nfrequency = 1\n[run]\nduration = 1\n', "not a length"),
+    ('[trajectory]\nkind = "sine"\namplitude = 1e-4\nfrequency = 1\n[run]\nduration = 1\necoil = "ture"\n',
+     "true or false"),
+    ('[trajectory]\nkind = "sine"\namplitude = 1e-4\nfrequency = 1\n[run]\n', "needs a duration"),
+    ('[trajectory]\nkind = "sine"\namplitude = 1e-4\nfrequency = 1\n[run]\nduration = 1\nspeed = 2\n', "unknown key"),
+])
+def test_bad_scenario_files_are_clear_errors(tmp_path, text, message):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=message):
+        Scenario.from_toml(path)
+
+
+@pytest.mark.parametrize("value, expected", [("true", True), ("False", False), ("on", True), ("0", False),
+                                             (True, True), (0, False)])
+def test_booleans_parse_strictly(value, expected):
+    assert TwinParams().with_overrides({"control.force_to_current": value}).control.force_to_current is expected
+
+
+@pytest.mark.parametrize("key, value, message", [
+    ("control.force_to_current", "ture", "true or false"), ("control.force_to_current", "maybe", "true or false"),
+    ("control.force_to_current", 2, "true or false"), ("control.model_mass_kg", "abc", "must be a number"),
+    ("coil.turns", 2.5, "integer"), ("dac.bits", True, "integer"), ("control.kp", "fast", "must be a number"),
+])
+def test_values_coerce_from_the_declared_type_not_the_current_value(key, value, message):
+    with pytest.raises(ConfigError, match=message):
+        TwinParams().with_overrides({key: value})
+    assert TwinParams().with_overrides({"control.model_mass_kg": "0.09"}).control.model_mass_kg == 0.09
+    assert TwinParams().with_overrides({"control.model_mass_kg": "none"}).control.model_mass_kg is None
+
+
+PAPER_CONSTANTS = {13.5: "average force constant (Sec. 3.2)", 0.4217: "transconductance (Sec. 3.1)",
+                   1691.0: "identified stiffness (Sec. 4.1)", 9.243: "identified damping (Sec. 4.1)",
+                   11500.0: "PID Ki (Sec. 4.2)", 0.065: "encoder speed (Sec. 4.3)", 0.29: "micro-coil Kf (Sec. 2.3)"}
+
+
+def test_each_paper_constant_is_written_once_in_the_code():
+    """Numeric literals in twin/ and controllers/ (docstrings and comments are text, not values)."""
+    seen = {v: [] for v in PAPER_CONSTANTS}
+    for path in [*(ROOT / "twin").rglob("*.py"), *(ROOT / "controllers").rglob("*.py")]:
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Constant) and type(node.value) in (int, float) and node.value in seen:
+                seen[node.value].append(f"{path.relative_to(ROOT)}:{node.lineno}")
+    many = {PAPER_CONSTANTS[v]: places for v, places in seen.items() if len(places) > 1}
+    assert not many, f"paper constants written more than once: {many}"

@@ -1,0 +1,151 @@
+"""One run of the twin, completely described: ``Scenario`` (a frozen dataclass, picklable, loadable from TOML).
+
+A scenario holds the trajectory, the duration (s), the controller's per-run choices (Kp, Ki, Kd, the
+e-coil, its gain A, the force-to-current block), the seed of the run's noise, the metrics' transient (s),
+parameter overrides (dotted keys, as ``--set``) and a label. It is what the CLI builds from its options,
+what ``Twin.run`` takes and what a sweep ships to its workers. ``None`` means "the parameter set's value".
+
+TOML form (numbers in SI units, or strings with a unit suffix as on the command line)::
+
+    [trajectory]
+    kind = "sine"            # sine | step | staircase | random | file
+    amplitude = "0.5mm"
+    frequency = "10Hz"
+
+    [run]
+    duration = "3s"
+    ecoil = true
+    seed = 0
+
+    [controller]
+    kp = 175
+
+    [parameters]             # overrides, as in a --params file
+    control.kd = 0.5
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+from controllers.errors import ConfigError, check_range
+from twin.params import flatten_overrides, parse_bool
+from twin.sim.trajectories import FileReference, RandomPath, Sine, Staircase, Step, Trajectory
+from twin.units import parse_quantity
+
+TRAJECTORIES: dict[str, type[Trajectory]] = {"sine": Sine, "step": Step, "staircase": Staircase,
+                                             "random": RandomPath, "file": FileReference}
+# the dimension of each trajectory field, for values given with a unit suffix
+_DIMENSIONS = {"amplitude": "length", "offset": "length", "height": "length", "step_height": "length",
+               "frequency": "frequency", "bandwidth": "frequency", "speed": "speed", "start": "time",
+               "dwell": "time", "fade": "time"}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A run: trajectory, ``duration`` (s), controller choices, seed, overrides (see the module docstring)."""
+
+    trajectory: Trajectory
+    duration: float
+    ecoil: bool = True
+    seed: int = 0
+    kp: float | None = None
+    ki: float | None = None
+    kd: float | None = None
+    gain_A: float | None = None
+    force_to_current: bool | None = None
+    transient_s: float | None = None
+    overrides: tuple[tuple[str, Any], ...] = ()
+    label: str = ""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.trajectory, Trajectory):
+            raise ConfigError(f"trajectory must be a twin trajectory (Sine, Step, ...), got "
+                              f"{type(self.trajectory).__name__}")
+        check_range("duration", self.duration, 1e-6, 3600.0, unit="s", hint="give e.g. duration = 3.0")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ConfigError(f"seed must be a non-negative integer, got {self.seed!r}")
+        for name in ("ecoil", "force_to_current"):
+            value = getattr(self, name)
+            if value is not None and not isinstance(value, bool):
+                raise ConfigError(f"{name} must be true or false, got {value!r}")
+        for name in ("kp", "ki", "kd", "gain_A", "transient_s"):
+            value = getattr(self, name)
+            if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ConfigError(f"{name} must be a finite number >= 0, got {value!r}")
+        if isinstance(self.overrides, dict):  # accept the natural form; store a hashable, ordered one
+            object.__setattr__(self, "overrides", tuple(sorted(flatten_overrides(self.overrides).items())))
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> "Scenario":
+        """A scenario from a TOML file (see the module docstring); errors name the file and the key."""
+        path = Path(path)
+        try:
+            data = tomllib.loads(path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise ConfigError(f"scenario file not found: {path}") from None
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"{path}: not a valid UTF-8 TOML file: {exc}") from None
+        unknown = set(data) - {"trajectory", "run", "controller", "parameters"}
+        if unknown:
+            raise ConfigError(f"{path}: unknown table(s) {sorted(unknown)}; use [trajectory], [run], "
+                              "[controller], [parameters]")
+        run, ctrl = dict(data.get("run", {})), dict(data.get("controller", {}))
+        allowed_run = {"duration", "ecoil", "seed", "transient", "label"}
+        allowed_ctrl = {"kp", "ki", "kd", "gain_A", "force_to_current"}
+        for table, keys, allowed in (("run", run, allowed_run), ("controller", ctrl, allowed_ctrl)):
+            if set(keys) - allowed:
+                raise ConfigError(f"{path}: unknown key(s) {sorted(set(keys) - allowed)} in [{table}]; "
+                                  f"allowed: {sorted(allowed)}")
+        if "duration" not in run:
+            raise ConfigError(f"{path}: [run] needs a duration, e.g. duration = \"3s\"")
+        bools = {k: parse_bool(v, f"{path}: {k}") for k, v in {**run, **ctrl}.items()
+                 if k in ("ecoil", "force_to_current")}
+        seed = run.get("seed", 0)
+        if isinstance(seed, bool) or not isinstance(seed, int):
+            raise ConfigError(f"{path}: seed must be a non-negative integer, got {seed!r}")
+        return cls(trajectory_from_table(dict(data.get("trajectory", {})), where=str(path)),
+                   parse_quantity(run["duration"], "time", name="duration"),
+                   ecoil=bools.get("ecoil", True), seed=seed,
+                   kp=_number(ctrl, "kp"), ki=_number(ctrl, "ki"), kd=_number(ctrl, "kd"),
+                   gain_A=_number(ctrl, "gain_A"), force_to_current=bools.get("force_to_current"),
+                   transient_s=(parse_quantity(run["transient"], "time", name="transient")
+                                if "transient" in run else None),
+                   overrides=data.get("parameters", {}), label=str(run.get("label", "")))
+
+    def describe(self) -> dict[str, Any]:
+        """JSON-ready: every field, the trajectory as its description."""
+        out = {f.name: getattr(self, f.name) for f in fields(self)}
+        out["trajectory"] = self.trajectory.describe()
+        out["overrides"] = dict(self.overrides)
+        return out
+
+
+def _number(table: dict, key: str) -> float | None:
+    return None if key not in table else parse_quantity(table[key], "number", name=key)
+
+
+def trajectory_from_table(table: dict[str, Any], *, where: str = "trajectory") -> Trajectory:
+    """A trajectory from ``{"kind": "sine", "amplitude": "0.5mm", ...}`` (numbers SI, or strings with units)."""
+    kind = table.pop("kind", None)
+    if kind not in TRAJECTORIES:
+        raise ConfigError(f"{where}: [trajectory] kind must be one of {sorted(TRAJECTORIES)}, got {kind!r}")
+    cls = TRAJECTORIES[kind]
+    accepted = {f.name for f in fields(cls) if f.init}
+    if set(table) - accepted:
+        raise ConfigError(f"{where}: unknown key(s) {sorted(set(table) - accepted)} for a {kind}; "
+                          f"allowed: {sorted(accepted)}")
+    values = {}
+    for key, value in table.items():
+        if key == "path":
+            values[key] = str(value)
+        elif key in ("seed", "steps", "components"):
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ConfigError(f"{where}: {key} must be an integer, got {value!r}")
+            values[key] = value
+        else:
+            values[key] = parse_quantity(value, _DIMENSIONS.get(key, "number"), name=key)
+    return cls(**values)
