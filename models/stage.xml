@@ -18,10 +18,10 @@
     Parasitic modes: torsion about x (122.14 Hz), tilts about y and z (203.5 Hz): stiffness = I (2 pi f)^2
     with assumed head inertias Ix = 1.6e-5, Iyz = 1.1e-5 kg m^2.
 
-  Actuator `coil`: ctrl = commanded current (A, +-4 A TA115 limit, Sec. 3.3); act = coil current, a first-order
-  5 kHz drive integrated exactly (tau = 1/(2 pi 5000) = 31.83 us; actearly: the force uses the current at the
-  end of the step, so no extra step of delay is added to the drive's own lag); force = Kf(x, sign i) * i through
-  gaintype="user" (mjcb_act_gain, installed by twin.plant.actuator). The callback reads the numeric whose index is
+  Actuator `coil`: ctrl = coil current (A, +-4 A TA115 limit, Sec. 3.3); force = Kf(x, sign i) * i through
+  gaintype="user" (mjcb_act_gain, installed by twin.plant.actuator). The drive's 5 kHz lag (tau = 31.83 us) is
+  electronics and lives with them (twin.hardware.electronics.DriveLag): it integrates the coil current exactly
+  and hands each physics step the current that step must apply, so that MuJoCo's step adds no delay of its own. The callback reads the numeric whose index is
   the actuator's gainprm[0] (0: `kf_table`):
     [n, gap_widening_per_A, x_1..x_n, push_1..push_n, pull_1..pull_n]
   This file carries a flat 13.5 N/A placeholder (Sec. 3.2 average); the twin replaces it with
@@ -123,8 +123,7 @@
   </tendon>
 
   <actuator>
-    <general name="coil" tendon="head_x" dyntype="filterexact" dynprm="3.18310e-5" actearly="true" gaintype="user"
-             gainprm="0" biastype="none" ctrlrange="-4 4"/>
+    <general name="coil" tendon="head_x" gaintype="user" gainprm="0" biastype="none" ctrlrange="-4 4"/>
   </actuator>
 
   <sensor>
@@ -134,6 +133,6 @@
   </sensor>
 
   <keyframe>
-    <key name="home" qpos="0 0 0 0 0" act="0" ctrl="0"/>
+    <key name="home" qpos="0 0 0 0 0" ctrl="0"/>
   </keyframe>
 </mujoco>

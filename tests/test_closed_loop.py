@@ -33,9 +33,9 @@ def test_unstable_gain_is_reported_as_divergence(twin):
 
 
 def test_a_limit_cycle_is_divergence_and_its_frequency_is_named(twin):
-    """Kp = 1500 keeps the error bounded (0.4 mm rms) by oscillating against DAC1's end codes."""
+    """Kp = 400, coil only, keeps the error bounded (0.6 mm rms) by oscillating against the drive's limits."""
     with pytest.raises(RunDiverged, match=r"limit cycle at (\d+) Hz") as caught:
-        twin.run(Sine(amplitude=0.5e-3, frequency=1.0), duration=2.0, kp=1500.0)
+        twin.run(Sine(amplitude=0.5e-3, frequency=1.0), duration=2.0, kp=400.0, ecoil=False)
     named = float(__import__("re").search(r"limit cycle at (\d+) Hz", str(caught.value)).group(1))
     code = caught.value.trace.dac1_code.astype(float)
     spectrum = np.abs(np.fft.rfft(code - code.mean()))  # independent: the DAC code's dominant frequency

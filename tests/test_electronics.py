@@ -5,7 +5,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from twin.hardware.electronics import CurrentDriveModel, Dac, SummingAmplifierModel
+from twin.hardware.electronics import CurrentDriveModel, Dac, DriveLag, SummingAmplifierModel
 from twin.hardware.encoder import EncoderModel
 from twin.plant.model import StagePhysics
 from twin.params import CurrentDrive, Dacs, Encoder, SummingAmplifier
@@ -54,17 +54,25 @@ def test_current_drive_transconductance_and_limits():
     assert drive.current(15.0, 0.0, 2.0)[0] == pytest.approx(22.0 / 11.9)
 
 
-def test_drive_step_response_time_constant(twin):
-    """The coil current is MuJoCo's activation: a first-order 5 kHz response, tau = 31.8 us, integrated exactly."""
-    assert twin.params.drive.time_constant_s == pytest.approx(31.83e-6, rel=1e-3)
-    ph = StagePhysics(twin.model)
-    ph.data.ctrl[ph.actuator] = 1.0
-    mujoco.mj_step(ph.model, ph.data)
-    dt = ph.model.opt.timestep
-    assert ph.coil_current_A == pytest.approx(1.0 - math.exp(-dt / 31.83e-6), rel=1e-3)
-    ph.data.ctrl[ph.actuator] = 9.0  # beyond ctrlrange: MuJoCo clamps the command at 4 A
-    mujoco.mj_step(ph.model, ph.data, 20)
-    assert ph.coil_current_A == pytest.approx(4.0, rel=1e-6)
+def test_drive_lag_is_the_exact_first_order_response_and_hands_the_physics_its_hat_averages():
+    """tau = 1/(2 pi 5 kHz) = 31.8 us; each physics step gets the current averaged with the hat weight
+    (1 - |t - t_n| / h) / h, here checked against a numerical quadrature of the analytic exponential."""
+    tau, h, ts = 1.0 / (2 * math.pi * 5000.0), 1e-4, 1e-3
+    lag = DriveLag(tau, h, 10)
+    first, second = lag.substep_currents(1.0), lag.substep_currents(-0.3)
+    i_end = 1.0 - math.exp(-ts / tau)
+
+    def current(t):
+        rising = np.where(t < 0, 0.0, 1.0 - np.exp(-np.clip(t, 0, None) / tau))
+        return np.where(t < ts, rising, -0.3 + (i_end + 0.3) * np.exp(-(t - ts) / tau))
+
+    for k, averages in ((0, first), (1, second)):
+        for n, value in enumerate(averages):
+            tn = k * ts + n * h
+            t = np.linspace(tn - h, tn + h, 200001)
+            assert value == pytest.approx(np.trapezoid(current(t) * (1 - np.abs(t - tn) / h), t) / h, abs=1e-9)
+    assert lag.current_A == pytest.approx(-0.3 + (i_end + 0.3) * math.exp(-ts / tau), rel=1e-12)
+    assert len(first) == 7  # steps 7-9 differ from the command by < 1e-9 of the step: handed the command
 
 
 def test_encoder_quantization_and_overspeed():

@@ -86,10 +86,10 @@ def test_gain_callback_is_a_pure_function_of_model_and_data(twin):
     other_table = ForceConstantTable(np.array([-6e-3, 6e-3]), np.array([10.0, 10.0]), np.array([11.0, 11.0]))
     other = build_model(twin.params, other_table)
     d1, d2 = mujoco.MjData(twin.model), mujoco.MjData(other)
-    d1.act[0] = d2.act[0] = 0.5
+    d1.ctrl[0] = d2.ctrl[0] = 0.5
     assert lorentz_gain(other, d2, 0) == 10.0
     assert lorentz_gain(twin.model, d1, 0) == pytest.approx(twin.plant_table.constant(0.0, 0.5))
-    d2.act[0] = -0.5
+    d2.ctrl[0] = -0.5
     assert lorentz_gain(other, d2, 0) == 11.0
 
 

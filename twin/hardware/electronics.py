@@ -7,12 +7,23 @@
   DAC2 voltage is attenuated by exactly the software gain A (docs/design.md, D5); resistor tolerance optional.
 - ``CurrentDriveModel``: I = T V + I0 + d3 (T = 0.4217 A/V, I0 = -0.005 A, Sec. 3.1), limited to +-4 A and
   to the drive's voltage compliance |R i + Kf v| <= V_c (back-EMF Kf v of the moving coil).
+- ``DriveLag``: the drive's 5 kHz bandwidth, a first-order lag (tau = 31.8 us) from the commanded current to
+  the coil current, integrated exactly over each sample, and the current each physics step applies (below).
+
+Why ``DriveLag`` hands the physics hat-weighted averages. MuJoCo's semi-implicit step applies the force of
+the step's start, F_n, and then x_{n+1} - 2 x_n + x_{n-1} = h^2 F_n / m: exactly the motion the continuous
+equation gives for the force that interpolates the F_n linearly. So the force to hand it is not the
+current's value at t_n but its average weighted by the hat function of half-width h about t_n; the
+current's exact response to the held command gives that average in closed form (``substep_currents``).
+Sampling the current instead (MuJoCo's own filter, with or without ``actearly``) shifts the response by up
+to a physics step (100 us at 1e-4 s), which is numerics, not physics.
 
 Every ``apply``-style method returns its output and whether it saturated; noise values are passed in so
 that the randomness stays with the run's one generator.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -90,3 +101,38 @@ class CurrentDriveModel:
         if i < low:
             return low, True
         return i, False
+
+
+class DriveLag:
+    """The coil current behind the drive's first-order lag: exact over each held sample, state explicit.
+
+    ``current_A`` is the coil current at the present sample time t_k. ``substep_currents(u)`` takes the
+    command u held over [t_k, t_k + Ts) and returns, for each of the ``substeps`` physics steps, the coil
+    current averaged with the hat weight (1 - |t - t_n| / h) / h over [t_n - h, t_n + h], where
+    i(t) = u + (i_k - u) exp(-(t - t_k) / tau) inside the sample and the previous command's response before
+    it; then it advances ``current_A`` to t_k + Ts. Steps whose average differs from u by less than
+    1e-9 of the current step (|i_k - u|) are returned as u (``settled_after``).
+    """
+
+    def __init__(self, time_constant_s: float, step_s: float, substeps: int) -> None:
+        a = step_s / time_constant_s
+        self.substeps = substeps
+        self.right = (1.0 - (1.0 - math.exp(-a)) / a) / a  # hat's right half over the rising exponential
+        self.left = ((math.exp(a) - 1.0) / a - 1.0) / a  # its left half over the previous sample's tail
+        self.decay = [math.exp(-n * a) * (self.left + self.right) for n in range(substeps)]
+        self.settled_after = next((n for n in range(1, substeps) if self.decay[n] < 1e-9), substeps)
+        self.sample_decay = math.exp(-a * substeps)
+        self.reset()
+
+    def reset(self) -> None:
+        self.current_A = 0.0
+        self.previous_command_A = 0.0
+
+    def substep_currents(self, command_A: float) -> list[float]:
+        """Hat-averaged coil current (A) of each physics step of this sample, for the held command (A)."""
+        u, i, before = command_A, self.current_A, self.previous_command_A
+        first = 0.5 * (before + u) + (i - before) * self.left + (i - u) * self.right
+        out = [first] + [u + (i - u) * w for w in self.decay[1:self.settled_after]]
+        self.current_A = u + (i - u) * self.sample_decay
+        self.previous_command_A = u
+        return out

@@ -22,7 +22,7 @@ import numpy as np
 
 from controllers.errors import ConfigError
 from twin.plant.actuator import force_constant, model_table
-from twin.hardware.electronics import CurrentDriveModel, Dac, SummingAmplifierModel
+from twin.hardware.electronics import CurrentDriveModel, Dac, DriveLag, SummingAmplifierModel
 from twin.hardware.encoder import EncoderModel
 from twin.plant.model import StagePhysics
 from twin.params import TwinParams
@@ -88,6 +88,7 @@ class StageHardware:
         self.dac2 = Dac(params.dac, self.rng)
         self.summer = SummingAmplifierModel(params.summing, params.control.gain_A, self.rng)
         self.drive = CurrentDriveModel(params.drive, params.coil.resistance_ohm)
+        self.drive_lag = DriveLag(params.drive.time_constant_s, model.opt.timestep, self.substeps)
         self.encoder = EncoderModel(params.encoder)
         dist = params.disturbances
         specs = [getattr(dist, c.split("_")[0]) for c in NOISE_COLUMNS]
@@ -98,11 +99,17 @@ class StageHardware:
         self.codes = (0, 0)
         self.drive_voltage_V = 0.0
         self.commanded_current_A = 0.0
+        self.saturated = False  # the last sample hit a limit: a DAC's end code, a rail, the drive's, the encoder's
         self._noise: list[list[float]] = []
 
     @property
     def time_s(self) -> float:
         return self.sample * self.sample_time_s
+
+    @property
+    def coil_current_A(self) -> float:
+        """The coil current at the present sample time (A)."""
+        return self.drive_lag.current_A
 
     def read_encoder(self) -> int:
         """Encoder count at the present sample."""
@@ -137,15 +144,23 @@ class StageHardware:
         ph = self.physics
         back_emf = self._force_constant() * ph.head_velocity_m_per_s
         current, limited = self.drive.current(vd, d3, back_emf)
-        ph.ctrl[ph.actuator] = current
         ph.xfrc_applied[ph.head_body, 0] = d5
-        mujoco.mj_step(ph.model, ph.data, self.substeps)
+        model, data, ctrl, a = ph.model, ph.data, ph.ctrl, ph.actuator
+        steps = self.drive_lag.substep_currents(current)
+        for applied in steps:  # the steps in which the coil current still settles, one at a time
+            ctrl[a] = applied
+            mujoco.mj_step(model, data)
+        if len(steps) < self.substeps:
+            ctrl[a] = current
+            mujoco.mj_step(model, data, self.substeps - len(steps))
         ph.sync()
         self.drive_voltage_V, self.commanded_current_A = vd, current
         self.sample += 1
+        overspeed = self.encoder.overspeed(ph.head_velocity_m_per_s)
+        self.saturated = clip1 or clip2 or rail or limited or overspeed
         ev = self.events
         ev.mark("dac1_clip", clip1, t)
         ev.mark("dac2_clip", clip2, t)
         ev.mark("summer_rail", rail, t)
         ev.mark("drive_limit", limited, t)
-        ev.mark("encoder_overspeed", self.encoder.overspeed(ph.head_velocity_m_per_s), self.time_s)
+        ev.mark("encoder_overspeed", overspeed, self.time_s)

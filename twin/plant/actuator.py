@@ -1,7 +1,7 @@
 """The Lorentz-force actuator gain: Kf(x, sign i) from the model's own table, via ``mjcb_act_gain``.
 
-MuJoCo computes the actuator force as gain * act for ``gaintype="user"``; ``act`` is the coil current
-(A, the 5 kHz drive filter) and the gain this callback returns is the force constant (N/A) at the head's
+MuJoCo computes the actuator force as gain * ctrl for ``gaintype="user"``; ``ctrl`` is the coil current
+(A, from the drive model of ``twin.hardware``) and the gain this callback returns is the force constant (N/A) at the head's
 absolute position x = length of the actuator's tendon, push for i >= 0 and pull for i < 0. The table is
 the model's numeric whose index is the actuator's ``gainprm[0]``, laid out as
 [n, gap_widening_per_A, x_1..x_n, push_1..push_n, pull_1..pull_n]; so the gain is a pure function of
@@ -70,8 +70,7 @@ def force_constant(model: mujoco.MjModel, position_m: float, current_A: float, a
 def lorentz_gain(model: mujoco.MjModel, data: mujoco.MjData, actuator_id: int) -> float:
     """``mjcb_act_gain`` in Python: the force constant for the actuator's tendon length and coil current."""
     tendon = model.actuator_trnid[actuator_id, 0]
-    return kf_from_table(model_table(model, actuator_id), data.ten_length[tendon],
-                         data.act[model.actuator_actadr[actuator_id]])
+    return kf_from_table(model_table(model, actuator_id), data.ten_length[tendon], data.ctrl[actuator_id])
 
 
 SOURCE = Path(__file__).with_name("lorentz_gain.c")

@@ -6,7 +6,7 @@
  *
  * The table is the numeric named "kf_table" whose index is the actuator's gainprm[0], laid out as
  * [n, gap_widening_per_A, x_1..x_n, push_1..push_n, pull_1..pull_n]; x is the actuator's tendon length
- * (the head's absolute position) and i its activation (the coil current). Returns Kf in N/A.
+ * (the head's absolute position) and i its control (the coil current). Returns Kf in N/A.
  * A model whose user-gain actuator does not point at such a table is refused with mju_error (the Python
  * bindings raise mujoco.FatalError) instead of reading memory that is not a table.
  */
@@ -60,5 +60,5 @@ mjtNum twin_lorentz_gain(const mjModel* m, const mjData* d, int id) {
     return 0;
   }
   int tendon = m->actuator_trnid[2 * id];
-  return kf_from_table(table, d->ten_length[tendon], d->act[m->actuator_actadr[id]]);
+  return kf_from_table(table, d->ten_length[tendon], d->ctrl[id]);
 }

@@ -2,9 +2,19 @@
 and read it back (modal frequencies, low-frequency m, c, k) from the compiled model.
 
 ``build_model(params, table)`` sets the masses and stiffnesses of ``twin.plant.mechanics.derive_chain``, the
-drive's time constant and current limit, the physics timestep and the force-constant table (numeric
-``kf_table``), then compiles. ``StagePhysics`` is a thin wrapper with named read-outs (head position,
-velocity, coil current, Lorentz force, encoder-scale position) instead of raw indices.
+current limit, the physics timestep and the force-constant table (numeric ``kf_table``), then compiles: the
+physical model, with the meshes, as any MuJoCo tool shows it. ``build_stepping_model`` compiles the model a
+run steps: the same dynamics without the 19 visual meshes and with contact and constraint off (nothing in
+this model can touch), and with the air damper's half-step of ``implicitfast`` taken out of the head's mass:
+
+  MuJoCo's implicit damping applies c v_{n+1} = c (x_{n+1} - x_n) / h, so the scheme solves
+  m D2 x + c (x_{n+1} - x_n) / h + k x_n = F_n  (D2: the central second difference), which is, term for
+  term, the central-difference discretization of (m + c h / 2) x'' + c x' + k x = F. A head lighter by
+  c h / 2 (0.46 g of 81.8 g at 1e-4 s) makes the step second-order accurate; the flexures' own dampers
+  (1 % of critical) leave a 0.04 % error and are not corrected.
+
+``StagePhysics`` is a thin wrapper with named read-outs (head position, velocity, coil current, Lorentz
+force, encoder-scale position) instead of raw indices.
 """
 from __future__ import annotations
 
@@ -24,8 +34,19 @@ from twin import resources
 from twin.params import TwinParams
 
 
-def build_model(params: TwinParams, table: ForceConstantTable, *, path: Path | None = None) -> mujoco.MjModel:
-    """Compile ``models/stage.xml`` (or ``path``) with ``params`` and the plant's (true) force-constant ``table``."""
+def build_stepping_model(params: TwinParams, table: ForceConstantTable, *, path: Path | None = None
+                         ) -> mujoco.MjModel:
+    """The lean, damper-compensated model that runs are stepped on (module docstring)."""
+    return build_model(params, table, path=path, visual=False, damper_compensated=True)
+
+
+def build_model(params: TwinParams, table: ForceConstantTable, *, path: Path | None = None, visual: bool = True,
+                damper_compensated: bool = False) -> mujoco.MjModel:
+    """Compile ``models/stage.xml`` (or ``path``) with ``params`` and the plant's (true) force-constant ``table``.
+
+    The defaults give the physical model; ``visual=False`` drops the meshes (and contact, constraint),
+    ``damper_compensated=True`` takes the damper's half-step out of the head's mass (module docstring).
+    """
     path = path if path is not None else resources.model_path()
     if not path.is_file():
         raise ConfigError(f"model file not found: {path}")
@@ -47,8 +68,15 @@ def build_model(params: TwinParams, table: ForceConstantTable, *, path: Path | N
         joint.stiffness[0] = k
         joint.damping[0] = c
     spec.tendon("head_x").damping[0] = chain.damping_N_s_per_m
+    if damper_compensated:
+        head.mass = chain.head_mass_kg - chain.damping_N_s_per_m * mech.physics_timestep_s / 2.0
+    if not visual:
+        for geom in [g for g in spec.geoms if g.type == mujoco.mjtGeom.mjGEOM_MESH]:
+            spec.delete(geom)
+        for mesh in list(spec.meshes):
+            spec.delete(mesh)
+        spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT | mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
     coil = spec.actuator("coil")
-    coil.dynprm[0] = params.drive.time_constant_s
     coil.gainprm[0] = next(i for i, n in enumerate(spec.numerics) if n.name == TABLE_NAME)  # read by the callback
     coil.ctrlrange = [-params.drive.current_limit_A, params.drive.current_limit_A]
     numeric = spec.numeric(TABLE_NAME)
@@ -122,7 +150,6 @@ class StagePhysics:
         self.data = mujoco.MjData(model)
         self.actuator = model.actuator("coil").id
         self.tendon = model.actuator_trnid[self.actuator, 0]
-        self.act_adr = model.actuator_actadr[self.actuator]
         self.encoder_site = model.site("encoder_scale").id
         self.head_body = model.body("head").id
         self._intermediate_qpos = model.jnt_qposadr[model.joint("flexure_outer").id]
@@ -131,7 +158,7 @@ class StagePhysics:
         self._terms = [(int(i), float(jac[i])) for i in np.flatnonzero(jac)]
         # views into the MjData buffers, fixed for its lifetime: each attribute access would build a new one
         d = self.data
-        self._qpos, self._qvel, self._act, self._force = d.qpos, d.qvel, d.act, d.actuator_force
+        self._qpos, self._qvel, self._force = d.qpos, d.qvel, d.actuator_force
         self._site_xpos = d.site_xpos
         self.ctrl, self.xfrc_applied = d.ctrl, d.xfrc_applied
         self.reset()
@@ -176,7 +203,8 @@ class StagePhysics:
 
     @property
     def coil_current_A(self) -> float:
-        return self._act.item(self.act_adr)
+        """The current the last physics step applied (the actuator's control)."""
+        return self.ctrl.item(self.actuator)
 
     @property
     def lorentz_force_N(self) -> float:

@@ -28,7 +28,7 @@ from controllers.open_loop import OpenLoopCurrent
 from twin.plant.actuator import lorentz_gain_installed
 from twin.hardware.stage_hardware import Event, StageHardware
 from twin.sim.loop import Metrics, Observer, Trace, metrics, run_closed_loop
-from twin.plant.model import build_model
+from twin.plant.model import build_model, build_stepping_model
 from twin.params import TwinParams
 from twin.sim.scenario import Scenario
 from twin.sim.trajectories import Trajectory
@@ -86,7 +86,8 @@ class Twin:
         ct = self.params.control.force_table
         self.controller_table = (ForceConstantTable.from_csv(self.params.resolve(ct)).check_covers(stroke) if ct
                                  else self.plant_table)
-        self.model: mujoco.MjModel = build_model(self.params, self.plant_table)
+        self.model: mujoco.MjModel = build_model(self.params, self.plant_table)  # physical, with meshes
+        self.stepping_model: mujoco.MjModel = build_stepping_model(self.params, self.plant_table)
         self._variants: dict[tuple[tuple[str, Any], ...], Twin] = {}
 
     def with_overrides(self, **overrides: Any) -> "Twin":
@@ -129,7 +130,7 @@ class Twin:
         params = self.params
         if gain_A is not None and gain_A != params.control.gain_A:
             params = params.with_overrides(**{"control.gain_A": gain_A})
-        return StageHardware(params, self.model, seed=seed)
+        return StageHardware(params, self.stepping_model, seed=seed)
 
     def run(self, scenario: Scenario | Trajectory, *, duration: float | None = None,
             observers: tuple[Observer, ...] = (), progress: Callable[[float], None] | None = None,

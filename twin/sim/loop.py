@@ -4,12 +4,13 @@ At sample k (t_k = k Ts) the controller reads the encoder count of the head's po
 two DAC codes that take effect at t_k and hold until t_{k+1} (``StageHardware``). The feedforward therefore
 uses r_k (and r_{k+1} with the ``central`` scheme). The loop records a ``Trace`` and stops with
 ``RunDiverged`` (when, and what) on NaN, a head position beyond the stroke's end stops, a tracking error
-above 1 mm, a MuJoCo warning, or a limit cycle: an unstable loop held by the DAC's saturation, which keeps
-the error bounded (0.4 mm rms at Kp = 1500) but is no tracking. The limit cycle is recognised from what
-physics allows a tracking loop: within a window of ``LIMIT_CYCLE_WINDOW`` samples, DAC1 sits at an end code
-in at least ``LIMIT_CYCLE_SATURATED`` of them while its output reverses sign at least
-``LIMIT_CYCLE_REVERSALS`` times. A reference inside the stroke needs at most |k x| + |m a| ~ 9 N, i.e.
-0.7 A of the drive's 4.2 A at full scale, so a saturated, alternating DAC is the loop's own oscillation;
+above 1 mm, a MuJoCo warning, or a limit cycle: an unstable loop held by a saturation (DAC1's end codes,
+the drive's current or voltage compliance, the encoder's speed), which keeps the error bounded (0.6 mm rms
+at Kp = 400, coil only) but is no tracking. The limit cycle is recognised from what physics allows a
+tracking loop: within a window of ``LIMIT_CYCLE_WINDOW`` samples, the hardware is at a limit in at least
+``LIMIT_CYCLE_SATURATED`` of them while DAC1's output reverses sign at least ``LIMIT_CYCLE_REVERSALS``
+times. A reference inside the stroke and below the encoder's speed needs at most |k x| + |m a| ~ 9 N,
+0.7 A of the drive's 4 A, so a loop that keeps hitting limits with an alternating command is oscillating;
 its frequency (reversals / 2 per window) is named in the message.
 """
 from __future__ import annotations
@@ -26,7 +27,7 @@ from twin.hardware.stage_hardware import Event, StageHardware
 
 LOST_TRACKING_M = 1e-3  # an error of a fifth of the stroke: the loop oscillates against its saturations
 LIMIT_CYCLE_WINDOW = 200  # samples (0.2 s): two periods of anything above 10 Hz
-LIMIT_CYCLE_SATURATED = 0.2  # fraction of the window with DAC1 at an end code
+LIMIT_CYCLE_SATURATED = 0.2  # fraction of the window with the hardware at a limit
 LIMIT_CYCLE_REVERSALS = 4  # sign reversals of the DAC1 code: two full oscillations
 
 
@@ -101,11 +102,11 @@ class Observer(Protocol):
     def on_samples(self, trace: Trace, start: int, stop: int, events: list[Event]) -> None: ...
 
 
-def limit_cycle_hz(dac1_code: np.ndarray, code_max: int, sample_time_s: float) -> float | None:
-    """The frequency (Hz) of a saturated oscillation of the DAC1 codes in this window, or None if there is none."""
-    saturated = np.count_nonzero(np.abs(dac1_code) >= code_max) / dac1_code.size
+def limit_cycle_hz(dac1_code: np.ndarray, saturated: np.ndarray, sample_time_s: float) -> float | None:
+    """The frequency (Hz) of an oscillation of the DAC1 codes against the hardware's limits (``saturated``, one
+    flag per sample) in this window, or None if there is none."""
     reversals = np.count_nonzero(np.diff(np.sign(dac1_code)) != 0)
-    if saturated >= LIMIT_CYCLE_SATURATED and reversals >= LIMIT_CYCLE_REVERSALS:
+    if np.count_nonzero(saturated) >= LIMIT_CYCLE_SATURATED * saturated.size and reversals >= LIMIT_CYCLE_REVERSALS:
         return reversals / 2.0 / (dac1_code.size * sample_time_s)
     return None
 
@@ -130,7 +131,7 @@ def run_closed_loop(hardware: StageHardware, controller: StageController, refere
     ref_next = ref[1:] + ref[-1:]
     last_flush = 0
     closed = math.isfinite(lost_tracking_m)
-    code_max = hardware.dac1.scale.code_max
+    saturated = np.zeros(n, dtype=bool)
     end_stop = hardware.params.mechanics.end_stop_m
     for k in range(n):
         count = hardware.read_encoder()
@@ -141,15 +142,16 @@ def run_closed_loop(hardware: StageHardware, controller: StageController, refere
         cycle_hz = None
         if k % 100 == 0:
             if closed and k >= LIMIT_CYCLE_WINDOW:
-                cycle_hz = limit_cycle_hz(tr.dac1_code[k - LIMIT_CYCLE_WINDOW:k], code_max, ts)
+                window = slice(k - LIMIT_CYCLE_WINDOW, k)
+                cycle_hz = limit_cycle_hz(tr.dac1_code[window], saturated[window], ts)
         if not (abs(x) <= end_stop) or lost or cycle_hz is not None or (k % 100 == 0 and ph.warnings()):
             if ph.warnings():
                 what = f"MuJoCo warning {ph.warnings()}"
             elif lost:
                 what = f"tracking error {(y - r) * 1e3:.3g} mm exceeds {lost_tracking_m * 1e3:g} mm"
             elif cycle_hz is not None:
-                what = (f"a limit cycle at {cycle_hz:.0f} Hz: DAC1 alternates between its end codes (the loop "
-                        "oscillates against the DAC's saturation)")
+                what = (f"a limit cycle at {cycle_hz:.0f} Hz: the loop oscillates against the hardware's limits "
+                        "(DAC1, drive or encoder speed)")
             else:
                 what = f"head position {x:.6g} m" + (f" beyond the end stops at +-{end_stop * 1e3:g} mm" if math.isfinite(x) else "")
             tr.error_m[:k] = tr.measured_m[:k] - tr.reference_m[:k]
@@ -168,10 +170,11 @@ def run_closed_loop(hardware: StageHardware, controller: StageController, refere
         tr.force_ecoil_N[k] = s.force_ecoil_N
         tr.dac1_code[k] = code1
         tr.dac2_code[k] = code2
-        tr.current_A[k] = ph.coil_current_A
+        tr.current_A[k] = hardware.coil_current_A
         tr.lorentz_force_N[k] = ph.lorentz_force_N
         hardware.write_dacs(code1, code2)
         hardware.advance()
+        saturated[k] = hardware.saturated
         tr.drive_voltage_V[k] = hardware.drive_voltage_V
         tr.current_command_A[k] = hardware.commanded_current_A
         if (k + 1) % observe_every == 0 or k + 1 == n:
