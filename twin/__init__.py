@@ -10,7 +10,7 @@ from twin.version import __version__
 
 _HOMES = {"RunResult": "twin.sim.api", "Twin": "twin.sim.api", "RunDiverged": "twin.sim.loop",
           "Trace": "twin.sim.loop", "TwinParams": "twin.params", "FileReference": "twin.sim.trajectories",
-          "RandomPath": "twin.sim.trajectories", "Sine": "twin.sim.trajectories",
+          "RampIn": "twin.sim.trajectories", "RandomPath": "twin.sim.trajectories", "Sine": "twin.sim.trajectories",
           "Staircase": "twin.sim.trajectories", "Step": "twin.sim.trajectories"}
 
 __all__ = ["__version__", *sorted(_HOMES)]

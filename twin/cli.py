@@ -109,14 +109,16 @@ def _trajectory(args: argparse.Namespace):
     from twin.sim.trajectories import FileReference, RandomPath, Sine, Staircase, Step
     kind = args.trajectory
     if kind == "sine":
-        return Sine(amplitude=args.amplitude, frequency=args.frequency, offset=args.offset)
-    if kind == "step":
-        return Step(height=args.height, speed=args.speed, start=args.start)
-    if kind == "staircase":
-        return Staircase(step_height=args.step_height, dwell=args.dwell, steps=args.steps)
-    if kind == "random":
-        return RandomPath(amplitude=args.amplitude, bandwidth=args.bandwidth, seed=args.path_seed)
-    return FileReference(args.path)
+        traj = Sine(amplitude=args.amplitude, frequency=args.frequency, offset=args.offset)
+    elif kind == "step":
+        traj = Step(height=args.height, speed=args.speed, start=args.start)
+    elif kind == "staircase":
+        traj = Staircase(step_height=args.step_height, dwell=args.dwell, steps=args.steps)
+    elif kind == "random":
+        traj = RandomPath(amplitude=args.amplitude, bandwidth=args.bandwidth, seed=args.path_seed)
+    else:
+        traj = FileReference(args.path)
+    return traj.with_ramp_in(args.ramp_in)
 
 
 def _cmd_run(args: argparse.Namespace) -> None:
@@ -268,7 +270,10 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--gain-a", type=float, help="electronic-coil amplification A (default 47)")
         p.add_argument("--no-force-to-current", action="store_true", help="use the average 13.5 N/A (Fig. 6b ablation)")
         p.add_argument("--transient", type=_q("time", "--transient"), default=None,
-                       help="start-up excluded from RMSE/MAXE (default 1s; 0 for runs under 2 s)")
+                       help="start-up excluded from RMSE/MAXE (default 1s after the ramp-in; 0 for runs under 2 s)")
+        p.add_argument("--ramp-in", type=_q("time", "--ramp-in"), default=0.0,
+                       help="blend the reference in from rest over this time (quintic, jerk-limited), e.g. 0.2s; "
+                            "needed for references starting more than 1 mm away from 0 (default: none)")
         if name == "sine":
             p.add_argument("--amplitude", type=_q("length", "--amplitude"), default=0.5e-3, help="default 0.5mm")
             p.add_argument("--frequency", type=_q("frequency", "--frequency"), default=1.0, help="default 1Hz")

@@ -25,7 +25,7 @@ from controllers.errors import ConfigError, check_range
 from controllers.open_loop import OpenLoopCurrent
 from twin.plant.actuator import lorentz_gain_installed
 from twin.hardware.stage_hardware import Event, StageHardware
-from twin.sim.loop import Metrics, Observer, Trace, metrics, run_closed_loop
+from twin.sim.loop import LOST_TRACKING_M, Metrics, Observer, Trace, metrics, run_closed_loop
 from twin.plant.model import build_model
 from twin.params import TwinParams
 from twin.sim.trajectories import Trajectory
@@ -121,20 +121,26 @@ class Twin:
             progress: Callable[[float], None] | None = None) -> RunResult:
         """Run the closed loop for ``duration`` seconds (s) and measure the tracking error.
 
-        ``transient_s`` (default 1 s, or 0 for runs shorter than 2 s) is excluded from RMSE/MAXE.
+        ``transient_s`` (default 1 s, or 0 for runs shorter than 2 s, counted from the end of the trajectory's
+        ramp-in) is excluded from RMSE/MAXE.
         """
         if not isinstance(trajectory, Trajectory):
             raise ConfigError(f"trajectory must be a twin.sim.trajectories.Trajectory, got {type(trajectory).__name__}")
         ts = self.params.control.sample_time_s
         check_range("duration", duration, ts, 3600.0, unit="s", hint="give a duration of at least one sample")
         trajectory.validate(duration)
-        if transient_s is None:
-            transient_s = DEFAULT_TRANSIENT_S if duration >= 2 * DEFAULT_TRANSIENT_S else 0.0
+        if transient_s is None:  # counted from the end of the ramp-in, if any
+            ramp = trajectory.ramp_in_s
+            transient_s = ramp + (DEFAULT_TRANSIENT_S if duration - ramp >= 2 * DEFAULT_TRANSIENT_S else 0.0)
         check_range("transient_s", transient_s, 0.0, duration, unit="s")
         if not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ConfigError(f"seed must be a non-negative integer, got {seed!r}")
         n = int(math.floor(duration / ts + 1e-9))
         reference = trajectory.position(np.arange(n) * ts)
+        if abs(reference[0]) > LOST_TRACKING_M:  # the head rests at 0: such a run is lost at its first sample
+            raise ConfigError(f"{trajectory.name}: the reference starts at {reference[0] * 1e3:.4g} mm, more than "
+                              f"{LOST_TRACKING_M * 1e3:g} mm from the head's rest position 0; give it a smooth start "
+                              "(--ramp-in 0.2s, or trajectory.with_ramp_in(0.2))")
         config = self.controller_config(ecoil=ecoil, kp=kp, ki=ki, kd=kd, gain_A=gain_A,
                                         force_to_current=force_to_current)
         controller = StageController(config, self.controller_table)

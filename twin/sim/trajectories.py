@@ -3,6 +3,8 @@ and a CSV file. Each checks that it stays inside the +-5 mm stroke and below the
 
 A trajectory is a frozen dataclass with ``position(t)`` (vectorized over a numpy array of times, s)
 and ``validate(duration_s)``, which raises ``ConfigError`` naming the offending parameter.
+``trajectory.with_ramp_in(seconds)`` gives any of them a smooth start from rest (``RampIn``), for
+references that start away from the stage's rest position r = 0 (a sine with an offset, a CSV at 3 mm).
 """
 from __future__ import annotations
 
@@ -24,9 +26,17 @@ class Trajectory:
     """Base: subclasses define ``position(t)``; ``validate`` checks stroke and speed over a duration."""
 
     name = "trajectory"
+    ramp_in_s = 0.0  # s: the smooth start from rest (``RampIn``); none for a plain trajectory
 
     def position(self, t: np.ndarray) -> np.ndarray:
         raise NotImplementedError
+
+    def with_ramp_in(self, duration_s: float) -> "Trajectory":
+        """This trajectory blended in from rest over ``duration_s`` seconds (see ``RampIn``); 0 keeps it as is."""
+        return RampIn(self, duration_s) if duration_s > 0 else self
+
+    def _speed_hint(self, duration_s: float) -> str:
+        return "reduce amplitude or frequency"
 
     def validate(self, duration_s: float) -> None:
         check_positive("duration", duration_s, unit="s", hint="give e.g. --duration 3s")
@@ -41,7 +51,7 @@ class Trajectory:
         speed = float(np.max(np.abs(np.diff(r)))) / _CHECK_DT if r.size > 1 else 0.0
         if speed > MAX_SPEED_M_PER_S * (1 + 1e-6):
             raise ConfigError(f"{self.name}: the reference moves at up to {speed:.4g} m/s, faster than the encoder's "
-                              f"{MAX_SPEED_M_PER_S} m/s (RGH240); reduce amplitude or frequency")
+                              f"{MAX_SPEED_M_PER_S} m/s (RGH240); {self._speed_hint(duration_s)}")
 
     def describe(self) -> dict:
         return {"name": self.name, **{k: v for k, v in self.__dict__.items() if not k.startswith("_")}}
@@ -163,6 +173,65 @@ class FileReference(Trajectory):
 
     def describe(self) -> dict:
         return {"name": self.name, "path": self.path}
+
+
+def quintic_blend(u: np.ndarray) -> np.ndarray:
+    """s(u) = 10u^3 - 15u^4 + 6u^5 on [0, 1] (0 before, 1 after): slope and curvature vanish at both ends."""
+    u = np.clip(np.asarray(u, float), 0.0, 1.0)
+    return u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
+
+
+@dataclass(frozen=True)
+class RampIn(Trajectory):
+    """``trajectory`` blended in from rest over ``duration`` seconds: r = s(t / duration) r_inner(t), with
+    the quintic ``quintic_blend`` s. r, r' and r'' start at 0 (the head at rest on its flexures) and join
+    the inner trajectory with continuous velocity and acceleration, so the jerk stays bounded; ``validate``
+    also checks the blend against the encoder's 0.065 m/s and names the shortest ramp-in that keeps below it."""
+
+    trajectory: Trajectory
+    duration: float
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.trajectory, Trajectory):
+            raise ConfigError(f"ramp-in needs a trajectory, got {type(self.trajectory).__name__}")
+        check_positive("ramp-in", self.duration, unit="s", hint="give e.g. --ramp-in 0.2s")
+
+    @property
+    def name(self) -> str:  # type: ignore[override]
+        return self.trajectory.name
+
+    @property
+    def ramp_in_s(self) -> float:  # type: ignore[override]
+        return self.duration
+
+    def position(self, t: np.ndarray) -> np.ndarray:
+        t = np.asarray(t, float)
+        return quintic_blend(t / self.duration) * self.trajectory.position(t)
+
+    def validate(self, duration_s: float) -> None:
+        self.trajectory.validate(duration_s)
+        if self.duration >= duration_s:
+            raise ConfigError(f"the ramp-in ({self.duration:g} s) must be shorter than the run ({duration_s:g} s)")
+        super().validate(duration_s)
+
+    def _speed_hint(self, duration_s: float) -> str:
+        def fast(ramp: float) -> bool:
+            t = np.arange(0.0, min(ramp, duration_s) + _CHECK_DT, _CHECK_DT)
+            r = quintic_blend(t / ramp) * self.trajectory.position(t)
+            return bool(np.max(np.abs(np.diff(r))) / _CHECK_DT > MAX_SPEED_M_PER_S)
+
+        short, long = self.duration, self.duration
+        while fast(long):  # the blend's own speed falls as 1/ramp-in; the inner trajectory's is within the limit
+            short, long = long, 2 * long
+            if long > duration_s:
+                return "lengthen the ramp-in (and the run)"
+        for _ in range(12):
+            mid = 0.5 * (short + long)
+            short, long = (mid, long) if fast(mid) else (short, mid)
+        return f"lengthen the ramp-in to at least {math.ceil(long * 100) / 100:g} s"
+
+    def describe(self) -> dict:
+        return {**self.trajectory.describe(), "ramp_in_s": self.duration}
 
 
 def _read_reference_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
