@@ -16,7 +16,7 @@ FLOORS = [
     ("twin.params", "twin.units", "twin.progress", "twin.resources", "twin.version"),
     ("twin.plant",),
     ("twin.hardware",),
-    ("twin.sim",),
+    ("twin.sim", "twin.viz.plots"),  # matplotlib figures of a run: RunResult.plot() draws them
     ("twin.studies", "twin.viz"),
     ("twin.cli", "twin.__main__", "twin.sweep", "twin"),
 ]

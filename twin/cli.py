@@ -124,6 +124,9 @@ def _trajectory(args: argparse.Namespace):
 def _cmd_run(args: argparse.Namespace) -> None:
     from twin.progress import Progress
     from twin.viz.streaming import run_stream
+    from twin.sim.loop import check_trace_path
+    if args.save_trace:
+        check_trace_path(args.save_trace)  # before the run, not after it
     tw = _twin(args)
     target = _rerun_target(args)
     progress = Progress(f"run {args.trajectory}", enabled=not args.quiet)
@@ -156,7 +159,7 @@ def _cmd_run(args: argparse.Namespace) -> None:
                 f"[{result.metrics.window_start_s:g}, {result.metrics.window_end_s:g}] s, e-coil "
                 f"{'on' if args.ecoil else 'off'}, Kp {result.controller.pid.kp:g}; {len(result.events)} events")
     if args.save_trace:
-        trace.save(args.save_trace)
+        trace.save(args.save_trace, {k: v for k, v in payload.items() if k != "trace_file"})
         payload["trace_file"] = args.save_trace
     _emit(args, payload, text)
 
@@ -222,6 +225,22 @@ def _cmd_reproduce(args: argparse.Namespace) -> None:
         print(json.dumps({"report": str(out / "report.md"), "results": str(out / "results.json")}))
 
 
+def _cmd_plot(args: argparse.Namespace) -> None:
+    from twin.sim.loop import Trace
+    from twin.viz.plots import check_figure_path, plot_run, save_figure
+    out = None if args.show else check_figure_path(args.out or Path(args.trace).with_suffix(".png"))
+    trace, settings = Trace.load(args.trace)
+    fig = plot_run(trace, settings, on_screen=args.show)
+    if args.show:
+        import matplotlib.pyplot as plt
+        plt.show()
+        return
+    save_figure(fig, out)
+    print(f"wrote {out}", file=sys.stderr)
+    if args.json:
+        print(json.dumps({"figure": str(out)}))
+
+
 def _cmd_calibrate(args: argparse.Namespace) -> None:
     from twin.studies.calibration import calibrate
     calibrate(Path(args.out) if args.out else None, log=lambda msg: print(msg, file=sys.stderr, flush=True))
@@ -257,7 +276,8 @@ def build_parser() -> argparse.ArgumentParser:
         p = traj.add_parser(name, help=help_text, description=help_text)
         p.add_argument("--duration", type=_q("time", "--duration"), default=3.0, help="run length (default 3s)")
         p.add_argument("--seed", type=int, default=0, help="seed of the run's noise (default 0)")
-        p.add_argument("--save-trace", metavar="NPZ", help="write the trace arrays to this .npz file")
+        p.add_argument("--save-trace", metavar="FILE", help="write the trace and the run's settings to FILE: "
+                       ".npz, .csv or .parquet (read back by 'twin plot' or twin.Trace.load)")
         _add_common(p)
         _add_rerun(p)
         if name == "open-loop":
@@ -314,6 +334,16 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(rep)
     _add_rerun(rep)
     rep.set_defaults(func=_cmd_reproduce)
+
+    plot = sub.add_parser("plot", help="plot a saved trace: position, error, current and DAC codes",
+                          description="Plot a trace written by 'twin run ... --save-trace FILE' (.npz, .csv or "
+                                      ".parquet): position, tracking error (with the metrics window at its own "
+                                      "scale), coil current and DAC codes, captioned with the run's settings.")
+    plot.add_argument("trace", metavar="RUN", help="trace file (.npz, .csv or .parquet)")
+    plot.add_argument("--out", metavar="FIG", help="figure file, .png or .svg (default: RUN with .png)")
+    plot.add_argument("--show", action="store_true", help="draw on screen instead of writing a file")
+    plot.add_argument("--json", action="store_true", help="print the figure's path as JSON")
+    plot.set_defaults(func=_cmd_plot)
 
     cal = sub.add_parser("calibrate", help="re-run the one global calibration of the unknowns (minutes)",
                          description="Calibrate the derivative filter N, the force-constant asymmetry and the "

@@ -66,6 +66,19 @@ class RunResult:
             "events": [e.to_json() for e in self.events],
         }
 
+    def plot(self, path: str | Path | None = None, *, status: str | None = None, on_screen: bool = False):
+        """The standard panels of this run (position, error, current, DAC codes) as a matplotlib Figure;
+        ``path`` (.png or .svg) also writes it, ``on_screen=True`` draws it through pyplot (for ``plt.show()``)."""
+        from twin.viz.plots import plot_run, save_figure
+        fig = plot_run(self.trace, self.to_json(), status=status, on_screen=on_screen)
+        if path is not None:
+            save_figure(fig, path)
+        return fig
+
+    def save_trace(self, path: str | Path) -> None:
+        """The trace with this run's settings, as ``.npz``, ``.csv`` or ``.parquet`` (``twin plot`` reads it)."""
+        self.trace.save(path, self.to_json())
+
 
 class Twin:
     """The digital twin of the stage: parameters, plant model, and runs of the closed loop."""

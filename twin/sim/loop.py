@@ -5,12 +5,16 @@ two DAC codes that take effect at t_k and hold until t_{k+1} (``StageHardware``)
 uses r_k (and r_{k+1} with the ``central`` scheme). The loop records a ``Trace`` and stops with
 ``RunDiverged`` (when, and what) on NaN, a head position beyond the stroke's end stops, a tracking error
 above 1 mm (an unstable loop held in a limit cycle by the drive's saturation), or a MuJoCo warning.
+A ``Trace`` saves to and loads from ``.npz``, ``.csv`` and ``.parquet`` files (with the run's settings as a
+JSON header) and converts to a pandas DataFrame indexed by time.
 """
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, fields
-from typing import Callable, Protocol
+from pathlib import Path
+from typing import Any, Callable, Protocol
 
 import numpy as np
 
@@ -20,6 +24,15 @@ from twin.hardware.stage_hardware import Event, StageHardware
 
 END_STOP_M = 5.1e-3  # assumed: end stops 0.1 mm beyond the rated +-5 mm stroke
 LOST_TRACKING_M = 1e-3  # an error of a fifth of the stroke: the loop oscillates against its saturations
+TRACE_SUFFIXES = (".npz", ".csv", ".parquet")
+
+
+def check_trace_path(path: str | Path) -> Path:
+    """``path`` as a Path if it names a trace file kind ``Trace.save`` writes, else ``ConfigError``."""
+    path = Path(path)
+    if path.suffix.lower() not in TRACE_SUFFIXES:
+        raise ConfigError(f"trace file {path} must end in {', '.join(TRACE_SUFFIXES[:-1])} or {TRACE_SUFFIXES[-1]}")
+    return path
 
 
 class RunDiverged(ConfigError):
@@ -61,9 +74,65 @@ class Trace:
     def __len__(self) -> int:
         return len(self.t_s)
 
-    def save(self, path: str) -> None:
-        """Write all arrays to an ``.npz`` file."""
-        np.savez_compressed(path, **{f.name: getattr(self, f.name) for f in fields(self)})
+    def columns(self) -> dict[str, np.ndarray]:
+        """Every signal by name; each name ends in its unit (``_s``, ``_m``, ``_N``, ``_V``, ``_A``; ``_code``: DAC counts)."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    def to_pandas(self):
+        """A pandas DataFrame indexed by ``t_s``, one column per signal (needs pandas: ``pip install 'stage-twin[data]'``)."""
+        try:
+            import pandas as pd
+        except ImportError:
+            raise ConfigError("Trace.to_pandas needs pandas: pip install 'stage-twin[data]'") from None
+        cols = self.columns()
+        return pd.DataFrame(cols, index=pd.Index(cols.pop("t_s"), name="t_s"))
+
+    def save(self, path: str | Path, settings: dict[str, Any] | None = None) -> None:
+        """Write every signal to ``path``: ``.npz``, ``.csv`` (a ``# twin trace`` JSON line, then a header) or
+        ``.parquet``; ``settings`` (JSON-ready, e.g. ``RunResult.to_json()``) go with it for ``twin plot``."""
+        path = check_trace_path(path)
+        header = json.dumps(settings or {})
+        cols = self.columns()
+        kind = path.suffix.lower()
+        if kind == ".npz":
+            np.savez_compressed(path, settings_json=np.array(header), **cols)
+        elif kind == ".csv":
+            fmt = ["%d" if name.endswith("_code") else "%.17g" for name in cols]  # %.17g: floats round-trip exactly
+            np.savetxt(path, np.column_stack(list(cols.values())), delimiter=",", fmt=fmt, comments="",
+                       header=f"# twin trace {header}\n" + ",".join(cols))
+        else:
+            import pyarrow as pa  # a dependency of rerun-sdk
+            import pyarrow.parquet as pq
+            pq.write_table(pa.table(cols).replace_schema_metadata({"twin_settings": header}), path)
+
+    @classmethod
+    def load(cls, path: str | Path) -> tuple["Trace", dict[str, Any]]:
+        """Read a file written by ``save``: the trace and its settings ({} when none were saved)."""
+        path = check_trace_path(path)
+        if not path.is_file():
+            raise ConfigError(f"trace file not found: {path}; write one with --save-trace FILE")
+        kind = path.suffix.lower()
+        names = [f.name for f in fields(cls)]
+        try:
+            if kind == ".npz":
+                with np.load(path, allow_pickle=False) as z:
+                    settings = json.loads(str(z["settings_json"])) if "settings_json" in z else {}
+                    arrays = {n: z[n] for n in names}
+            elif kind == ".csv":
+                with path.open() as fh:
+                    first = fh.readline()
+                settings = json.loads(first.partition("# twin trace ")[2] or "{}")
+                table = np.genfromtxt(path, delimiter=",", names=True, skip_header=1 if first.startswith("#") else 0)
+                arrays = {n: table[n].astype(np.int32 if n.endswith("_code") else float) for n in names}
+            else:
+                import pyarrow.parquet as pq
+                table = pq.read_table(path)
+                settings = json.loads((table.schema.metadata or {}).get(b"twin_settings", b"{}"))
+                arrays = {n: table.column(n).to_numpy() for n in names}
+        except (KeyError, ValueError) as exc:
+            raise ConfigError(f"{path} is not a twin trace ({type(exc).__name__}: {exc}); "
+                              f"it needs the columns {', '.join(names)}") from None
+        return cls(**arrays), settings
 
 
 @dataclass(frozen=True)

@@ -1,1 +1,2 @@
-"""Visualization: live streaming of runs to the Rerun viewer and its blueprint (``streaming``)."""
+"""Visualization: live streaming of runs to the Rerun viewer and its blueprint (``streaming``), and
+matplotlib figures of runs (``plots``)."""

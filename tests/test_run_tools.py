@@ -1,0 +1,78 @@
+"""The tools around a run: trace files (.npz/.csv/.parquet), to_pandas(), result.plot() and `twin plot`."""
+import json
+from dataclasses import fields
+
+import numpy as np
+import pytest
+
+from conftest import run_cli
+from controllers.errors import ConfigError
+from twin import Sine, Trace
+
+
+@pytest.fixture(scope="module")
+def result(twin):
+    return twin.run(Sine(amplitude=0.5e-3, frequency=2.0), duration=0.6, transient_s=0.3)
+
+
+@pytest.mark.parametrize("suffix", [".npz", ".csv", ".parquet"])
+def test_trace_files_round_trip_exactly_with_the_settings(result, tmp_path, suffix):
+    path = tmp_path / f"run{suffix}"
+    result.save_trace(path)
+    trace, settings = Trace.load(path)
+    for f in fields(Trace):
+        a, b = getattr(result.trace, f.name), getattr(trace, f.name)
+        assert a.dtype.kind == b.dtype.kind and np.array_equal(a, b), f.name
+    assert settings == json.loads(json.dumps(result.to_json()))
+    assert settings["kp"] == 15.0 and settings["window_start_s"] == pytest.approx(0.3)
+
+
+def test_to_pandas_is_indexed_by_time_with_units_in_the_column_names(result):
+    df = result.trace.to_pandas()
+    assert df.index.name == "t_s" and len(df) == 600
+    assert np.allclose(np.diff(df.index.to_numpy()), 1e-3)  # one sample per 1 ms
+    assert list(df.columns) == [f.name for f in fields(Trace) if f.name != "t_s"]
+    assert all(c.rsplit("_", 1)[1] in ("m", "N", "V", "A", "code") for c in df.columns)
+    np.testing.assert_array_equal(df["error_m"], df["measured_m"] - df["reference_m"])
+    # the encoder quantizes: every measured position is a whole number of 10 nm counts
+    assert np.allclose(df["measured_m"] / 10e-9, np.round(df["measured_m"] / 10e-9), atol=1e-6)
+
+
+def test_bad_trace_files_are_refused(tmp_path):
+    with pytest.raises(ConfigError, match=r"\.npz, \.csv or \.parquet"):
+        Trace.load(tmp_path / "run.txt")
+    with pytest.raises(ConfigError, match="not found"):
+        Trace.load(tmp_path / "none.csv")
+    other = tmp_path / "other.csv"
+    other.write_text("time_s,position_m\n0,0\n1,1\n")
+    with pytest.raises(ConfigError, match="not a twin trace"):
+        Trace.load(other)
+    cli = run_cli("run", "sine", "--duration", "60s", "--save-trace", str(tmp_path / "run.txt"), "--quiet")
+    assert cli.returncode == 2 and "must end in .npz, .csv or .parquet" in cli.stderr  # refused before the run
+
+
+def test_result_plot_shows_the_metrics_window_at_its_own_scale(result, tmp_path):
+    fig = result.plot(tmp_path / "run.png")  # a 2 Hz sine from rest: a start-up of a few um, then tens of nm
+    assert (tmp_path / "run.png").stat().st_size > 20_000
+    ylabels = [ax.get_ylabel() for ax in fig.axes]
+    assert ylabels == ["position (mm)", "e = y - r (um)", "e in window (nm)", "current (A)", "DAC code (counts)"]
+    low, high = fig.axes[2].get_ylim()
+    maxe_nm = result.maxe * 1e9
+    assert high >= maxe_nm and low <= -maxe_nm and high - low < 2.6 * maxe_nm  # the window's error fills its panel
+    assert "Kp 15 N/m, Ki 11500 1/s, Kd 1 s, e-coil on, A 47, seed 0" in fig._suptitle.get_text()
+    with pytest.raises(ConfigError, match=r"\.png or \.svg"):
+        result.plot(tmp_path / "run.jpg")
+
+
+def test_twin_plot_cli(tmp_path):
+    trace = tmp_path / "r.parquet"
+    run = run_cli("run", "staircase", "--duration", "1s", "--steps", "1", "--quiet", "--save-trace", str(trace))
+    assert run.returncode == 0, run.stderr
+    out = run_cli("plot", str(trace), "--json")
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["figure"] == str(tmp_path / "r.png")
+    assert (tmp_path / "r.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    svg = run_cli("plot", str(trace), "--out", str(tmp_path / "r.svg"))
+    assert svg.returncode == 0 and (tmp_path / "r.svg").read_text().lstrip().startswith("<?xml")
+    missing = run_cli("plot", str(tmp_path / "none.npz"))
+    assert missing.returncode == 2 and "trace file not found" in missing.stderr
