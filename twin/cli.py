@@ -187,13 +187,25 @@ def _rerun_target(args: argparse.Namespace):
 def _cmd_experiment(args: argparse.Namespace) -> None:
     from twin.params import TwinParams
     from twin.progress import Progress
-    from twin.studies.experiments import EXPERIMENTS
+    from twin.studies.experiments import EXPERIMENTS, experiment_list
     from twin.viz.streaming import stream_results
+    if args.list:
+        print("\n".join(experiment_list()))
+        return
+    if args.name is None:
+        raise ConfigError("give an experiment NAME (one of " + ", ".join(sorted(EXPERIMENTS)) + ") or --list")
+    if args.seed < 0:
+        raise ConfigError(f"--seed must be a non-negative integer, got {args.seed}")
     overrides = overrides_from_args(args)
     params = TwinParams.default().with_overrides(overrides)  # a bad override fails here, before any run
     progress = Progress(f"experiment {args.name}", enabled=not args.quiet)
-    result = EXPERIMENTS[args.name](quick=args.quick, overrides=overrides, workers=args.workers, progress=progress)
+    result = EXPERIMENTS[args.name](quick=args.quick, overrides=overrides, seed=args.seed, kp=args.kp,
+                                    workers=args.workers, progress=progress)
     _print_result(args, result)
+    if args.out:
+        from twin.studies.report import write_experiment
+        paths = write_experiment(result, Path(args.out), svg=args.svg)
+        print("wrote " + ", ".join(str(p) for p in paths), file=sys.stderr)
     stream_results(_rerun_target(args), args.name, result.traces, params)
 
 
@@ -219,7 +231,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> None:
     params = TwinParams.default().with_overrides(overrides)  # also checks the overrides before any run
     target = _rerun_target(args)
     reproduce(out, quick=args.quick, workers=args.workers, progress_enabled=not args.quiet, overrides=overrides,
-              on_result=lambda r: stream_results(target, r.name, r.traces, params))
+              svg=args.svg, on_result=lambda r: stream_results(target, r.name, r.traces, params))
     print(f"wrote {out / 'report.md'}, {out / 'results.json'} and figures", file=sys.stderr)
     if args.json:
         print(json.dumps({"report": str(out / "report.md"), "results": str(out / "results.json")}))
@@ -315,9 +327,15 @@ def build_parser() -> argparse.ArgumentParser:
     run.set_defaults(func=_cmd_run)
 
     from twin.studies.experiments import EXPERIMENTS
-    exp = sub.add_parser("experiment", help="run one of the paper's experiments")
-    exp.add_argument("name", choices=sorted(EXPERIMENTS))
+    exp = sub.add_parser("experiment", help="run one of the paper's experiments ('twin experiment --list')")
+    exp.add_argument("name", nargs="?", choices=sorted(EXPERIMENTS), help="the experiment (see --list)")
+    exp.add_argument("--list", action="store_true", help="one line per experiment, then exit")
     exp.add_argument("--quick", action="store_true", help="shorter runs (same physics)")
+    exp.add_argument("--seed", type=int, default=0, help="seed of every run's noise (default 0)")
+    exp.add_argument("--kp", type=float, default=None, help="PID Kp of every closed-loop run (default 15; "
+                     "table1 keeps the paper's Kp per frequency and identify runs open loop: both refuse it)")
+    exp.add_argument("--out", metavar="DIR", help="also write NAME.json, NAME.md and the figures to DIR")
+    exp.add_argument("--svg", action="store_true", help="with --out: figures as SVG too")
     exp.add_argument("--workers", type=int, default=None, help="parallel processes (default: one per core)")
     _add_common(exp)
     _add_rerun(exp)
@@ -331,6 +349,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", metavar="DIR", help="output folder (default out/quick or out/full)")
     rep.add_argument("--quick", action="store_true", help="shorter runs: about 2 minutes on 2 cores")
     rep.add_argument("--workers", type=int, default=None, help="parallel processes (default: one per core)")
+    rep.add_argument("--svg", action="store_true", help="figures as SVG too (PNG always)")
     _add_common(rep)
     _add_rerun(rep)
     rep.set_defaults(func=_cmd_reproduce)

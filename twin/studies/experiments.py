@@ -1,7 +1,9 @@
 """The paper's experiments on the twin (Sec. 2-4): Python functions and ``twin experiment NAME`` commands.
 
 Each experiment returns an ``ExperimentResult``: ``data`` (JSON-ready, keys carry units) and the traces a
-figure needs. ``quick=True`` shortens every run (for tests and ``make demo``); the physics is the same.
+figure needs and draws, with their settings. ``quick=True`` shortens every run (for tests and ``make demo``);
+the physics is the same. ``seed`` seeds every run's noise; ``kp`` sets the PID Kp of every closed-loop run
+where the experiment lets it vary (table1 and identify refuse it, saying why).
 Closed-loop runs go through ``twin.sweep`` (a process pool by default). Definitions:
 
 - table1: RMSE/MAXE of e = y - r after the first second (the integrator's start-up), paper gains
@@ -25,6 +27,7 @@ import numpy as np
 
 from controllers import paper_kp
 from controllers.errors import ConfigError
+from twin.sim.api import RunResult, Twin
 from twin.sim.loop import Trace
 from twin.sim.sweep import RunConfig, SweepOutcome, sweep
 from twin.sim.trajectories import RandomPath, Sine, Staircase, Step
@@ -41,9 +44,18 @@ PAPER = {"step_band_m": {False: 50e-9, True: 10e-9}, "resolution_m": {False: 50e
 
 @dataclass
 class ExperimentResult:
+    """An experiment's JSON-ready ``data``, and per run label the ``traces`` and ``settings``
+    (``RunResult.to_json()`` without its events) that figures draw and caption."""
+
     name: str
     data: dict[str, Any]
     traces: dict[str, Trace] = field(default_factory=dict)
+    settings: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def keep(self, label: str, result: RunResult, *, trace: bool = True) -> None:
+        if trace:
+            self.traces[label] = result.trace
+        self.settings[label] = {k: v for k, v in result.to_json().items() if k != "events"}
 
 
 Options = dict[str, Any]
@@ -51,6 +63,11 @@ Options = dict[str, Any]
 
 def _overrides(overrides: dict[str, Any] | None) -> tuple[tuple[str, Any], ...]:
     return tuple(sorted((overrides or {}).items()))
+
+
+def _fixed_kp(kp: float | None, experiment: str, why: str) -> None:
+    if kp is not None:
+        raise ConfigError(f"{experiment} does not take --kp: {why}")
 
 
 def _run_all(configs: list[RunConfig], options: Options) -> list[SweepOutcome]:
@@ -62,13 +79,19 @@ def _run_all(configs: list[RunConfig], options: Options) -> list[SweepOutcome]:
     return outcomes
 
 
-def table1(*, quick: bool = False, overrides: dict | None = None, **options: Any) -> ExperimentResult:
+def table1(*, quick: bool = False, overrides: dict | None = None, seed: int = 0, kp: float | None = None,
+           **options: Any) -> ExperimentResult:
+    """Table 1: sines 0.5-5 mm at 1-10 Hz, RMSE/MAXE after 1 s, coil vs coil + e-coil (Sec. 4.2, Figs. 9-10)."""
+    _fixed_kp(kp, "table1", "it uses the paper's Kp per frequency (15 at 1 Hz, 125 at 5 Hz, 175 at 10 Hz; Sec. 4.2); "
+              "for another Kp run 'twin run sine --kp ...'")
     duration = 2.0 if quick else 5.0
     ov = _overrides(overrides)
-    configs = [RunConfig(Sine(amplitude=a, frequency=f), duration, ecoil=ec, kp=paper_kp(f), transient_s=1.0,
-                         overrides=ov, label=f"{a * 1e3:g} mm {f:g} Hz {'coil+ecoil' if ec else 'coil'}")
+    configs = [RunConfig(Sine(amplitude=a, frequency=f), duration, ecoil=ec, seed=seed, kp=paper_kp(f),
+                         transient_s=1.0, overrides=ov,
+                         label=f"{a * 1e3:g} mm {f:g} Hz {'coil+ecoil' if ec else 'coil'}")
                for a, f in TABLE1_ROWS for ec in (False, True)]
-    rows, traces = [], {}
+    rows = []
+    result = ExperimentResult("table1", {"rows": rows, "duration_s": duration, "window_start_s": 1.0})
     for cfg, out in zip(configs, _run_all(configs, options)):
         tr = cfg.trajectory
         paper = PAPER_TABLE1_COIL_ONLY_UM[(tr.amplitude, tr.frequency)]
@@ -76,8 +99,8 @@ def table1(*, quick: bool = False, overrides: dict | None = None, **options: Any
                      "rmse_m": out.result.rmse, "maxe_m": out.result.maxe,
                      "paper_rmse_m": None if cfg.ecoil else paper[0] * 1e-6,
                      "paper_maxe_m": None if cfg.ecoil else paper[1] * 1e-6})
-        traces[cfg.label] = out.result.trace
-    return ExperimentResult("table1", {"rows": rows, "duration_s": duration, "window_start_s": 1.0}, traces)
+        result.keep(cfg.label, out.result)
+    return result
 
 
 def error_band(trace: Trace, start_s: float, fraction: float = 0.99) -> float:
@@ -86,20 +109,24 @@ def error_band(trace: Trace, start_s: float, fraction: float = 0.99) -> float:
     return float(np.quantile(np.abs(e), fraction))
 
 
-def step(*, quick: bool = False, overrides: dict | None = None, **options: Any) -> ExperimentResult:
+def step(*, quick: bool = False, overrides: dict | None = None, seed: int = 0, kp: float | None = None,
+         **options: Any) -> ExperimentResult:
+    """The 5 mm step as a 0.0625 m/s ramp: the 99 % error band after settling (Sec. 4.3, Fig. 11)."""
     traj = Step(height=5e-3, speed=0.0625, start=0.1)
     duration = 1.5 if quick else 3.0
     settle = traj.ramp_end_s + 0.5
-    configs = [RunConfig(traj, duration, ecoil=ec, transient_s=settle, overrides=_overrides(overrides),
-                         label=f"step {'coil+ecoil' if ec else 'coil'}") for ec in (False, True)]
-    rows, traces = [], {}
+    configs = [RunConfig(traj, duration, ecoil=ec, seed=seed, kp=kp, transient_s=settle,
+                         overrides=_overrides(overrides), label=f"step {'coil+ecoil' if ec else 'coil'}")
+               for ec in (False, True)]
+    rows = []
+    result = ExperimentResult("step", {"rows": rows, "settled_from_s": settle, "duration_s": duration})
     for cfg, out in zip(configs, _run_all(configs, options)):
         rows.append({"ecoil": cfg.ecoil, "error_band_m": error_band(out.result.trace, settle),
                      "rmse_m": out.result.rmse, "maxe_m": out.result.maxe,
                      "paper_error_band_m": PAPER["step_band_m"][cfg.ecoil],
                      "overspeed_samples": sum(e.samples for e in out.result.events if e.kind == "encoder_overspeed")})
-        traces[cfg.label] = out.result.trace
-    return ExperimentResult("step", {"rows": rows, "settled_from_s": settle, "duration_s": duration}, traces)
+        result.keep(cfg.label, out.result)
+    return result
 
 
 def staircase_resolved(trace: Trace, stairs: Staircase) -> tuple[bool, float, float]:
@@ -129,17 +156,20 @@ def _stairs_duration(stairs: Staircase) -> float:
     return stairs.start + (2 * stairs.steps + 1) * stairs.dwell
 
 
-def resolution(*, quick: bool = False, overrides: dict | None = None, **options: Any) -> ExperimentResult:
+def resolution(*, quick: bool = False, overrides: dict | None = None, seed: int = 0, kp: float | None = None,
+               **options: Any) -> ExperimentResult:
+    """Resolution: the smallest staircase step resolved, 10-200 nm, coil vs coil + e-coil (Sec. 4.4, Fig. 12)."""
     heights = [h for h in RESOLUTION_HEIGHTS_M if not quick or h in (10e-9, 20e-9, 30e-9, 50e-9, 70e-9, 100e-9, 200e-9)]
     ov = _overrides(overrides)
     configs = []
     for ec in (False, True):
         for h in heights:
             st = _stairs(h, quick)
-            configs.append(RunConfig(st, _stairs_duration(st), ecoil=ec, transient_s=st.start, overrides=ov,
-                                     label=f"{h * 1e9:g} nm {'coil+ecoil' if ec else 'coil'}"))
+            configs.append(RunConfig(st, _stairs_duration(st), ecoil=ec, seed=seed, kp=kp, transient_s=st.start,
+                                     overrides=ov, label=f"{h * 1e9:g} nm {'coil+ecoil' if ec else 'coil'}"))
     outcomes = _run_all(configs, options)
-    rows, traces, per_height = [], {}, []
+    rows, per_height = [], []
+    result = ExperimentResult("resolution", {"rows": rows, "heights": per_height})
     for ec in (False, True):
         resolved = None
         for cfg, out in zip(configs, outcomes):
@@ -152,51 +182,64 @@ def resolution(*, quick: bool = False, overrides: dict | None = None, **options:
                 resolved = cfg.trajectory.step_height
             if cfg.trajectory.step_height == 10e-9:
                 ten_nm_rmse = out.result.rmse
-                traces[f"10 nm {'coil+ecoil' if ec else 'coil'}"] = out.result.trace
+                result.keep(f"10 nm {'coil+ecoil' if ec else 'coil'}", out.result)
             if cfg.trajectory.step_height == 50e-9:
-                traces[f"50 nm {'coil+ecoil' if ec else 'coil'}"] = out.result.trace
+                result.keep(f"50 nm {'coil+ecoil' if ec else 'coil'}", out.result)
         rows.append({"ecoil": ec, "resolution_m": resolved, "rmse_m": ten_nm_rmse,
                      "paper_resolution_m": PAPER["resolution_m"][ec]})
-    return ExperimentResult("resolution", {"rows": rows, "heights": per_height}, traces)
+    return result
 
 
-def gain_sweep(*, quick: bool = False, overrides: dict | None = None, **options: Any) -> ExperimentResult:
+def gain_sweep(*, quick: bool = False, overrides: dict | None = None, seed: int = 0, kp: float | None = None,
+               **options: Any) -> ExperimentResult:
+    """Amplification factor A from 1 to 100: RMSE of the 10 nm staircase (Sec. 4.4, Fig. 13)."""
     st = _stairs(10e-9, quick)
-    configs = [RunConfig(st, _stairs_duration(st), ecoil=True, gain_A=a, transient_s=st.start,
+    configs = [RunConfig(st, _stairs_duration(st), ecoil=True, seed=seed, kp=kp, gain_A=a, transient_s=st.start,
                          overrides=_overrides(overrides), label=f"A = {a:g}") for a in GAINS_A]
-    rows = [{"gain": cfg.gain_A, "rmse_m": out.result.rmse, "maxe_m": out.result.maxe}
-            for cfg, out in zip(configs, _run_all(configs, options))]
-    return ExperimentResult("gain-sweep", {"rows": rows, "note": "R2 = A * RF for every A (docs/design.md, D5)"})
+    rows = []
+    result = ExperimentResult("gain-sweep", {"rows": rows, "note": "R2 = A * RF for every A (docs/design.md, D5)"})
+    for cfg, out in zip(configs, _run_all(configs, options)):
+        rows.append({"gain": cfg.gain_A, "rmse_m": out.result.rmse, "maxe_m": out.result.maxe})
+        result.keep(cfg.label, out.result, trace=False)
+    return result
 
 
-def random_path(*, quick: bool = False, overrides: dict | None = None, seed: int = 0, **options: Any) -> ExperimentResult:
-    path = RandomPath(amplitude=2e-3, bandwidth=2.0, seed=seed)
+def random_path(*, quick: bool = False, overrides: dict | None = None, seed: int = 0, kp: float | None = None,
+                path_seed: int = 0, **options: Any) -> ExperimentResult:
+    """A seeded band-limited random path (2 mm peak, 2 Hz): RMSE/MAXE, coil vs coil + e-coil (Sec. 4.5, Fig. 14)."""
+    path = RandomPath(amplitude=2e-3, bandwidth=2.0, seed=path_seed)
     duration = 3.0 if quick else 10.0
-    configs = [RunConfig(path, duration, ecoil=ec, transient_s=1.0, overrides=_overrides(overrides),
+    configs = [RunConfig(path, duration, ecoil=ec, seed=seed, kp=kp, transient_s=1.0, overrides=_overrides(overrides),
                          label=f"random {'coil+ecoil' if ec else 'coil'}") for ec in (False, True)]
-    rows, traces = [], {}
+    rows = []
+    result = ExperimentResult("random-path", {"rows": rows, "path": path.describe(), "duration_s": duration})
     for cfg, out in zip(configs, _run_all(configs, options)):
         rows.append({"ecoil": cfg.ecoil, "rmse_m": out.result.rmse, "maxe_m": out.result.maxe})
-        traces[cfg.label] = out.result.trace
-    return ExperimentResult("random-path", {"rows": rows, "path": path.describe(), "duration_s": duration}, traces)
+        result.keep(cfg.label, out.result)
+    return result
 
 
-def ablation(*, quick: bool = False, overrides: dict | None = None, **options: Any) -> ExperimentResult:
+def ablation(*, quick: bool = False, overrides: dict | None = None, seed: int = 0, kp: float | None = None,
+             **options: Any) -> ExperimentResult:
+    """The force-to-current block on and off, 2.5 mm 1 Hz sine with the e-coil (Sec. 3.2, Fig. 6b)."""
     duration = 2.0 if quick else 5.0
-    configs = [RunConfig(Sine(amplitude=2.5e-3, frequency=1.0), duration, ecoil=True, force_to_current=f2c,
-                         transient_s=1.0, overrides=_overrides(overrides),
+    configs = [RunConfig(Sine(amplitude=2.5e-3, frequency=1.0), duration, ecoil=True, seed=seed, kp=kp,
+                         force_to_current=f2c, transient_s=1.0, overrides=_overrides(overrides),
                          label=f"force-to-current {'on' if f2c else 'off'}") for f2c in (True, False)]
-    rows, traces = [], {}
+    rows = []
+    result = ExperimentResult("ablation", {"rows": rows})
     for cfg, out in zip(configs, _run_all(configs, options)):
         f2c = cfg.force_to_current
         rows.append({"force_to_current": f2c, "rmse_m": out.result.rmse, "maxe_m": out.result.maxe,
                      "paper_rmse_m": PAPER["ablation_rmse_m"][f2c], "paper_maxe_m": PAPER["ablation_maxe_m"][f2c]})
-        traces[cfg.label] = out.result.trace
-    return ExperimentResult("ablation", {"rows": rows}, traces)
+        result.keep(cfg.label, out.result)
+    return result
 
 
-def identify(*, quick: bool = False, overrides: dict | None = None, seed: int = 0, **options: Any) -> ExperimentResult:
-    from twin.sim.api import Twin
+def identify(*, quick: bool = False, overrides: dict | None = None, seed: int = 0, kp: float | None = None,
+             **options: Any) -> ExperimentResult:
+    """System identification: open-loop 0.1 N force sweep, fitted m, c, k and Bode plot (Sec. 4.1, Fig. 8)."""
+    _fixed_kp(kp, "identify", "it runs open loop (a force sweep through DAC1, no PID)")
     from twin.studies.identification import fit_mass_spring_damper, frequency_response, log_chirp
     twin = Twin(**(overrides or {}))
     f0, f1, duration = (1.0, 100.0, 10.0) if quick else (0.1, 100.0, 100.0)
@@ -234,6 +277,11 @@ EXPERIMENTS: dict[str, Callable[..., ExperimentResult]] = {
     "identify": identify, "table1": table1, "step": step, "resolution": resolution, "gain-sweep": gain_sweep,
     "random-path": random_path, "ablation": ablation,
 }
+
+
+def experiment_list() -> list[str]:
+    """One line per experiment: its name and the first line of its docstring (``twin experiment --list``)."""
+    return [f"{name:12s} {fn.__doc__.strip().splitlines()[0]}" for name, fn in sorted(EXPERIMENTS.items())]
 
 
 def summary_lines(result: ExperimentResult) -> list[str]:

@@ -1,4 +1,5 @@
-"""``twin reproduce``: every experiment, then ``report.md``, ``results.json`` and PNG figures like Figs. 6b, 8-14.
+"""``twin reproduce``: every experiment, then ``report.md``, ``results.json`` and the figures (``figures``,
+like Figs. 6b, 8-14; PNG, and SVG on request).
 
 Experiments run one after the other, each with its runs in parallel (``twin.sweep``). After each experiment
 ``results.json`` and ``report.md`` are rewritten atomically (temporary file, then rename), so an interrupted
@@ -18,7 +19,7 @@ from typing import Any, Callable
 
 from twin.version import provenance
 from twin.studies.experiments import EXPERIMENTS, ExperimentResult, design
-from twin.sim.loop import Trace
+from twin.studies.figures import write_figures
 
 ORDER = ["identify", "table1", "step", "resolution", "gain-sweep", "random-path", "ablation"]
 
@@ -175,7 +176,10 @@ def render_markdown(results: dict[str, dict], *, quick: bool, elapsed_s: float) 
            f"stage twin {prov.get('version', '?')}, commit {prov.get('commit') or 'unknown'}.", "",
            f"{'Quick' if quick else 'Full'} run, {elapsed_s:.0f} s. Twin numbers come from the physics and the one "
            "calibrated parameter set (`assets/calibrated.toml`); ratio = twin / paper; "
-           "\"withheld\" = the paper withholds the number.", ""]
+           "\"withheld\" = the paper withholds the number. No run here uses a ramp-in (`--ramp-in`): the references "
+           "start as the paper's do (the sines at full speed from rest, the step's ramp at 0.0625 m/s, the random "
+           "path with its own 0.5 s fade-in); each metrics window excludes the start-up, and each figure shows the "
+           "start-up apart from the window.", ""]
     for key, title, render in SECTIONS:
         out += [f"## {title}", ""] + (render(results[key]) if results.get(key) else ["not run", ""])
     out += ["## Table 2: comparison with previous works (this work's row)", ""]
@@ -185,96 +189,29 @@ def render_markdown(results: dict[str, dict], *, quick: bool, elapsed_s: float) 
     return "\n".join(out)
 
 
-def write_figures(name: str, result: ExperimentResult, out_dir: Path) -> None:
-    """PNG figure(s) of one experiment (matplotlib, Agg backend)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def render_section(name: str, data: dict) -> str:
+    """One experiment's section of the report (``twin experiment NAME --out DIR`` writes it as NAME.md)."""
+    key, title, render = next(sec for sec in SECTIONS if sec[0] == name)
+    return "\n".join([f"## {title}", ""] + render(data))
 
-    def save(fig, fname):
-        tmp = out_dir / (fname + ".tmp.png")
-        fig.savefig(tmp, dpi=110, bbox_inches="tight")
-        os.replace(tmp, out_dir / fname)
-        plt.close(fig)
 
-    def errors(ax, tr: Trace, label: str, scale=1e6):
-        ax.plot(tr.t_s, tr.error_m * scale, lw=0.7, label=label)
-
-    if name == "identify":
-        b = result.data["bode"]
-        fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
-        a1.loglog(b["frequency_hz"], b["twin_magnitude_m_per_N"], "o", ms=3, label="twin (simulated sweep)")
-        a1.loglog(b["frequency_hz"], b["fit_magnitude_m_per_N"], "-", label="fitted m, c, k")
-        a1.set_ylabel("|x/F| (m/N)")
-        a1.legend()
-        a2.semilogx(b["frequency_hz"], b["twin_phase_deg"], "o", ms=3)
-        a2.semilogx(b["frequency_hz"], b["fit_phase_deg"], "-")
-        a2.set_ylabel("phase (deg)")
-        a2.set_xlabel("frequency (Hz)")
-        fig.suptitle("Fig. 8: position / force")
-        save(fig, "fig8_bode.png")
-    elif name in ("table1", "step", "random-path", "ablation"):
-        labels = list(result.traces)
-        if name == "table1":
-            pairs = [labels[i:i + 2] for i in range(0, len(labels), 2)]
-            fig, axes = plt.subplots(len(pairs), 1, figsize=(8, 2.0 * len(pairs)), sharex=True)
-            for ax, pair in zip(axes, pairs):
-                for lab in pair:
-                    errors(ax, result.traces[lab], lab)
-                ax.set_ylabel("e (um)")
-                ax.legend(fontsize=7, loc="upper right")
-            axes[-1].set_xlabel("t (s)")
-            fig.suptitle("Figs. 9-10: tracking error e = y - r")
-            save(fig, "fig9_10_table1.png")
-            return
-        fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
-        first = result.traces[labels[0]]
-        a1.plot(first.t_s, first.reference_m * 1e3, "k--", lw=1, label="reference")
-        for lab in labels:
-            a1.plot(result.traces[lab].t_s, result.traces[lab].measured_m * 1e3, lw=0.8, label=lab)
-            errors(a2, result.traces[lab], lab, 1e9 if name == "step" else 1e6)
-        a1.set_ylabel("position (mm)")
-        a1.legend(fontsize=8)
-        a2.set_ylabel("e (nm)" if name == "step" else "e (um)")
-        a2.set_xlabel("t (s)")
-        if name == "step":
-            a2.set_ylim(-150, 150)
-        a2.legend(fontsize=8)
-        titles = {"step": ("Fig. 11: 5 mm step", "fig11_step.png"),
-                  "random-path": ("Fig. 14: random path", "fig14_random_path.png"),
-                  "ablation": ("Fig. 6b/c: force-to-current block", "fig6b_ablation.png")}
-        fig.suptitle(titles[name][0])
-        save(fig, titles[name][1])
-    elif name == "resolution":
-        fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
-        for ax, ec in zip(axes, ("coil+ecoil", "coil")):
-            for h in ("10 nm", "50 nm"):
-                tr = result.traces.get(f"{h} {ec}")
-                if tr is not None:
-                    ax.plot(tr.t_s, tr.measured_m * 1e9, lw=0.8, label=f"measured, {h} steps")
-                    ax.plot(tr.t_s, tr.reference_m * 1e9, "k--", lw=0.8)
-            ax.set_ylabel("position (nm)")
-            ax.set_title("with coil and electronic coil" if ec == "coil+ecoil" else "with coil only", fontsize=9)
-            ax.legend(fontsize=8)
-        axes[-1].set_xlabel("t (s)")
-        fig.suptitle("Fig. 12: resolution")
-        save(fig, "fig12_resolution.png")
-    elif name == "gain-sweep":
-        rows = result.data["rows"]
-        fig, ax = plt.subplots(figsize=(6, 4))
-        ax.semilogx([r["gain"] for r in rows], [r["rmse_m"] * 1e9 for r in rows], "o-")
-        ax.set_xlabel("amplification factor A")
-        ax.set_ylabel("RMSE of 10 nm staircase (nm)")
-        ax.set_title("Fig. 13: RMSE vs A")
-        save(fig, "fig13_gain_sweep.png")
+def write_experiment(result: ExperimentResult, out_dir: Path, *, svg: bool = False) -> list[Path]:
+    """``NAME.json``, ``NAME.md`` and the figures of one experiment in ``out_dir``; returns the files written."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    data = {"provenance": provenance(), **result.data}
+    paths = [out_dir / f"{result.name}.json", out_dir / f"{result.name}.md"]
+    _atomic_write(paths[0], json.dumps(data, indent=1))
+    _atomic_write(paths[1], render_section(result.name, result.data) + "\n")
+    return paths + write_figures(result.name, result, out_dir, svg=svg)
 
 
 def reproduce(out_dir: Path, *, quick: bool, workers: int | None = None, progress_enabled: bool = True,
-              overrides: dict[str, Any] | None = None,
+              overrides: dict[str, Any] | None = None, svg: bool = False,
               on_result: Callable[[ExperimentResult], None] | None = None) -> dict:
     """Run every experiment, writing results and report after each one; returns the results.
 
-    ``overrides`` (dotted parameter keys) apply to every experiment; ``on_result`` sees each experiment's
+    ``overrides`` (dotted parameter keys) apply to every experiment; ``svg`` adds SVG figures to the PNGs;
+    ``on_result`` sees each experiment's
     result as it finishes (the CLI streams it to Rerun).
     """
     from twin.progress import Progress
@@ -292,7 +229,7 @@ def reproduce(out_dir: Path, *, quick: bool, workers: int | None = None, progres
         result = EXPERIMENTS[name](quick=quick, workers=workers, overrides=overrides,
                                    progress=Progress(label, enabled=progress_enabled))
         results[name] = result.data
-        write_figures(name, result, out_dir)
+        write_figures(name, result, out_dir, svg=svg)
         flush()
         if on_result is not None:
             on_result(result)

@@ -1,0 +1,93 @@
+"""The report's figures show what the tables measure; `twin experiment --list/--out/--seed/--kp`."""
+import json
+
+import numpy as np
+import pytest
+
+from conftest import run_cli
+from twin.studies import experiments as ex
+from twin.studies.figures import draw_figures, write_figures
+
+
+@pytest.fixture(scope="module")
+def table1():
+    return ex.table1(quick=True, workers=1)
+
+
+@pytest.fixture(scope="module")
+def step():
+    return ex.step(quick=True, workers=1)
+
+
+def _lines(ax):
+    return {round(float(line.get_ydata()[0]), 6) for line in ax.get_lines() if len(set(line.get_ydata())) == 1}
+
+
+def test_table1_figure_shows_each_window_at_its_own_scale(table1):
+    fig = draw_figures("table1", table1, status="predicted")["fig9_10_table1"]
+    left, right = fig.axes[0::2], fig.axes[1::2]
+    assert len(right) == 6
+    for ax_start, ax_win, row in zip(left, right, table1.data["rows"][0::2]):
+        labels = [lab for lab, st in table1.settings.items()
+                  if (st["trajectory"]["amplitude"], st["trajectory"]["frequency"]) == (row["amplitude_m"], row["frequency_hz"])]
+        window = [np.abs(table1.traces[lab].error_m[table1.traces[lab].t_s >= 1.0]) for lab in labels]
+        peak = max(float(w.max()) for w in window)
+        startup = max(float(np.abs(table1.traces[lab].error_m).max()) for lab in labels)
+        scale = 1e9 if ax_win.get_ylabel() == "e (nm)" else 1e6
+        low, high = ax_win.get_ylim()
+        top = max(peak, row["paper_maxe_m"]) * scale
+        assert low <= -peak * scale and high >= top  # every window sample and the paper's MAXE are inside
+        assert high - low < 3.0 * top  # ... at a scale the steady error fills
+        assert startup > 3 * peak  # the start-up would have hidden it: it has its own panel
+        assert ax_start.get_ylim()[0] <= -0.99 * startup * 1e6 or ax_start.get_ylim()[1] >= 0.99 * startup * 1e6
+        assert round(row["paper_maxe_m"] * scale, 6) in _lines(ax_win)
+    title = fig._suptitle.get_text()
+    assert "Kp 15/125/175 N/m, Ki 11500 1/s, Kd 1 s, e-coil off/on, A 47, seed 0; predicted" in title
+
+
+def test_step_figure_draws_the_bands_without_clipping(step):
+    fig = draw_figures("step", step)["fig11_step"]
+    band_ax = fig.axes[2]
+    assert "0.0625 m/s ramp" in fig._suptitle.get_text() and "step" in fig._suptitle.get_text()
+    low, high = band_ax.get_ylim()
+    lines = _lines(band_ax)
+    for row, (label, tr) in zip(step.data["rows"], step.traces.items()):
+        e_nm = tr.error_m[tr.t_s >= step.data["settled_from_s"] - 1e-12] * 1e9
+        assert low < e_nm.min() and e_nm.max() < high  # nothing clipped
+        assert {round(row["error_band_m"] * 1e9, 6), round(-row["error_band_m"] * 1e9, 6)} <= lines
+    assert {50.0, -50.0, 10.0, -10.0} <= lines  # Sec. 4.3: the paper's +-50 and +-10 nm bands
+
+
+def test_resolution_and_gain_sweep_figures_mark_the_paper(tmp_path):
+    res = ex.resolution(quick=True, workers=1)
+    legend = [t.get_text() for ax in draw_figures("resolution", res)["fig12_resolution"].axes
+              for t in ax.get_legend().get_texts()]
+    assert "reference, 10 nm steps" in legend and "reference, 50 nm steps" in legend
+    sweep = ex.ExperimentResult("gain-sweep", {"rows": [{"gain": a, "rmse_m": 1e-8 * (1 + 1 / a), "maxe_m": 3e-8}
+                                                        for a in ex.GAINS_A], "note": ""})
+    ax = draw_figures("gain-sweep", sweep)["fig13_gain_sweep"].axes[0]
+    verticals = {float(line.get_xdata()[0]) for line in ax.get_lines() if len(set(line.get_xdata())) == 1}
+    assert {43.4, 47.0} <= verticals  # Eq. 3's A and the paper's chosen, "verified" A (Sec. 2.3, 5.1)
+    paths = write_figures("gain-sweep", sweep, tmp_path, svg=True)
+    assert [p.name for p in paths] == ["fig13_gain_sweep.png", "fig13_gain_sweep.svg"]
+
+
+def test_experiment_list_kp_seed_and_out(tmp_path):
+    listed = run_cli("experiment", "--list")
+    assert listed.returncode == 0
+    lines = listed.stdout.strip().splitlines()
+    assert [line.split()[0] for line in lines] == sorted(ex.EXPERIMENTS) and all("Sec." in line for line in lines)
+    for name, why in (("table1", "Kp per frequency"), ("identify", "open loop")):
+        refused = run_cli("experiment", name, "--quick", "--kp", "30")
+        assert refused.returncode == 2 and why in refused.stderr and "Traceback" not in refused.stderr
+    none = run_cli("experiment")
+    assert none.returncode == 2 and "--list" in none.stderr
+    noisy = ("--set", "disturbances.d3.level=2e-5")  # the calibrated noise levels are zero: the seed needs noise
+    out = ("--kp", "30", "--out", str(tmp_path))
+    runs = {args: run_cli("experiment", "ablation", "--quick", "--json", "--quiet", "--workers", "1", *args)
+            for args in ((), out, noisy, noisy + ("--seed", "1"))}
+    rmse = {args: json.loads(r.stdout)["rows"][0]["rmse_m"] for args, r in runs.items()}
+    assert rmse[out] != rmse[()] and rmse[noisy] != rmse[noisy + ("--seed", "1")]
+    assert json.loads((tmp_path / "ablation.json").read_text())["rows"][0]["rmse_m"] == rmse[out]
+    assert "## Force-to-current ablation" in (tmp_path / "ablation.md").read_text()
+    assert (tmp_path / "fig6b_ablation.png").stat().st_size > 10_000
