@@ -76,3 +76,35 @@ def test_twin_plot_cli(tmp_path):
     assert svg.returncode == 0 and (tmp_path / "r.svg").read_text().lstrip().startswith("<?xml")
     missing = run_cli("plot", str(tmp_path / "none.npz"))
     assert missing.returncode == 2 and "trace file not found" in missing.stderr
+
+
+def test_compare_matches_direct_runs_and_a_finer_dac_lowers_the_coil_only_staircase_error(twin):
+    from twin import Twin
+    from twin.studies.compare import PRESETS, compare
+    result = compare({"16 bit": {}, "18 bit": {"dac.bits": 18}}, ["staircase"], workers=1)
+    stairs, duration, window = PRESETS["staircase"]
+    direct = Twin(**{"dac.bits": 18}).run(stairs, duration=duration, ecoil=False, transient_s=window)
+    coil = next(r for r in result.rows if not r["ecoil"])
+    assert coil["sets"]["18 bit"]["rmse_m"] == direct.rmse  # same physics, same seed: bit-identical
+    assert coil["sets"]["16 bit"]["rmse_m"] == twin.run(stairs, duration=duration, ecoil=False, transient_s=window).rmse
+    # coil only, the 10 nm staircase is limited by DAC1's LSB (Eq. 2); two more bits make it 4x finer
+    assert coil["sets"]["18 bit"]["rmse_m"] < 0.5 * coil["sets"]["16 bit"]["rmse_m"]
+    table = result.table()
+    assert table[0].startswith("| trajectory | configuration | RMSE 16 bit | RMSE 18 bit | ratio")
+    assert len(table[2:-2]) == 2
+
+
+def test_compare_cli(tmp_path):
+    b = tmp_path / "stiff.toml"
+    b.write_text("[mechanics]\nstiffness_N_per_m = 2000.0\n")
+    out = run_cli("compare", "default", str(b), "--trajectory", "step", "--out", str(tmp_path / "c"), "--json",
+                  "--quiet", "--workers", "1")
+    assert out.returncode == 0, out.stderr
+    rows = json.loads(out.stdout)["rows"]
+    assert [(r["trajectory"], r["ecoil"]) for r in rows] == [("step", False), ("step", True)]
+    assert set(rows[0]["sets"]) == {"default", "stiff"}
+    assert {p.name for p in (tmp_path / "c").iterdir()} == {"compare.json", "compare.md", "compare.png"}
+    bad = run_cli("compare", "default", str(b), "--trajectory", "zigzag")
+    assert bad.returncode == 2 and "--trajectory must be one of sine, step, staircase, random" in bad.stderr
+    same = run_cli("compare", "default", "default")
+    assert same.returncode == 2 and "two different parameter sets" in same.stderr

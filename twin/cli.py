@@ -253,6 +253,26 @@ def _cmd_plot(args: argparse.Namespace) -> None:
         print(json.dumps({"figure": str(out)}))
 
 
+def _cmd_compare(args: argparse.Namespace) -> None:
+    from twin.params import TwinParams, toml_overrides
+    from twin.progress import Progress
+    from twin.studies.compare import compare, write_comparison
+    sets = {}
+    for source in (args.a, args.b):
+        name = source if source == "default" else Path(source).stem
+        if name in sets:
+            name = source
+        sets[name] = {} if source == "default" else toml_overrides(source)
+        TwinParams.default().with_overrides(sets[name])  # a bad file fails here, before any run
+    if len(sets) != 2:
+        raise ConfigError(f"compare needs two different parameter sets, got {args.a} twice")
+    result = compare(sets, args.trajectory or ["sine", "staircase"], duration_s=args.duration, seed=args.seed,
+                     kp=args.kp, workers=args.workers, progress=Progress("compare", enabled=not args.quiet))
+    paths = write_comparison(result, Path(args.out), svg=args.svg)
+    print("wrote " + ", ".join(str(p) for p in paths), file=sys.stderr)
+    _emit(args, result.to_json(), "\n".join(result.table()))
+
+
 def _cmd_calibrate(args: argparse.Namespace) -> None:
     from twin.studies.calibration import calibrate
     calibrate(Path(args.out) if args.out else None, log=lambda msg: print(msg, file=sys.stderr, flush=True))
@@ -353,6 +373,27 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(rep)
     _add_rerun(rep)
     rep.set_defaults(func=_cmd_reproduce)
+
+    from twin.studies.compare import PRESETS
+    cmp = sub.add_parser("compare", help="the same runs under two parameter sets, side by side",
+                         description="Run each trajectory coil only and with the e-coil under parameter sets A and B "
+                                     "(TOML files like --params, or 'default'); print a table of RMSE/MAXE and their "
+                                     "ratio and write compare.md, compare.json and an overlay figure to --out.")
+    cmp.add_argument("a", metavar="A.toml", help="first parameter file, or 'default'")
+    cmp.add_argument("b", metavar="B.toml", help="second parameter file, or 'default'")
+    cmp.add_argument("--trajectory", action="append", metavar="NAME",
+                     help=f"one of {', '.join(PRESETS)} (paper-like presets) or a CSV reference file; repeatable "
+                          "(default: sine and staircase)")
+    cmp.add_argument("--duration", type=_q("time", "--duration"), default=None,
+                     help="run length (default: each preset's own; needed for a CSV)")
+    cmp.add_argument("--seed", type=int, default=0, help="seed of every run's noise (default 0)")
+    cmp.add_argument("--kp", type=float, default=None, help="PID Kp of every run (default: the parameter set's)")
+    cmp.add_argument("--workers", type=int, default=None, help="parallel processes (default: one per core)")
+    cmp.add_argument("--out", metavar="DIR", default="out/compare", help="output folder (default out/compare)")
+    cmp.add_argument("--svg", action="store_true", help="the figure as SVG too")
+    cmp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    cmp.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    cmp.set_defaults(func=_cmd_compare)
 
     plot = sub.add_parser("plot", help="plot a saved trace: position, error, current and DAC codes",
                           description="Plot a trace written by 'twin run ... --save-trace FILE' (.npz, .csv or "
