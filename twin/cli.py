@@ -196,6 +196,8 @@ def _cmd_experiment(args: argparse.Namespace) -> None:
         raise ConfigError("give an experiment NAME (one of " + ", ".join(sorted(EXPERIMENTS)) + ") or --list")
     if args.seed < 0:
         raise ConfigError(f"--seed must be a non-negative integer, got {args.seed}")
+    if args.svg and not args.out:
+        raise ConfigError("--svg writes figures to the --out folder; give --out DIR")
     overrides = overrides_from_args(args)
     params = TwinParams.default().with_overrides(overrides)  # a bad override fails here, before any run
     progress = Progress(f"experiment {args.name}", enabled=not args.quiet)

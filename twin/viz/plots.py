@@ -120,7 +120,8 @@ def plot_run(trace: Trace, settings: dict[str, Any] | None = None, *, title: str
         if ax.get_legend_handles_labels()[0] and ax.get_legend() is None:
             ax.legend(fontsize=7, loc="upper right")
     traj = settings.get("trajectory", {})
-    head = title or (f"run: {traj.get('name', 'trace')}" + (
+    name = traj.get("name") or (f"open loop, {settings['current_A']:g} A" if "current_A" in settings else "trace")
+    head = title or (f"run: {name}" + (
         f", RMSE {settings['rmse_m'] * 1e6:.4g} um, MAXE {settings['maxe_m'] * 1e6:.4g} um"
         if settings.get("rmse_m") is not None else ""))
     caption = settings_caption(settings, status) if settings.get("kp") is not None else (status or "")
