@@ -109,14 +109,16 @@ def _trajectory(args: argparse.Namespace):
     from twin.sim.trajectories import FileReference, RandomPath, Sine, Staircase, Step
     kind = args.trajectory
     if kind == "sine":
-        return Sine(amplitude=args.amplitude, frequency=args.frequency, offset=args.offset)
-    if kind == "step":
-        return Step(height=args.height, speed=args.speed, start=args.start)
-    if kind == "staircase":
-        return Staircase(step_height=args.step_height, dwell=args.dwell, steps=args.steps)
-    if kind == "random":
-        return RandomPath(amplitude=args.amplitude, bandwidth=args.bandwidth, seed=args.path_seed)
-    return FileReference(args.path)
+        traj = Sine(amplitude=args.amplitude, frequency=args.frequency, offset=args.offset)
+    elif kind == "step":
+        traj = Step(height=args.height, speed=args.speed, start=args.start)
+    elif kind == "staircase":
+        traj = Staircase(step_height=args.step_height, dwell=args.dwell, steps=args.steps)
+    elif kind == "random":
+        traj = RandomPath(amplitude=args.amplitude, bandwidth=args.bandwidth, seed=args.path_seed)
+    else:
+        traj = FileReference(args.path)
+    return traj.with_ramp_in(args.ramp_in)
 
 
 def _scenario(args: argparse.Namespace):
@@ -132,6 +134,9 @@ def _scenario(args: argparse.Namespace):
 def _cmd_run(args: argparse.Namespace) -> None:
     from twin.progress import Progress
     from twin.viz.streaming import run_stream
+    from twin.sim.loop import check_trace_path
+    if args.save_trace:
+        check_trace_path(args.save_trace)  # before the run, not after it
     tw = _twin(args)
     target = _rerun_target(args)
     progress = Progress(f"run {args.trajectory}", enabled=not args.quiet)
@@ -163,7 +168,7 @@ def _cmd_run(args: argparse.Namespace) -> None:
                 f"[{result.metrics.window_start_s:g}, {result.metrics.window_end_s:g}] s, e-coil "
                 f"{'on' if scenario.ecoil else 'off'}, Kp {result.controller.pid.kp:g}; {len(result.events)} events")
     if args.save_trace:
-        trace.save(args.save_trace)
+        trace.save(args.save_trace, {k: v for k, v in payload.items() if k != "trace_file"})
         payload["trace_file"] = args.save_trace
     _emit(args, payload, text)
 
@@ -191,13 +196,27 @@ def _rerun_target(args: argparse.Namespace):
 def _cmd_experiment(args: argparse.Namespace) -> None:
     from twin.params import TwinParams
     from twin.progress import Progress
-    from twin.studies.experiments import EXPERIMENTS
+    from twin.studies.experiments import EXPERIMENTS, experiment_list
     from twin.viz.streaming import recording, stream_results
+    if args.list:
+        print("\n".join(experiment_list()))
+        return
+    if args.name is None:
+        raise ConfigError("give an experiment NAME (one of " + ", ".join(sorted(EXPERIMENTS)) + ") or --list")
+    if args.seed < 0:
+        raise ConfigError(f"--seed must be a non-negative integer, got {args.seed}")
+    if args.svg and not args.out:
+        raise ConfigError("--svg writes figures to the --out folder; give --out DIR")
     overrides = overrides_from_args(args)
     params = TwinParams.default().with_overrides(overrides)  # a bad override fails here, before any run
     progress = Progress(f"experiment {args.name}", enabled=not args.quiet)
-    result = EXPERIMENTS[args.name](quick=args.quick, overrides=overrides, workers=args.workers, progress=progress)
+    result = EXPERIMENTS[args.name](quick=args.quick, overrides=overrides, seed=args.seed, kp=args.kp,
+                                    workers=args.workers, progress=progress)
     _print_result(args, result)
+    if args.out:
+        from twin.studies.report import write_experiment
+        paths = write_experiment(result, Path(args.out), svg=args.svg)
+        print("wrote " + ", ".join(str(p) for p in paths), file=sys.stderr)
     with recording(_rerun_target(args)) as rec:
         stream_results(rec, args.name, result.traces, params)
 
@@ -224,10 +243,46 @@ def _cmd_reproduce(args: argparse.Namespace) -> None:
     params = TwinParams.default().with_overrides(overrides)  # also checks the overrides before any run
     with recording(_rerun_target(args)) as rec:  # one recording (one server for --serve) for every experiment
         reproduce(out, quick=args.quick, workers=args.workers, progress_enabled=not args.quiet, overrides=overrides,
-                  on_result=lambda r: stream_results(rec, r.name, r.traces, params))
+                  svg=args.svg, on_result=lambda r: stream_results(rec, r.name, r.traces, params))
     print(f"wrote {out / 'report.md'}, {out / 'results.json'} and figures", file=sys.stderr)
     if args.json:
         print(json.dumps({"report": str(out / "report.md"), "results": str(out / "results.json")}))
+
+
+def _cmd_plot(args: argparse.Namespace) -> None:
+    from twin.sim.loop import Trace
+    from twin.viz.plots import check_figure_path, plot_run, save_figure
+    out = None if args.show else check_figure_path(args.out or Path(args.trace).with_suffix(".png"))
+    trace, settings = Trace.load(args.trace)
+    fig = plot_run(trace, settings, on_screen=args.show)
+    if args.show:
+        import matplotlib.pyplot as plt
+        plt.show()
+        return
+    save_figure(fig, out)
+    print(f"wrote {out}", file=sys.stderr)
+    if args.json:
+        print(json.dumps({"figure": str(out)}))
+
+
+def _cmd_compare(args: argparse.Namespace) -> None:
+    from twin.params import TwinParams, toml_overrides
+    from twin.progress import Progress
+    from twin.studies.compare import compare, write_comparison
+    sets = {}
+    for source in (args.a, args.b):
+        name = source if source == "default" else Path(source).stem
+        if name in sets:
+            name = source
+        sets[name] = {} if source == "default" else toml_overrides(source)
+        TwinParams.default().with_overrides(sets[name])  # a bad file fails here, before any run
+    if len(sets) != 2:
+        raise ConfigError(f"compare needs two different parameter sets, got {args.a} twice")
+    result = compare(sets, args.trajectory or ["sine", "staircase"], duration_s=args.duration, seed=args.seed,
+                     kp=args.kp, workers=args.workers, progress=Progress("compare", enabled=not args.quiet))
+    paths = write_comparison(result, Path(args.out), svg=args.svg)
+    print("wrote " + ", ".join(str(p) for p in paths), file=sys.stderr)
+    _emit(args, result.to_json(), "\n".join(result.table()))
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> None:
@@ -266,7 +321,8 @@ def build_parser() -> argparse.ArgumentParser:
     paper = Control()
     for name, help_text in specs.items():
         p = traj.add_parser(name, help=help_text, description=help_text)
-        p.add_argument("--save-trace", metavar="NPZ", help="write the trace arrays to this .npz file")
+        p.add_argument("--save-trace", metavar="FILE", help="write the trace and the run's settings to FILE: "
+                       ".npz, .csv or .parquet (read back by 'twin plot' or twin.Trace.load)")
         _add_common(p)
         _add_rerun(p)
         if name == "scenario":
@@ -286,7 +342,10 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--no-force-to-current", action="store_true",
                        help=f"use the average {paper.average_N_per_A:g} N/A (Fig. 6b ablation)")
         p.add_argument("--transient", type=_q("time", "--transient"), default=None,
-                       help="start-up excluded from RMSE/MAXE (default 1s; 0 for runs under 2 s)")
+                       help="start-up excluded from RMSE/MAXE (default 1s after the ramp-in; 0 for runs under 2 s)")
+        p.add_argument("--ramp-in", type=_q("time", "--ramp-in"), default=0.0,
+                       help="blend the reference in from rest over this time (quintic, jerk-limited), e.g. 0.2s; "
+                            "needed for references starting more than 1 mm away from 0 (default: none)")
         if name == "sine":
             p.add_argument("--amplitude", type=_q("length", "--amplitude"), default=0.5e-3, help="default 0.5mm")
             p.add_argument("--frequency", type=_q("frequency", "--frequency"), default=1.0, help="default 1Hz")
@@ -308,9 +367,15 @@ def build_parser() -> argparse.ArgumentParser:
     run.set_defaults(func=_cmd_run)
 
     from twin.studies.experiments import EXPERIMENTS
-    exp = sub.add_parser("experiment", help="run one of the paper's experiments")
-    exp.add_argument("name", choices=sorted(EXPERIMENTS))
+    exp = sub.add_parser("experiment", help="run one of the paper's experiments ('twin experiment --list')")
+    exp.add_argument("name", nargs="?", choices=sorted(EXPERIMENTS), help="the experiment (see --list)")
+    exp.add_argument("--list", action="store_true", help="one line per experiment, then exit")
     exp.add_argument("--quick", action="store_true", help="shorter runs (same physics)")
+    exp.add_argument("--seed", type=int, default=0, help="seed of every run's noise (default 0)")
+    exp.add_argument("--kp", type=float, default=None, help="PID Kp of every closed-loop run (default 15; "
+                     "table1 keeps the paper's Kp per frequency and identify runs open loop: both refuse it)")
+    exp.add_argument("--out", metavar="DIR", help="also write NAME.json, NAME.md and the figures to DIR")
+    exp.add_argument("--svg", action="store_true", help="with --out: figures as SVG too")
     exp.add_argument("--workers", type=int, default=None, help="parallel processes (default: one per core)")
     _add_common(exp)
     _add_rerun(exp)
@@ -324,9 +389,41 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", metavar="DIR", help="output folder (default out/quick or out/full)")
     rep.add_argument("--quick", action="store_true", help="shorter runs: about 2 minutes on 2 cores")
     rep.add_argument("--workers", type=int, default=None, help="parallel processes (default: one per core)")
+    rep.add_argument("--svg", action="store_true", help="figures as SVG too (PNG always)")
     _add_common(rep)
     _add_rerun(rep)
     rep.set_defaults(func=_cmd_reproduce)
+
+    from twin.studies.compare import PRESETS
+    cmp = sub.add_parser("compare", help="the same runs under two parameter sets, side by side",
+                         description="Run each trajectory coil only and with the e-coil under parameter sets A and B "
+                                     "(TOML files like --params, or 'default'); print a table of RMSE/MAXE and their "
+                                     "ratio and write compare.md, compare.json and an overlay figure to --out.")
+    cmp.add_argument("a", metavar="A.toml", help="first parameter file, or 'default'")
+    cmp.add_argument("b", metavar="B.toml", help="second parameter file, or 'default'")
+    cmp.add_argument("--trajectory", action="append", metavar="NAME",
+                     help=f"one of {', '.join(PRESETS)} (paper-like presets) or a CSV reference file; repeatable "
+                          "(default: sine and staircase)")
+    cmp.add_argument("--duration", type=_q("time", "--duration"), default=None,
+                     help="run length (default: each preset's own; needed for a CSV)")
+    cmp.add_argument("--seed", type=int, default=0, help="seed of every run's noise (default 0)")
+    cmp.add_argument("--kp", type=float, default=None, help="PID Kp of every run (default: the parameter set's)")
+    cmp.add_argument("--workers", type=int, default=None, help="parallel processes (default: one per core)")
+    cmp.add_argument("--out", metavar="DIR", default="out/compare", help="output folder (default out/compare)")
+    cmp.add_argument("--svg", action="store_true", help="the figure as SVG too")
+    cmp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    cmp.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    cmp.set_defaults(func=_cmd_compare)
+
+    plot = sub.add_parser("plot", help="plot a saved trace: position, error, current and DAC codes",
+                          description="Plot a trace written by 'twin run ... --save-trace FILE' (.npz, .csv or "
+                                      ".parquet): position, tracking error (with the metrics window at its own "
+                                      "scale), coil current and DAC codes, captioned with the run's settings.")
+    plot.add_argument("trace", metavar="RUN", help="trace file (.npz, .csv or .parquet)")
+    plot.add_argument("--out", metavar="FIG", help="figure file, .png or .svg (default: RUN with .png)")
+    plot.add_argument("--show", action="store_true", help="draw on screen instead of writing a file")
+    plot.add_argument("--json", action="store_true", help="print the figure's path as JSON")
+    plot.set_defaults(func=_cmd_plot)
 
     cal = sub.add_parser("calibrate", help="re-run the one global calibration of the unknowns (minutes)",
                          description="Calibrate the derivative filter N, the force-constant asymmetry and the "

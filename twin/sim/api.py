@@ -27,7 +27,7 @@ from controllers.errors import ConfigError, check_range
 from controllers.open_loop import OpenLoopCurrent
 from twin.plant.actuator import lorentz_gain_installed
 from twin.hardware.stage_hardware import Event, StageHardware
-from twin.sim.loop import Metrics, Observer, Trace, metrics, run_closed_loop
+from twin.sim.loop import LOST_TRACKING_M, Metrics, Observer, Trace, metrics, run_closed_loop
 from twin.plant.model import build_model, build_stepping_model
 from twin.params import TwinParams
 from twin.sim.scenario import Scenario
@@ -69,6 +69,19 @@ class RunResult:
             "samples": len(self.trace),
             "events": [e.to_json() for e in self.events],
         }
+
+    def plot(self, path: str | Path | None = None, *, status: str | None = None, on_screen: bool = False):
+        """The standard panels of this run (position, error, current, DAC codes) as a matplotlib Figure;
+        ``path`` (.png or .svg) also writes it, ``on_screen=True`` draws it through pyplot (for ``plt.show()``)."""
+        from twin.viz.plots import plot_run, save_figure
+        fig = plot_run(self.trace, self.to_json(), status=status, on_screen=on_screen)
+        if path is not None:
+            save_figure(fig, path)
+        return fig
+
+    def save_trace(self, path: str | Path) -> None:
+        """The trace with this run's settings, as ``.npz``, ``.csv`` or ``.parquet`` (``twin plot`` reads it)."""
+        self.trace.save(path, self.to_json())
 
 
 class Twin:
@@ -139,7 +152,8 @@ class Twin:
         keyword choices (``ecoil``, ``seed``, ``kp``, ``ki``, ``kd``, ``gain_A``, ``force_to_current``,
         ``transient_s``), and measure the tracking error.
 
-        ``transient_s`` (default 1 s, or 0 for runs shorter than 2 s) is excluded from RMSE/MAXE.
+        ``transient_s`` (default 1 s, or 0 for runs shorter than 2 s, counted from the end of the trajectory's
+        ramp-in) is excluded from RMSE/MAXE.
         """
         if isinstance(scenario, Scenario):
             if duration is not None or choices:
@@ -155,14 +169,20 @@ class Twin:
              progress: Callable[[float], None] | None) -> RunResult:
         ts = self.params.control.sample_time_s
         check_range("duration", sc.duration, ts, 3600.0, unit="s", hint="give a duration of at least one sample")
-        sc.trajectory.validate(sc.duration, stroke_m=self.params.mechanics.stroke_m,
-                               max_speed_m_per_s=self.params.encoder.max_speed_m_per_s)
+        trajectory = sc.trajectory
+        trajectory.validate(sc.duration, stroke_m=self.params.mechanics.stroke_m,
+                            max_speed_m_per_s=self.params.encoder.max_speed_m_per_s)
         transient_s = sc.transient_s
-        if transient_s is None:
-            transient_s = DEFAULT_TRANSIENT_S if sc.duration >= 2 * DEFAULT_TRANSIENT_S else 0.0
+        if transient_s is None:  # counted from the end of the ramp-in, if any
+            ramp = trajectory.ramp_in_s
+            transient_s = ramp + (DEFAULT_TRANSIENT_S if sc.duration - ramp >= 2 * DEFAULT_TRANSIENT_S else 0.0)
         check_range("transient_s", transient_s, 0.0, sc.duration, unit="s")
         n = int(math.floor(sc.duration / ts + 1e-9))
-        reference = sc.trajectory.position(np.arange(n) * ts)
+        reference = trajectory.position(np.arange(n) * ts)
+        if abs(reference[0]) > LOST_TRACKING_M:  # the head rests at 0: such a run is lost at its first sample
+            raise ConfigError(f"{trajectory.name}: the reference starts at {reference[0] * 1e3:.4g} mm, more than "
+                              f"{LOST_TRACKING_M * 1e3:g} mm from the head's rest position 0; give it a smooth start "
+                              "(--ramp-in 0.2s, or trajectory.with_ramp_in(0.2))")
         config = self.controller_config(ecoil=sc.ecoil, kp=sc.kp, ki=sc.ki, kd=sc.kd, gain_A=sc.gain_A,
                                         force_to_current=sc.force_to_current)
         controller = StageController(config, self.controller_table)
