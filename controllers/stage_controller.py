@@ -9,7 +9,9 @@ r - y so that all gains stay positive, docs/design.md, D4):
               V2 = -A * CurrentToVoltage(ForceToCurrent(F_e, y), no offset) -> DAC2 code
 
 The negations undo the inverting summer of Eq. 4, so V_drive = V_main + V_e. With ``ecoil=False`` DAC2
-stays at code 0. This package never imports MuJoCo: the same object could drive the real stage
+stays at code 0. ``dac1_rounding_to_dac2`` (off by default, not in the paper) adds A times DAC1's rounding
+error V1 - code1 LSB to V2: the summer's 1/A turns it into DAC1's missing fraction of an LSB, so the main
+coil's force is resolved to DAC2's LSB / A instead of DAC1's LSB. This package never imports MuJoCo: the same object could drive the real stage
 through a DAQ card that reads the encoder counter and writes two analog outputs.
 """
 from __future__ import annotations
@@ -54,6 +56,7 @@ class StageControllerConfig:
     drive: CurrentToVoltage = CurrentToVoltage()  # Sec. 3.1
     dac: DacScale = DacScale()
     encoder_resolution_m: float = 10e-9  # RGH240, Sec. 3.3
+    dac1_rounding_to_dac2: bool = False  # beyond the paper: DAC1's rounding re-sent on the A-times finer DAC2
 
     def __post_init__(self) -> None:
         check_positive("sample_time_s", self.sample_time_s, unit="s")
@@ -123,22 +126,30 @@ class StageController:
         self.electronic_coil.reset()
         self.last = None
 
-    def step(self, encoder_count: int, reference_m: float, next_reference_m: float | None = None) -> tuple[int, int]:
+    def step(self, encoder_count: int, reference_m: float, next_reference_m: float | None = None, *,
+             added_command_N: float = 0.0, excitation_N: float = 0.0) -> tuple[int, int]:
         """DAC1 and DAC2 codes for this sample, from the encoder count and the reference r_k (m).
 
         ``next_reference_m`` (r_{k+1}) is used only by the ``central`` feedforward scheme.
+        ``added_command_N`` joins the force command F_cmd like the feedforward (a learned feedforward, ILC);
+        ``excitation_N`` joins the main coil's force after the controller, at the plant input (a measurement
+        excitation, which the feedback then sees as a disturbance).
         """
         c = self.config
         y = encoder_count * c.encoder_resolution_m
-        f_ff = self.feedforward.step(reference_m, next_reference_m)
+        f_ff = self.feedforward.step(reference_m, next_reference_m) + added_command_N
         f_fb = self.feedback.step(reference_m - y)
         f_cmd = f_ff + f_fb
-        i_main = self.to_current.current(f_cmd, y)
-        code1 = c.dac.code(-c.drive.voltage(i_main))
+        i_main = self.to_current.current(f_cmd + excitation_N, y)
+        v1 = -c.drive.voltage(i_main)
+        code1 = c.dac.code(v1)
         if c.ecoil:
             f_meas, f_e = self.electronic_coil.step(y, f_cmd)
             i_e = self.to_current.current(f_e, y)
-            code2 = c.dac.code(-c.gain_A * c.drive.voltage(i_e, include_offset=False))
+            v2 = -c.gain_A * c.drive.voltage(i_e, include_offset=False)
+            if c.dac1_rounding_to_dac2:  # the summer adds V2 / A to V1: A times DAC1's rounding cancels it
+                v2 += c.gain_A * (v1 - code1 * c.dac.lsb_V)
+            code2 = c.dac.code(v2)
         else:
             f_meas = f_e = i_e = 0.0
             code2 = 0

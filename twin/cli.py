@@ -121,6 +121,7 @@ def _trajectory(args: argparse.Namespace):
 
 def _cmd_run(args: argparse.Namespace) -> None:
     from twin.progress import Progress
+    from twin.sim.api import controller_choice
     from twin.viz.streaming import run_stream
     tw = _twin(args)
     target = _rerun_target(args)
@@ -147,12 +148,21 @@ def _cmd_run(args: argparse.Namespace) -> None:
             result = tw.run(traj, duration=args.duration, ecoil=args.ecoil, seed=args.seed,
                             kp=args.kp, ki=args.ki, kd=args.kd, gain_A=args.gain_a,
                             force_to_current=False if args.no_force_to_current else None,
-                            transient_s=args.transient, progress=progress, observers=observers)
+                            transient_s=args.transient, progress=progress, observers=observers,
+                            controller=controller_choice(args.controller, preview=args.preview,
+                                                         learning_gain=args.learning_gain,
+                                                         q_cutoff_hz=args.q_cutoff),
+                            iterations=args.iterations)
         trace = result.trace
         payload = result.to_json()
         text = (f"{traj.name}: RMSE {result.rmse * 1e6:.4f} um, MAXE {result.maxe * 1e6:.4f} um over "
                 f"[{result.metrics.window_start_s:g}, {result.metrics.window_end_s:g}] s, e-coil "
-                f"{'on' if args.ecoil else 'off'}, Kp {result.controller.pid.kp:g}; {len(result.events)} events")
+                f"{'on' if args.ecoil else 'off'}, Kp {result.controller.pid.kp:g}, controller {args.controller}; "
+                f"{len(result.events)} events")
+        if result.iterations:
+            text += "\ntrials RMSE (um): " + ", ".join(f"{i['rmse_m'] * 1e6:.4f}" for i in result.iterations)
+        if result.learning_note and "diverged" in result.learning_note:
+            print(f"twin: warning: {result.learning_note}", file=sys.stderr)
     if args.save_trace:
         trace.save(args.save_trace)
         payload["trace_file"] = args.save_trace
@@ -267,6 +277,14 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--kd", type=float, help="PID Kd (default 1)")
         p.add_argument("--gain-a", type=float, help="electronic-coil amplification A (default 47)")
         p.add_argument("--no-force-to-current", action="store_true", help="use the average 13.5 N/A (Fig. 6b ablation)")
+        p.add_argument("--controller", choices=["pid", "zpetc", "ilc"], default="pid",
+                       help="pid: the paper's FF + PID (default); zpetc: ZPETC-shaped reference; ilc: iterative "
+                            "learning over repeated trials")
+        p.add_argument("--iterations", type=int, default=None, help="ILC trials, 1 to 1000 (default 10)")
+        p.add_argument("--learning-gain", type=float, default=None, help="ILC learning gain (default 0.5)")
+        p.add_argument("--q-cutoff", type=_q("frequency", "--q-cutoff"), default=None,
+                       help="ILC robustness (Q) filter cut-off (default 60Hz)")
+        p.add_argument("--preview", type=int, default=None, help="ZPETC preview in samples, 2 to 50 (default 4)")
         p.add_argument("--transient", type=_q("time", "--transient"), default=None,
                        help="start-up excluded from RMSE/MAXE (default 1s; 0 for runs under 2 s)")
         if name == "sine":

@@ -11,6 +11,7 @@ the trace with RMSE/MAXE over the window after the start-up transient.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,7 +23,10 @@ import numpy as np
 from controllers import (CurrentToVoltage, DacScale, ForceConstantTable, MassSpringDamper, PIDGains,
                          StageController, StageControllerConfig)
 from controllers.errors import ConfigError, check_range
+from controllers.ilc import IlcSettings, IterativeLearningController
 from controllers.open_loop import OpenLoopCurrent
+from controllers.protocol import Controller, LearningController
+from controllers.zpetc import ZpetcController
 from twin.plant.actuator import lorentz_gain_installed
 from twin.hardware.stage_hardware import Event, StageHardware
 from twin.sim.loop import Metrics, Observer, Trace, metrics, run_closed_loop
@@ -31,6 +35,11 @@ from twin.params import TwinParams
 from twin.sim.trajectories import Trajectory
 
 DEFAULT_TRANSIENT_S = 1.0  # s excluded from the metrics: the integrator's start-up (the 1 Hz sines' first period)
+CONTROLLERS: dict[str, Callable[[StageControllerConfig, ForceConstantTable], Controller]] = {
+    "pid": StageController, "zpetc": ZpetcController, "ilc": IterativeLearningController}
+DEFAULT_TRIALS = 10  # a learning controller's trials unless told: the issue's "after <= 10 trials"
+MAX_TRIALS = 1000
+ControllerChoice = str | Callable[[StageControllerConfig, ForceConstantTable], Controller] | Controller | None
 
 
 @dataclass
@@ -44,6 +53,9 @@ class RunResult:
     ecoil: bool
     seed: int
     controller: StageControllerConfig
+    controller_name: str = "pid"
+    iterations: list[dict] | None = None  # a learning controller's trials: rmse_m, maxe_m of each
+    learning_note: str | None = None  # why learning stopped early, if it did
 
     @property
     def rmse(self) -> float:
@@ -56,7 +68,7 @@ class RunResult:
     def to_json(self) -> dict[str, Any]:
         c = self.controller
         return {
-            "trajectory": self.trajectory, "ecoil": self.ecoil, "seed": self.seed,
+            "trajectory": self.trajectory, "controller": self.controller_name, "ecoil": self.ecoil, "seed": self.seed,
             "kp": c.pid.kp, "ki": c.pid.ki, "kd": c.pid.kd, "gain_A": c.gain_A,
             "force_to_current": c.force_to_current,
             "rmse_m": self.rmse, "maxe_m": self.maxe,
@@ -64,6 +76,7 @@ class RunResult:
             "final_position_m": float(self.trace.true_position_m[-1]) if len(self.trace) else None,
             "samples": len(self.trace),
             "events": [e.to_json() for e in self.events],
+            **({"iterations": self.iterations, "learning_note": self.learning_note} if self.iterations else {}),
         }
 
 
@@ -118,10 +131,16 @@ class Twin:
             kp: float | None = None, ki: float | None = None, kd: float | None = None,
             gain_A: float | None = None, force_to_current: bool | None = None,
             transient_s: float | None = None, observers: tuple[Observer, ...] = (),
-            progress: Callable[[float], None] | None = None) -> RunResult:
+            progress: Callable[[float], None] | None = None, controller: ControllerChoice = None,
+            iterations: int | None = None) -> RunResult:
         """Run the closed loop for ``duration`` seconds (s) and measure the tracking error.
 
         ``transient_s`` (default 1 s, or 0 for runs shorter than 2 s) is excluded from RMSE/MAXE.
+        ``controller``: a name of ``CONTROLLERS`` (default ``"pid"``, the paper's), a factory taking the
+        ``StageControllerConfig`` and the controller's force table (e.g. a class), or a ready
+        ``controllers.Controller``. A ``LearningController`` (``"ilc"``) runs ``iterations`` trials of the
+        same reference from rest (default 10, or fewer once learning stops) and returns the last trial, with
+        every trial's metrics in ``iterations``; if learning diverged, the best trial.
         """
         if not isinstance(trajectory, Trajectory):
             raise ConfigError(f"trajectory must be a twin.sim.trajectories.Trajectory, got {type(trajectory).__name__}")
@@ -137,12 +156,55 @@ class Twin:
         reference = trajectory.position(np.arange(n) * ts)
         config = self.controller_config(ecoil=ecoil, kp=kp, ki=ki, kd=kd, gain_A=gain_A,
                                         force_to_current=force_to_current)
-        controller = StageController(config, self.controller_table)
-        hardware = self.hardware(seed=int(seed), gain_A=config.gain_A)
-        with lorentz_gain_installed(compiled=self.compiled_gain):
-            trace = run_closed_loop(hardware, controller, reference, observers=observers, progress=progress)
-        return RunResult(trace, metrics(trace, transient_s), list(hardware.events.events), trajectory.describe(),
-                         ecoil, int(seed), config)
+        ctrl, name = self._controller(controller, config)
+        learning = isinstance(ctrl, LearningController)
+        trials = _trials(iterations, learning, name, trajectory, duration)
+
+        def one_trial(trial: int) -> RunResult:
+            hardware = self.hardware(seed=int(seed), gain_A=config.gain_A)
+            ctrl.reset()
+            part = None if progress is None else (lambda f: progress((trial + f) / trials))
+            with lorentz_gain_installed(compiled=self.compiled_gain):
+                trace = run_closed_loop(hardware, ctrl, reference, observers=observers if trial == trials - 1
+                                        or not learning else (), progress=part)
+            return RunResult(trace, metrics(trace, transient_s), list(hardware.events.events),
+                             trajectory.describe(), ecoil, int(seed), config, name)
+
+        if not learning:
+            return one_trial(0)
+        history, best, result = [], None, None
+        for trial in range(trials):
+            result = one_trial(trial)
+            history.append({"rmse_m": result.rmse, "maxe_m": result.maxe})
+            more = ctrl.learn()
+            if getattr(ctrl, "best_trial", None) == trial:
+                best = result
+            if not more:
+                break
+        note = getattr(ctrl, "stop_message", None)
+        kept = best if (best is not None and note and "diverged" in note) else result
+        kept.iterations, kept.learning_note = history, note
+        return kept
+
+    def _controller(self, choice: ControllerChoice, config: StageControllerConfig) -> tuple[Controller, str]:
+        """The controller instance for a run and its name."""
+        if choice is None or isinstance(choice, str):
+            key = choice or "pid"
+            if key not in CONTROLLERS:
+                raise ConfigError(f"unknown controller {key!r}; choose one of {', '.join(CONTROLLERS)} "
+                                  "or pass a factory or a controllers.Controller")
+            return CONTROLLERS[key](config, self.controller_table), key
+        if isinstance(choice, Controller) and not isinstance(choice, type):
+            return choice, type(choice).__name__
+        if callable(choice):
+            made = choice(config, self.controller_table)
+            if not isinstance(made, Controller):
+                raise ConfigError(f"the controller factory {choice!r} returned {type(made).__name__}, which lacks "
+                                  "step(encoder_count, reference_m, next_reference_m) and reset()")
+            label = getattr(choice, "__name__", None) or getattr(getattr(choice, "func", None), "__name__", "custom")
+            return made, {cls.__name__: key for key, cls in CONTROLLERS.items()}.get(label, label)
+        raise ConfigError(f"controller must be a name ({', '.join(CONTROLLERS)}), a factory or a "
+                          f"controllers.Controller, got {type(choice).__name__}")
 
     def run_open_loop(self, current_A: float | np.ndarray, *, duration: float, seed: int = 0,
                       progress: Callable[[float], None] | None = None,
@@ -171,6 +233,45 @@ class Twin:
     def describe(self) -> list[tuple[str, Any, str]]:
         return list(self.params.describe())
 
+
+
+def controller_choice(name: str = "pid", *, preview: int | None = None, learning_gain: float | None = None,
+                      q_cutoff_hz: float | None = None) -> ControllerChoice:
+    """A named controller with its options (a picklable factory), as ``twin run --controller`` builds it."""
+    if name not in CONTROLLERS:
+        raise ConfigError(f"unknown controller {name!r}; choose one of {', '.join(CONTROLLERS)}")
+    if preview is not None and name != "zpetc":
+        raise ConfigError(f"--preview applies to the zpetc controller, not {name}")
+    if (learning_gain is not None or q_cutoff_hz is not None) and name != "ilc":
+        raise ConfigError(f"--learning-gain and --q-cutoff apply to the ilc controller, not {name}")
+    if name == "zpetc" and preview is not None:
+        return functools.partial(ZpetcController, preview_samples=preview)
+    if name == "ilc" and (learning_gain is not None or q_cutoff_hz is not None):
+        d = IlcSettings()
+        settings = IlcSettings(learning_gain=d.learning_gain if learning_gain is None else learning_gain,
+                               q_cutoff_hz=d.q_cutoff_hz if q_cutoff_hz is None else q_cutoff_hz)
+        return functools.partial(IterativeLearningController, settings=settings)
+    return name
+
+
+def _trials(iterations: int | None, learning: bool, name: str, trajectory: Trajectory, duration: float) -> int:
+    """Number of trials of a run, checked: one without learning; a sine must hold whole periods to repeat."""
+    if iterations is not None:
+        if not isinstance(iterations, (int, np.integer)) or not 1 <= iterations <= MAX_TRIALS:
+            raise ConfigError(f"iterations must be an integer in [1, {MAX_TRIALS}], got {iterations!r}")
+        if iterations > 1 and not learning:
+            raise ConfigError(f"iterations > 1 needs a learning controller (ilc); the {name} controller "
+                              "runs one trial")
+    if not learning:
+        return 1
+    frequency = getattr(trajectory, "frequency", None)
+    if frequency is not None:
+        periods = duration * frequency
+        if abs(periods - round(periods)) > 1e-6 or round(periods) < 1:
+            raise ConfigError(f"ILC learns a reference that repeats over the trial: {duration:g} s of a "
+                              f"{frequency:g} Hz sine is {periods:.4g} periods; give a duration of whole periods "
+                              f"(e.g. {max(1, round(periods)) / frequency:g} s)")
+    return int(iterations) if iterations is not None else DEFAULT_TRIALS
 
 
 def static_position_m(table: ForceConstantTable, current_A: float, stiffness_N_per_m: float) -> float:

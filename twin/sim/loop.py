@@ -15,7 +15,7 @@ from typing import Callable, Protocol
 import numpy as np
 
 from controllers.errors import ConfigError
-from controllers.stage_controller import StageController
+from controllers.protocol import Controller
 from twin.hardware.stage_hardware import Event, StageHardware
 
 END_STOP_M = 5.1e-3  # assumed: end stops 0.1 mm beyond the rated +-5 mm stroke
@@ -93,18 +93,23 @@ class Observer(Protocol):
     def on_samples(self, trace: Trace, start: int, stop: int, events: list[Event]) -> None: ...
 
 
-def run_closed_loop(hardware: StageHardware, controller: StageController, reference_m: np.ndarray, *,
+def run_closed_loop(hardware: StageHardware, controller: Controller, reference_m: np.ndarray, *,
                     observers: tuple[Observer, ...] = (), observe_every: int = 1000,
                     lost_tracking_m: float = LOST_TRACKING_M,
                     progress: Callable[[float], None] | None = None) -> Trace:
     """Run ``len(reference_m)`` samples; ``reference_m[k]`` is r at t_k. Returns the full trace.
 
     ``lost_tracking_m`` is the error beyond which the run counts as diverged (``inf`` for open loop).
+    Any ``controllers.Controller`` runs; its optional ``plan(reference)`` is called first, and without a
+    ``last`` (``ControllerSignals``) the trace's force columns are NaN.
     """
     n = len(reference_m)
     tr = Trace.empty(n)
     ph = hardware.physics
-    res = controller.config.encoder_resolution_m
+    res = hardware.encoder.params.resolution_m
+    if hasattr(controller, "plan"):
+        controller.plan(np.asarray(reference_m, dtype=float))
+    nan_signals = (math.nan,) * 5
     ts = hardware.sample_time_s
     tr.t_s[:] = np.arange(n) * ts
     tr.reference_m[:] = reference_m
@@ -131,13 +136,13 @@ def run_closed_loop(hardware: StageHardware, controller: StageController, refere
             raise RunDiverged(f"the closed loop diverged at t = {k * ts:.4f} s: {what}; lower the gains "
                               "or check the parameters", partial)
         code1, code2 = controller.step(count, r, ref_next[k])
-        s = controller.last
+        s = getattr(controller, "last", None) or nan_signals
         tr.measured_m[k] = y
         tr.true_position_m[k] = x
         tr.intermediate_position_m[k] = ph.intermediate_position_m
-        tr.force_command_N[k] = s.force_command_N
-        tr.force_measured_N[k] = s.force_measured_N
-        tr.force_ecoil_N[k] = s.force_ecoil_N
+        tr.force_command_N[k] = s[2]  # ControllerSignals: force_command_N, force_measured_N, force_ecoil_N
+        tr.force_measured_N[k] = s[3]
+        tr.force_ecoil_N[k] = s[4]
         tr.dac1_code[k] = code1
         tr.dac2_code[k] = code2
         tr.current_A[k] = ph.coil_current_A

@@ -38,6 +38,8 @@ class RunConfig:
     transient_s: float | None = None
     overrides: tuple[tuple[str, Any], ...] = ()
     label: str = ""
+    controller: Any = None  # a name ("pid", "zpetc", "ilc") or a picklable factory (see Twin.run)
+    iterations: int | None = None  # trials of a learning controller
 
 
 @dataclass
@@ -69,7 +71,8 @@ def run_config(config: RunConfig) -> SweepOutcome:
         twin = _twin_for(config.overrides)
         result = twin.run(config.trajectory, duration=config.duration, ecoil=config.ecoil, seed=config.seed,
                           kp=config.kp, gain_A=config.gain_A, force_to_current=config.force_to_current,
-                          transient_s=config.transient_s)
+                          transient_s=config.transient_s, controller=config.controller,
+                          iterations=config.iterations)
         return SweepOutcome(config, result)
     except ConfigError as exc:
         return SweepOutcome(config, None, str(exc))
