@@ -5,7 +5,8 @@
 (b) loop: the full closed loop, electronic coil on, no Rerun (1 Hz, 0.5 mm sine);
 (c) rerun: the same, streamed to an .rrd file;
 (d) sweep: 8 closed-loop runs of the same length on 1 worker and on 2 workers;
-(e) memory: peak resident memory of a 60 s run with its full trace, in a fresh process.
+(e) memory: peak resident memory of a 60 s run with its full trace, in a fresh process;
+(f) ilc_trial_over_pid: one ILC trial (its learning update included) over one PID run of the same length.
 (a), (b) and (c) are timed in turn in each of ``--repeat`` rounds; each ratio is the median of the rounds'
 ratios, each time the median of the rounds. Ratios are what compare across machines; absolute
 times vary with the machine and its load. ``--json`` prints one JSON object.
@@ -50,6 +51,11 @@ def raw_stepping(twin, sim_s: float) -> None:
 def closed_loop(twin, sim_s: float, observers=()) -> None:
     from twin import Sine
     twin.run(Sine(amplitude=0.5e-3, frequency=1.0), duration=sim_s, observers=observers)
+
+
+def ilc_trial(twin, sim_s: float) -> None:
+    from twin import Sine
+    twin.run(Sine(amplitude=0.5e-3, frequency=1.0), duration=sim_s, controller="ilc", iterations=1)
 
 
 def with_rerun(twin, sim_s: float) -> None:
@@ -99,6 +105,7 @@ def main() -> None:
     from twin import Twin
     twin = Twin()
     closed_loop(twin, 0.2)  # warm-up: imports, the compiled callback, caches
+    ilc_trial(twin, 1.0)
     with_rerun(twin, 0.2)
     raws, loops, reruns = [], [], []
     for _ in range(args.repeat):  # interleaved, so that the machine's load affects (a), (b), (c) alike
@@ -111,6 +118,11 @@ def main() -> None:
     pairs = [(sweep_time(1), sweep_time(2)) for _ in range(args.repeat)]  # interleaved like (a)-(c)
     sweep1, sweep2 = statistics.median(p[0] for p in pairs), statistics.median(p[1] for p in pairs)
     speedup = statistics.median(p[0] / p[1] for p in pairs)
+    ilc_ratios = []  # one ILC trial (learning update included) against one PID run of the same length
+    for _ in range(args.repeat):
+        pid_s = _median_time(lambda: closed_loop(twin, SIM_S), 1)
+        ilc_s = _median_time(lambda: ilc_trial(twin, SIM_S), 1)
+        ilc_ratios.append(ilc_s / pid_s)
     memory = peak_memory_mb()
     sim_ms = SIM_S * 1e3
     result = {
@@ -125,6 +137,7 @@ def main() -> None:
         "sweep_2_workers_s": sweep2,
         "sweep_speedup_2_workers": speedup,
         "peak_memory_mb": memory,
+        "ilc_trial_over_pid": statistics.median(ilc_ratios),
         "repeat": args.repeat,
     }
     if args.json:
@@ -139,7 +152,8 @@ def main() -> None:
             ("(c) / (b)", f"{result['rerun_over_loop']:.2f}   (target <= 1.2)"),
             ("(d) sweep of 8 runs, 1 / 2 workers", f"{sweep1:.2f} s / {sweep2:.2f} s, speedup "
                                                     f"{result['sweep_speedup_2_workers']:.2f} (target >= 1.7)"),
-            ("(e) peak memory, 60 s run + trace", f"{memory:.0f} MB   (target <= 100)")]
+            ("(e) peak memory, 60 s run + trace", f"{memory:.0f} MB   (target <= 100)"),
+            ("(f) one ILC trial / one PID run", f"{result['ilc_trial_over_pid']:.2f}   (target <= 1.1)")]
     width = max(len(r[0]) for r in rows)
     for name, value in rows:
         print(f"{name:{width}s}  {value}")

@@ -202,6 +202,25 @@ def _cmd_experiment(args: argparse.Namespace) -> None:
     stream_results(_rerun_target(args), args.name, result.traces, params)
 
 
+def _cmd_analyze(args: argparse.Namespace) -> None:
+    from twin.studies.loop_analysis import analyze_loop, write_loop_figure
+    data = analyze_loop(_twin(args), kp=args.kp, ecoil=args.ecoil, quick=args.quick)
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "loop.json").write_text(json.dumps(data))
+        write_loop_figure(data, out / "loop.png")
+    fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
+    a = data["analytic"]
+    text = (f"Kp {data['kp']:g}, e-coil {'on' if data['ecoil'] else 'off'}: phase margin "
+            f"{fmt(data['phase_margin_deg'], '.1f')} deg, gain margin {fmt(data['gain_margin_db'], '.1f')} dB, "
+            f"peak |S| {data['sensitivity_peak']:.2f}, bandwidth {fmt(data['bandwidth_hz'], '.0f')} Hz (model: "
+            f"{fmt(a['phase_margin_deg'], '.1f')} deg, {fmt(a['gain_margin_db'], '.1f')} dB, {a['sensitivity_peak']:.2f}, "
+            f"{fmt(a['bandwidth_hz'], '.0f')} Hz); twin vs model below 100 Hz within "
+            f"{data['below_100hz_max_deviation_db']:.2f} dB / {data['below_100hz_max_deviation_deg']:.1f} deg")
+    _emit(args, data, text)
+
+
 def _cmd_design(args: argparse.Namespace) -> None:
     from twin.studies.experiments import design
     _print_result(args, design())
@@ -315,6 +334,15 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(exp)
     _add_rerun(exp)
     exp.set_defaults(func=_cmd_experiment)
+
+    ana = sub.add_parser("analyze", help="measure the loop on the twin: L, S, T and margins (beyond the paper)")
+    ana.add_argument("what", choices=["loop"])
+    ana.add_argument("--kp", type=float, default=None, help="PID Kp (default 15)")
+    ana.add_argument("--no-ecoil", dest="ecoil", action="store_false", help="coil only")
+    ana.add_argument("--quick", action="store_true", help="10 excitation periods instead of 30")
+    ana.add_argument("--out", metavar="DIR", help="write loop.json and loop.png (Bode and Nyquist) here")
+    _add_common(ana)
+    ana.set_defaults(func=_cmd_analyze)
 
     des = sub.add_parser("design", help="the design equations of Sec. 2.1-2.3 next to the paper's values")
     des.add_argument("--json", action="store_true")

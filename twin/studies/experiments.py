@@ -225,6 +225,47 @@ def identify(*, quick: bool = False, overrides: dict | None = None, seed: int = 
     return ExperimentResult("identify", data)
 
 
+def phase_lag(*, quick: bool = False, overrides: dict | None = None, **options: Any) -> ExperimentResult:
+    """Table 1's sines and the random path, e-coil on: PID (paper gains), ZPETC and ILC (beyond the paper)."""
+    duration, trials = (2.0, 6) if quick else (5.0, 10)
+    ov = _overrides(overrides)
+    refs = [(Sine(amplitude=a, frequency=f), paper_kp(f)) for a, f in TABLE1_ROWS]
+    refs.append((RandomPath(amplitude=2e-3, bandwidth=2.0, seed=0), None))
+    configs = [RunConfig(traj, duration, ecoil=True, kp=kp, transient_s=1.0, overrides=ov, controller=c,
+                         iterations=trials if c == "ilc" else None,
+                         label=f"{_reference_label(traj)} {c}")
+               for traj, kp in refs for c in ("pid", "zpetc", "ilc")]
+    rows, traces = [], {}
+    for cfg, out in zip(configs, _run_all(configs, options)):
+        r = out.result
+        rows.append({"reference": _reference_label(cfg.trajectory), "controller": cfg.controller,
+                     "kp": r.controller.pid.kp, "rmse_m": r.rmse, "maxe_m": r.maxe,
+                     "iterations": r.iterations, "learning_note": r.learning_note})
+        traces[cfg.label] = r.trace
+    return ExperimentResult("phase-lag", {"rows": rows, "duration_s": duration, "window_start_s": 1.0,
+                                          "trials": trials}, traces)
+
+
+def _reference_label(traj) -> str:
+    if isinstance(traj, Sine):
+        return f"{traj.amplitude * 1e3:g} mm {traj.frequency:g} Hz"
+    return "random path"
+
+
+def loop_margins(*, quick: bool = False, overrides: dict | None = None, **_: Any) -> ExperimentResult:
+    """Margins measured on the twin (and of the analytic loop) for the paper's PID configurations."""
+    from twin.sim.api import Twin
+    from twin.studies.loop_analysis import analyze_loop
+    twin = Twin(**(overrides or {}))
+    rows = []
+    for kp in (15.0, 125.0, 175.0):
+        for ec in (True, False):
+            d = analyze_loop(twin, kp=kp, ecoil=ec, quick=quick)
+            rows.append({k: d[k] for k in ("kp", "ecoil", "phase_margin_deg", "gain_margin_db", "sensitivity_peak",
+                                           "bandwidth_hz", "analytic")})
+    return ExperimentResult("loop-margins", {"rows": rows})
+
+
 def design(**_: Any) -> ExperimentResult:
     from twin.studies.design import design_values
     return ExperimentResult("design", {"values": design_values()})
@@ -232,7 +273,7 @@ def design(**_: Any) -> ExperimentResult:
 
 EXPERIMENTS: dict[str, Callable[..., ExperimentResult]] = {
     "identify": identify, "table1": table1, "step": step, "resolution": resolution, "gain-sweep": gain_sweep,
-    "random-path": random_path, "ablation": ablation,
+    "random-path": random_path, "ablation": ablation, "phase-lag": phase_lag, "loop-margins": loop_margins,
 }
 
 
@@ -248,7 +289,8 @@ def summary_lines(result: ExperimentResult) -> list[str]:
                 f"  ({v['note']})" for k, v in d["values"].items()]
     lines = []
     for row in d["rows"]:
-        lines.append(", ".join(f"{k} {_fmt(k, v)}" for k, v in row.items() if v is not None))
+        lines.append(", ".join(f"{k} {_fmt(k, v)}" for k, v in row.items()
+                               if v is not None and not isinstance(v, (list, dict))))
     return lines
 
 

@@ -18,9 +18,11 @@ from typing import Any, Callable
 
 from twin.version import provenance
 from twin.studies.experiments import EXPERIMENTS, ExperimentResult, design
+from twin.studies.loop_analysis import write_convergence_figure
 from twin.sim.loop import Trace
 
-ORDER = ["identify", "table1", "step", "resolution", "gain-sweep", "random-path", "ablation"]
+ORDER = ["identify", "table1", "step", "resolution", "gain-sweep", "random-path", "ablation", "loop-margins",
+         "phase-lag"]
 
 
 def _atomic_write(path: Path, text: str) -> None:
@@ -156,6 +158,36 @@ def _table2(results: dict) -> list[str]:
                    ["this work (twin)", f"{stroke_mm:g}", _nm(resolution), share, f"{fn:.2f}"]])
 
 
+def _opt(v: float | None, fmt: str) -> str:
+    return "—" if v is None else format(v, fmt)
+
+
+def _loop_margins(d: dict) -> list[str]:
+    return _table(["Kp", "configuration", "phase margin (deg)", "gain margin (dB)", "peak abs(S)", "bandwidth (Hz)",
+                   "model: PM / GM / peak abs(S)"],
+                  [[f"{r['kp']:g}", _config(r), _opt(r["phase_margin_deg"], ".1f"), _opt(r["gain_margin_db"], ".1f"),
+                    f"{r['sensitivity_peak']:.2f}", _opt(r["bandwidth_hz"], ".0f"),
+                    f"{_opt(r['analytic']['phase_margin_deg'], '.1f')} / {_opt(r['analytic']['gain_margin_db'], '.1f')}"
+                    f" / {r['analytic']['sensitivity_peak']:.2f}"] for r in d["rows"]]) + [
+        "Measured with a multisine at the plant input (`twin analyze loop`); the model is the controller's "
+        "analytic discrete loop. Bandwidth: first frequency where abs(S) reaches -3 dB.", ""]
+
+
+def _phase_lag(d: dict) -> list[str]:
+    by_ref: dict[str, dict[str, dict]] = {}
+    for r in d["rows"]:
+        by_ref.setdefault(r["reference"], {})[r["controller"]] = r
+    rows = []
+    for ref, rs in by_ref.items():
+        pid, zp, ilc = rs["pid"], rs["zpetc"], rs["ilc"]
+        rows.append([ref, f"{pid['kp']:g}", _nm(pid["rmse_m"]), _nm(pid["maxe_m"]), _nm(zp["rmse_m"]), _nm(zp["maxe_m"]),
+                     _nm(ilc["rmse_m"]), _nm(ilc["maxe_m"]), f"{pid['rmse_m'] / ilc['rmse_m']:.1f}"])
+    return _table(["reference", "Kp", "PID RMSE (nm)", "MAXE", "ZPETC RMSE (nm)", "MAXE", "ILC RMSE (nm)", "MAXE",
+                   "PID / ILC"], rows) + [
+        f"E-coil on; RMSE/MAXE over [{d['window_start_s']:g}, {d['duration_s']:g}] s; ILC after up to {d['trials']} "
+        "trials (its last one).", "", "![ILC convergence](fig_phase_lag_ilc.png)", ""]
+
+
 SECTIONS = [
     ("design", "Design equations (Sec. 2.1-2.3)", _design),
     ("identify", "System identification (Sec. 4.1, Fig. 8)", _identify),
@@ -165,6 +197,8 @@ SECTIONS = [
     ("gain-sweep", "Amplification factor A (Sec. 4.4, Fig. 13)", _gain_sweep),
     ("random-path", "Random path (Sec. 4.5, Fig. 14)", _random_path),
     ("ablation", "Force-to-current ablation (Sec. 3.2, Fig. 6b): 2.5 mm, 1 Hz, e-coil on", _ablation),
+    ("loop-margins", "Beyond the paper: loop margins of the paper's PID configurations", _loop_margins),
+    ("phase-lag", "Beyond the paper: automatic phase-lag compensation (Sec. 5.3's future work)", _phase_lag),
 ]
 
 
@@ -293,6 +327,8 @@ def reproduce(out_dir: Path, *, quick: bool, workers: int | None = None, progres
                                    progress=Progress(label, enabled=progress_enabled))
         results[name] = result.data
         write_figures(name, result, out_dir)
+        if name == "phase-lag":
+            write_convergence_figure(result.data, out_dir / "fig_phase_lag_ilc.png")
         flush()
         if on_result is not None:
             on_result(result)

@@ -1,0 +1,108 @@
+"""Beyond the paper: the controller protocol, ZPETC, ILC and the loop analysis (issue 11)."""
+import math
+
+import numpy as np
+import pytest
+
+from controllers.errors import ConfigError
+from controllers.protocol import Controller
+from tests.conftest import run_cli
+
+# the controller's model held at the identified values, whatever the plant's defaults become
+NOMINAL_MODEL = {"control.model_mass_kg": 0.085, "control.model_stiffness_N_per_m": 1691.0,
+                 "control.model_damping_N_s_per_m": 9.243}
+
+
+class Proportional:
+    """The docs' example controller (controllers/protocol.py): a P loop on DAC1 only."""
+
+    def __init__(self, config, table):
+        self.config = config
+
+    def reset(self):
+        pass
+
+    def step(self, encoder_count, reference_m, next_reference_m=None):
+        c = self.config
+        force = 2000.0 * (reference_m - encoder_count * c.encoder_resolution_m)
+        return c.dac.code(-c.drive.voltage(force / c.average_N_per_A)), 0
+
+
+def test_user_controller_runs_and_obeys_its_static_stiffness(twin):
+    from twin import Sine
+    assert isinstance(Proportional(None, None), Controller)
+    r = twin.run(Sine(amplitude=0.0, offset=0.1e-3, frequency=1.0), duration=1.5, controller=Proportional,
+                 transient_s=1.0)
+    # static: the commanded 2000 (r - y) N arrives scaled by Kf_push(y) / 13.5 (the example divides by the
+    # average constant), against k y: y = r g / (k + g), g = 2000 Kf / 13.5
+    g = 2000.0 * twin.plant_table.constant(52e-6, 1.0) / 13.5
+    expected = 0.1e-3 * g / (twin.params.mechanics.stiffness_N_per_m + g)
+    assert r.trace.measured_m[-1] == pytest.approx(expected, abs=0.1e-6)  # the 23 Hz mode has rung down
+    assert math.isnan(r.trace.force_command_N[0])
+
+
+def test_zpetc_and_ilc_beat_pid_at_10_hz(twin):
+    from twin import Sine
+    sine = Sine(amplitude=0.5e-3, frequency=10.0)
+    pid = twin.run(sine, duration=2.0, kp=175, transient_s=1.0)
+    zp = twin.run(sine, duration=2.0, kp=175, transient_s=1.0, controller="zpetc")
+    ilc = twin.run(sine, duration=2.0, kp=175, transient_s=1.0, controller="ilc", iterations=8)
+    # PID: the model's |T_r - 1| at 10 Hz (9.7e-4) times 0.5 mm / sqrt(2)
+    assert pid.rmse == pytest.approx(0.5e-3 * 9.7e-4 / math.sqrt(2), rel=0.1)
+    assert zp.rmse < pid.rmse / 3
+    assert ilc.rmse < 30e-9 and ilc.rmse < pid.rmse / 10
+    assert len(ilc.iterations) == 8 and ilc.iterations[-1]["rmse_m"] == ilc.rmse
+
+
+@pytest.mark.parametrize("overrides", [{"mechanics.mass_kg": 0.085 * 1.1}, {"mechanics.mass_kg": 0.085 * 0.9},
+                                       {"mechanics.stiffness_N_per_m": 1691.0 * 1.05},
+                                       {"mechanics.stiffness_N_per_m": 1691.0 * 0.95}])
+def test_ilc_converges_monotonically_with_plant_model_mismatch(overrides):
+    from twin import Sine, Twin
+    tw = Twin(**NOMINAL_MODEL, **overrides)
+    r = tw.run(Sine(amplitude=0.5e-3, frequency=10.0), duration=2.0, kp=175, transient_s=1.0,
+               controller="ilc", iterations=5)
+    rmse = [t["rmse_m"] for t in r.iterations]
+    # alpha = 0.5 with a model error below 100 %: each trial at most (1 - 0.5 (1 - 0.1)) ~ 0.55 of the last, plus
+    # the quantization floor; monotonic
+    assert all(b < a for a, b in zip(rmse, rmse[1:])), rmse
+    assert rmse[-1] < rmse[0] / 5
+
+
+def test_loop_analysis_matches_the_analytic_loop_below_100_hz():
+    from twin import Twin
+    from twin.studies.loop_analysis import analyze_loop
+    tw = Twin(**NOMINAL_MODEL, **{"mechanics.mass_kg": 0.085, "mechanics.stiffness_N_per_m": 1691.0,
+                                  "mechanics.damping_N_s_per_m": 9.243})
+    d = analyze_loop(tw, kp=15, ecoil=False, quick=True)
+    assert d["below_100hz_max_deviation_db"] < 1.0
+    assert d["below_100hz_max_deviation_deg"] < 5.0
+    assert d["phase_margin_deg"] == pytest.approx(d["analytic"]["phase_margin_deg"], abs=5.0)
+    assert d["sensitivity_peak"] == pytest.approx(d["analytic"]["sensitivity_peak"], rel=0.05)
+
+
+def test_ilc_reference_must_repeat_and_iterations_in_range(twin):
+    from twin import Sine
+    with pytest.raises(ConfigError, match="whole periods"):
+        twin.run(Sine(amplitude=0.5e-3, frequency=1.0), duration=2.5, controller="ilc")
+    with pytest.raises(ConfigError, match=r"\[1, 1000\]"):
+        twin.run(Sine(amplitude=0.5e-3, frequency=1.0), duration=2.0, controller="ilc", iterations=1001)
+    with pytest.raises(ConfigError, match="learning controller"):
+        twin.run(Sine(amplitude=0.5e-3, frequency=1.0), duration=2.0, iterations=3)
+    with pytest.raises(ConfigError, match="unknown controller"):
+        twin.run(Sine(amplitude=0.5e-3, frequency=1.0), duration=2.0, controller="lqr")
+
+
+def test_cli_bad_inputs_and_divergence_warning():
+    out = run_cli("run", "sine", "--duration", "1ms", "--controller", "zpetc", "--quiet")
+    assert out.returncode == 2 and "preview of 4 samples is longer than the reference" in out.stderr
+    out = run_cli("run", "sine", "--controller", "ilc", "--iterations", "0", "--quiet")
+    assert out.returncode == 2 and "twin: error: iterations must be" in out.stderr
+    out = run_cli("run", "sine", "--controller", "foo", "--quiet")
+    assert out.returncode == 2 and "invalid choice" in out.stderr
+    out = run_cli("run", "sine", "--frequency", "10Hz", "--kp", "175", "--duration", "2s", "--controller", "ilc",
+                  "--learning-gain", "3", "--iterations", "12", "--quiet", "--json")
+    assert out.returncode == 0 and "twin: warning: ILC learning diverged" in out.stderr
+    import json
+    data = json.loads(out.stdout)
+    assert data["rmse_m"] == min(t["rmse_m"] for t in data["iterations"])  # the best trial kept
