@@ -5,7 +5,8 @@ from dataclasses import fields
 import numpy as np
 
 from twin import Sine, Staircase, Twin
-from twin.sim.sweep import RunConfig, sweep
+from twin.sim.scenario import Scenario
+from twin.sim.sweep import sweep
 
 
 def _same_trace(a, b) -> bool:
@@ -18,8 +19,8 @@ def test_compiled_callback_run_is_bit_identical_to_the_python_callback_run(twin)
     assert _same_trace(ref.trace, fast.trace)
 
 
-CONFIGS = [RunConfig(Staircase(step_height=10e-9, dwell=0.1, steps=1, start=0.1), 0.4, gain_A=a, label=f"A={a}")
-           for a in (4.7, 47.0)] + [RunConfig(Sine(amplitude=0.5e-3, frequency=1.0), 0.6, ecoil=False, transient_s=0.0,
+CONFIGS = [Scenario(Staircase(step_height=10e-9, dwell=0.1, steps=1, start=0.1), 0.4, gain_A=a, label=f"A={a}")
+           for a in (4.7, 47.0)] + [Scenario(Sine(amplitude=0.5e-3, frequency=1.0), 0.6, ecoil=False, transient_s=0.0,
                                               overrides=(("disturbances.d3.level", 2e-5),), seed=3)]
 
 
@@ -33,7 +34,7 @@ def test_sweep_on_two_workers_equals_the_serial_sweep():
 
 
 def test_sweep_accepts_any_executor_and_reports_a_failing_run():
-    bad = RunConfig(Sine(amplitude=0.5e-3, frequency=1.0), 2.0, kp=3000.0, transient_s=0.0, label="unstable")
+    bad = Scenario(Sine(amplitude=0.5e-3, frequency=1.0), 2.0, kp=3000.0, transient_s=0.0, label="unstable")
     seen = []
     with ProcessPoolExecutor(max_workers=1) as pool:
         outcomes = sweep([CONFIGS[0], bad, CONFIGS[1]], executor=pool, progress=seen.append)

@@ -126,9 +126,12 @@ def _scenario(args: argparse.Namespace):
     from twin.sim.scenario import Scenario
     if args.trajectory == "scenario":
         return Scenario.from_toml(args.path)
+    from twin.sim.api import controller_choice
+    controller = controller_choice(args.controller, preview=args.preview, learning_gain=args.learning_gain,
+                                   q_cutoff_hz=args.q_cutoff)
     return Scenario(_trajectory(args), args.duration, ecoil=args.ecoil, seed=args.seed, kp=args.kp, ki=args.ki,
                     kd=args.kd, gain_A=args.gain_a, force_to_current=False if args.no_force_to_current else None,
-                    transient_s=args.transient)
+                    transient_s=args.transient, controller=controller, iterations=args.iterations)
 
 
 def _cmd_run(args: argparse.Namespace) -> None:
@@ -166,7 +169,12 @@ def _cmd_run(args: argparse.Namespace) -> None:
         payload = result.to_json()
         text = (f"{traj.name}: RMSE {result.rmse * 1e6:.4f} um, MAXE {result.maxe * 1e6:.4f} um over "
                 f"[{result.metrics.window_start_s:g}, {result.metrics.window_end_s:g}] s, e-coil "
-                f"{'on' if scenario.ecoil else 'off'}, Kp {result.controller.pid.kp:g}; {len(result.events)} events")
+                f"{'on' if scenario.ecoil else 'off'}, Kp {result.controller.pid.kp:g}, controller "
+                f"{result.controller_name}; {len(result.events)} events")
+        if result.iterations:
+            text += "\ntrials RMSE (um): " + ", ".join(f"{i['rmse_m'] * 1e6:.4f}" for i in result.iterations)
+        if result.learning_note and "diverged" in result.learning_note:
+            print(f"twin: warning: {result.learning_note}", file=sys.stderr)
     if args.save_trace:
         trace.save(args.save_trace, {k: v for k, v in payload.items() if k != "trace_file"})
         payload["trace_file"] = args.save_trace
@@ -219,6 +227,25 @@ def _cmd_experiment(args: argparse.Namespace) -> None:
         print("wrote " + ", ".join(str(p) for p in paths), file=sys.stderr)
     with recording(_rerun_target(args)) as rec:
         stream_results(rec, args.name, result.traces, params)
+
+
+def _cmd_analyze(args: argparse.Namespace) -> None:
+    from twin.studies.loop_analysis import analyze_loop, write_loop_figure
+    data = analyze_loop(_twin(args), kp=args.kp, ecoil=args.ecoil, quick=args.quick)
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "loop.json").write_text(json.dumps(data))
+        write_loop_figure(data, out / "loop.png")
+    fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
+    a = data["analytic"]
+    text = (f"Kp {data['kp']:g}, e-coil {'on' if data['ecoil'] else 'off'}: phase margin "
+            f"{fmt(data['phase_margin_deg'], '.1f')} deg, gain margin {fmt(data['gain_margin_db'], '.1f')} dB, "
+            f"peak |S| {data['sensitivity_peak']:.2f}, bandwidth {fmt(data['bandwidth_hz'], '.0f')} Hz (model: "
+            f"{fmt(a['phase_margin_deg'], '.1f')} deg, {fmt(a['gain_margin_db'], '.1f')} dB, {a['sensitivity_peak']:.2f}, "
+            f"{fmt(a['bandwidth_hz'], '.0f')} Hz); twin vs model below 100 Hz within "
+            f"{data['below_100hz_max_deviation_db']:.2f} dB / {data['below_100hz_max_deviation_deg']:.1f} deg")
+    _emit(args, data, text)
 
 
 def _cmd_design(args: argparse.Namespace) -> None:
@@ -341,6 +368,14 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--gain-a", type=float, help=f"electronic-coil amplification A (default {paper.gain_A:g})")
         p.add_argument("--no-force-to-current", action="store_true",
                        help=f"use the average {paper.average_N_per_A:g} N/A (Fig. 6b ablation)")
+        p.add_argument("--controller", choices=["pid", "zpetc", "ilc"], default="pid",
+                       help="pid: the paper's FF + PID (default); zpetc: ZPETC-shaped reference; ilc: iterative "
+                            "learning over repeated trials")
+        p.add_argument("--iterations", type=int, default=None, help="ILC trials, 1 to 1000 (default 10)")
+        p.add_argument("--learning-gain", type=float, default=None, help="ILC learning gain (default 0.5)")
+        p.add_argument("--q-cutoff", type=_q("frequency", "--q-cutoff"), default=None,
+                       help="ILC robustness (Q) filter cut-off (default 60Hz)")
+        p.add_argument("--preview", type=int, default=None, help="ZPETC preview in samples, 2 to 50 (default 4)")
         p.add_argument("--transient", type=_q("time", "--transient"), default=None,
                        help="start-up excluded from RMSE/MAXE (default 1s after the ramp-in; 0 for runs under 2 s)")
         p.add_argument("--ramp-in", type=_q("time", "--ramp-in"), default=0.0,
@@ -380,6 +415,15 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(exp)
     _add_rerun(exp)
     exp.set_defaults(func=_cmd_experiment)
+
+    ana = sub.add_parser("analyze", help="measure the loop on the twin: L, S, T and margins (beyond the paper)")
+    ana.add_argument("what", choices=["loop"])
+    ana.add_argument("--kp", type=float, default=None, help="PID Kp (default 15)")
+    ana.add_argument("--no-ecoil", dest="ecoil", action="store_false", help="coil only")
+    ana.add_argument("--quick", action="store_true", help="10 excitation periods instead of 30")
+    ana.add_argument("--out", metavar="DIR", help="write loop.json and loop.png (Bode and Nyquist) here")
+    _add_common(ana)
+    ana.set_defaults(func=_cmd_analyze)
 
     des = sub.add_parser("design", help="the design equations of Sec. 2.1-2.3 next to the paper's values")
     des.add_argument("--json", action="store_true")

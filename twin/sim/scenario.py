@@ -1,7 +1,7 @@
 """One run of the twin, completely described: ``Scenario`` (a frozen dataclass, picklable, loadable from TOML).
 
-A scenario holds the trajectory, the duration (s), the controller's per-run choices (Kp, Ki, Kd, the
-e-coil, its gain A, the force-to-current block), the seed of the run's noise, the metrics' transient (s),
+A scenario holds the trajectory, the duration (s), the controller (PID by default, or ZPETC, ILC, a user's
+own) and its per-run choices (Kp, Ki, Kd, the e-coil, its gain A, the force-to-current block), the seed of the run's noise, the metrics' transient (s),
 parameter overrides (dotted keys, as ``--set``) and a label. It is what the CLI builds from its options,
 what ``Twin.run`` takes and what a sweep ships to its workers. ``None`` means "the parameter set's value".
 
@@ -60,6 +60,8 @@ class Scenario:
     transient_s: float | None = None
     overrides: tuple[tuple[str, Any], ...] = ()
     label: str = ""
+    controller: Any = None  # "pid" (None), "zpetc", "ilc", or a picklable factory (see Twin.run)
+    iterations: int | None = None  # trials of a learning controller
 
     def __post_init__(self) -> None:
         if not isinstance(self.trajectory, Trajectory):
@@ -95,7 +97,7 @@ class Scenario:
                               "[controller], [parameters]")
         run, ctrl = dict(data.get("run", {})), dict(data.get("controller", {}))
         allowed_run = {"duration", "ecoil", "seed", "transient", "label"}
-        allowed_ctrl = {"kp", "ki", "kd", "gain_A", "force_to_current"}
+        allowed_ctrl = {"kind", "kp", "ki", "kd", "gain_A", "force_to_current", "iterations"}
         for table, keys, allowed in (("run", run, allowed_run), ("controller", ctrl, allowed_ctrl)):
             if set(keys) - allowed:
                 raise ConfigError(f"{path}: unknown key(s) {sorted(set(keys) - allowed)} in [{table}]; "
@@ -114,7 +116,8 @@ class Scenario:
                    gain_A=_number(ctrl, "gain_A"), force_to_current=bools.get("force_to_current"),
                    transient_s=(parse_quantity(run["transient"], "time", name="transient")
                                 if "transient" in run else None),
-                   overrides=data.get("parameters", {}), label=str(run.get("label", "")))
+                   overrides=data.get("parameters", {}), label=str(run.get("label", "")),
+                   controller=ctrl.get("kind"), iterations=ctrl.get("iterations"))
 
     def describe(self) -> dict[str, Any]:
         """JSON-ready: every field, the trajectory as its description."""
