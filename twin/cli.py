@@ -127,7 +127,9 @@ def _cmd_run(args: argparse.Namespace) -> None:
     progress = Progress(f"run {args.trajectory}", enabled=not args.quiet)
     if args.trajectory == "open-loop":
         expected = tw.static_position_m(args.current)
-        with run_stream(target, "run open-loop", tw.params, tw.model, peak_m=abs(expected)) as observers:
+        settings = {"current": args.current, "duration": args.duration, "seed": args.seed}
+        with run_stream(target, "run open-loop", tw.params, tw.model, peak_m=abs(expected),
+                        duration_s=args.duration, settings=settings) as observers:
             trace, events = tw.run_open_loop(args.current, duration=args.duration, seed=args.seed,
                                              progress=progress, observers=observers)
         payload = {"current_A": args.current, "duration_s": args.duration,
@@ -142,8 +144,10 @@ def _cmd_run(args: argparse.Namespace) -> None:
         traj = _trajectory(args)
         traj.validate(args.duration)
         peak = float(np.max(np.abs(traj.position(np.arange(0.0, args.duration, 1e-3)))))
+        settings = {**traj.describe(), "duration": args.duration, "electronic coil": args.ecoil, "seed": args.seed,
+                    "Kp": args.kp, "Ki": args.ki, "Kd": args.kd, "A": args.gain_a}
         with run_stream(target, f"run {args.trajectory}", tw.params, tw.model, peak_m=peak,
-                              description=str(traj.describe())) as observers:
+                        duration_s=args.duration, settings=settings) as observers:
             result = tw.run(traj, duration=args.duration, ecoil=args.ecoil, seed=args.seed,
                             kp=args.kp, ki=args.ki, kd=args.kd, gain_A=args.gain_a,
                             force_to_current=False if args.no_force_to_current else None,
@@ -218,6 +222,11 @@ def _cmd_reproduce(args: argparse.Namespace) -> None:
     print(f"wrote {out / 'report.md'}, {out / 'results.json'} and figures", file=sys.stderr)
     if args.json:
         print(json.dumps({"report": str(out / "report.md"), "results": str(out / "results.json")}))
+
+
+def _cmd_view(args: argparse.Namespace) -> None:
+    from twin.viz.viewer import view
+    view(args.file, web=args.web, grpc_port=args.grpc_port, web_port=args.web_port)
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> None:
@@ -309,6 +318,15 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(rep)
     _add_rerun(rep)
     rep.set_defaults(func=_cmd_reproduce)
+
+    view = sub.add_parser("view", help="open a saved recording (.rrd) in the Rerun viewer",
+                          description="Open FILE.rrd (written with --save) in the native Rerun viewer, or with --web "
+                                      "serve it on 127.0.0.1 to a browser: prints the URL, serves until Ctrl-C.")
+    view.add_argument("file", metavar="FILE.rrd", help="recording written by --save")
+    view.add_argument("--web", action="store_true", help="serve the web viewer on 127.0.0.1 and print its URL")
+    view.add_argument("--web-port", type=int, default=None, help="the web page's port (default: a free one)")
+    view.add_argument("--grpc-port", type=int, default=None, help="the recording proxy's port (default: a free one)")
+    view.set_defaults(func=_cmd_view)
 
     cal = sub.add_parser("calibrate", help="re-run the one global calibration of the unknowns (minutes)",
                          description="Calibrate the derivative filter N, the force-constant asymmetry and the "

@@ -1,17 +1,19 @@
 """Live visualization in the Rerun viewer: the 3D stage and every signal of the chain, streamed as it runs.
 
-The only module that imports rerun. ``RerunStream`` is a loop observer: every 1000 samples (one simulated
-second) it sends the new samples with ``rr.send_columns`` (one call per entity, not one ``rr.log`` per sample),
-on the ``sim_time`` (duration, s) and ``tick`` (sequence) timelines:
+The only module that logs to rerun (``blueprint`` lays the view out). ``RerunStream`` is a loop observer:
+every 1000 samples (one simulated second) it sends the new samples with ``rr.send_columns`` (one call per
+entity, not one ``rr.log`` per sample), on the ``sim_time`` (duration, s) and ``tick`` (sequence) timelines:
 
-- ``signals/position`` [reference, measured, true] (mm), ``signals/error_nm`` (nm),
-  ``signals/force`` [command, lorentz, ecoil] (N), ``signals/current`` [command, actual] (A),
-  ``signals/dac`` [dac1, dac2] (codes), ``signals/drive_voltage`` (V), ``events`` (text log);
+- ``signals/position`` [reference, measured] (in ``ViewScales.position_unit``: mm, um or nm),
+  ``signals/error_nm`` e = y - r and ``signals/true_error_nm`` x - r (nm), ``signals/current_mA`` [command,
+  actual] (mA), ``signals/dac1``, ``signals/dac2`` (codes), ``signals/ecoil_force_mN`` (mN),
+  ``signals/force`` [command, lorentz] (N), ``signals/drive_voltage`` (V), ``events`` (text log);
   an entity with several series carries one scalar per series in each row;
-- ``stage/**``: the model's meshes (``assets/meshes``, as MuJoCo compiled them) logged once as static,
-  under their body; ``stage/head`` and
-  ``stage/flexure_stage`` follow the simulated position, magnified by ``magnification`` (stated in the
-  view's name and in ``run/description``); ``stage/head/force`` is the Lorentz force as an arrow.
+- ``stage/**``: the model's meshes (``assets/meshes``, as MuJoCo compiled them, with vertex normals split at
+  sharp edges) logged once as static, under their body; ``stage/head`` and ``stage/flexure_stage`` follow the
+  simulated position, magnified by ``ViewScales.magnification`` (stated in the view's title and the run panel);
+  ``stage/head/force`` is the Lorentz force as an arrow, ``arrow_mm_per_N`` long per newton, labelled in mN;
+- ``run/description`` (the run's settings in user units), ``run/parameters`` (every parameter, its source).
 
 ``RerunTarget`` says where a recording goes (the CLI builds it from Rerun's standard flags
 ``--headless --connect --serve --url --save --stdout``); ``run_stream`` and ``stream_results`` open it.
@@ -37,13 +39,16 @@ import mujoco
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
+import trimesh
 
 from controllers.errors import ConfigError
 from twin.hardware.stage_hardware import Event
-from twin.sim.loop import Trace
 from twin.params import TwinParams
+from twin.sim.loop import Trace
+from twin.viz.blueprint import (RUN_COLORS, SERIES_STYLES, TIMELINE, Camera, ViewScales, comparison_blueprint,
+                                data_ranges, experiment_markdown, head_camera, merge_ranges, run_blueprint, run_series_style,
+                                settings_markdown, view_scales)
 
-TIMELINE = "sim_time"
 TRANSFORM_EVERY = 10  # samples per 3D pose: 100 Hz is smooth to the eye and 10x cheaper
 
 
@@ -71,97 +76,118 @@ class RerunTarget:
         return bool(self.connect or self.url or self.serve or self.save or self.stdout or self.headless)
 
 
-def blueprint(magnification: float) -> rrb.Blueprint:
-    """3D stage left; position, error, currents and DAC codes stacked on the right."""
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Vertical(rrb.Spatial3DView(origin="stage", name=f"stage (displacement x{magnification:g})"),
-                         rrb.TextDocumentView(origin="run/description", name="run"), row_shares=[3, 1]),
-            rrb.Vertical(
-                rrb.TimeSeriesView(origin="signals/position", name="position (mm)"),
-                rrb.TimeSeriesView(origin="signals/error_nm", name="tracking error e = y - r (nm)"),
-                rrb.TimeSeriesView(origin="signals/current", name="coil current (A)"),
-                rrb.TimeSeriesView(origin="signals/dac", name="DAC codes"),
-                rrb.TextLogView(origin="events", name="events"),
-            ),
-            column_shares=[2, 3],
-        ),
-        collapse_panels=True,
-    )
-
-
 class RerunStream:
     """Streams a run to a ``rr.RecordingStream`` in batches (an ``Observer`` of ``run_closed_loop``)."""
 
     def __init__(self, recording: rr.RecordingStream, *, name: str, model: mujoco.MjModel | None = None,
-                 params: TwinParams | None = None, magnification: float = 1.0, description: str = "",
-                 prefix: str = "") -> None:
-        """``model=None`` streams the signals only (no 3D stage); ``prefix`` puts every entity below a path."""
-        if not magnification > 0:
-            raise ConfigError(f"magnification must be positive, got {magnification:g}")
+                 params: TwinParams | None = None, scales: ViewScales = ViewScales(), settings: dict | None = None,
+                 prefix: str = "", run_style: tuple[str, tuple[int, int, int]] | None = None) -> None:
+        """``model=None`` streams the signals only (no 3D stage); ``prefix`` puts every entity below a path;
+        ``run_style`` (label, colour) names and colours the series of one run among several (an experiment)."""
+        if not scales.magnification > 0:
+            raise ConfigError(f"magnification must be positive, got {scales.magnification:g}")
         self.rec = recording
-        self.magnification = magnification
+        self.scales = scales
         self.prefix = prefix
         self.stage = model is not None
         self._events_sent = 0
-        self._log_static(name, params, description, model)
+        self._trace: Trace | None = None
+        self._stop = 0
+        self._log_static(name, params, settings or {}, model, run_style)
 
-    def _log_static(self, name: str, params: TwinParams | None, description: str, model: mujoco.MjModel | None) -> None:
+    def _log_static(self, name: str, params: TwinParams | None, settings: dict, model: mujoco.MjModel | None,
+                    run_style: tuple[str, tuple[int, int, int]] | None) -> None:
         rec, pre = self.rec, self.prefix
         if not pre:
-            rec.send_property("run", rr.AnyValues(experiment=name, magnification=self.magnification))
-        lines = [f"# {name}", "", f"3D displacement magnified x{self.magnification:g}." if self.stage else "",
-                 "", description, ""]
+            rec.send_property("run", rr.AnyValues(experiment=name, magnification=self.scales.magnification))
+        rec.log(f"{pre}run/description", rr.TextDocument(settings_markdown(name, settings, self.scales, self.stage),
+                                                         media_type=rr.MediaType.MARKDOWN), static=True)
         if params is not None:
-            lines += ["| parameter | value | source |", "| --- | --- | --- |"]
-            lines += [f"| {k} | {v} | {s} |" for k, v, s in params.describe()]
-        rec.log(f"{pre}run/description", rr.TextDocument("\n".join(lines), media_type=rr.MediaType.MARKDOWN),
-                static=True)
+            table = ["| parameter | value | source |", "| --- | --- | --- |"]
+            table += [f"| {k} | {v} | {s} |" for k, v, s in params.describe()]
+            rec.log(f"{pre}run/parameters", rr.TextDocument("\n".join(table), media_type=rr.MediaType.MARKDOWN),
+                    static=True)
         if model is not None:
+            meshes = stage_meshes(model)
             rec.log("stage", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-            for path, vertices, faces, color in stage_meshes(model):
-                rec.log(path, rr.Mesh3D(vertex_positions=vertices, triangle_indices=faces, albedo_factor=color),
-                        static=True)
-        series = {"signals/position": ["reference", "measured", "true"], "signals/force": ["command", "lorentz", "ecoil"],
-                  "signals/current": ["command", "actual"], "signals/dac": ["dac1", "dac2"]}
-        for path, names in series.items():
-            rec.log(pre + path, rr.SeriesLines(names=names), static=True)
+            for path, vertices, faces, color in meshes:
+                shaded = trimesh.Trimesh(vertices, faces, process=False).smooth_shaded  # split at sharp edges
+                rec.log(path, rr.Mesh3D(vertex_positions=shaded.vertices, triangle_indices=shaded.faces,
+                                        vertex_normals=shaded.vertex_normals, albedo_factor=color), static=True)
+        for path, style in SERIES_STYLES.items():
+            if run_style is not None:
+                style = run_series_style(path, *run_style)
+            rec.log(pre + path, style.lines(), static=True)
 
     def on_samples(self, trace: Trace, start: int, stop: int, events: list[Event]) -> None:
         if stop <= start:
             return
+        self._trace, self._stop = trace, stop
         rec = self.rec
         sl = slice(start, stop)
         idx = [rr.TimeColumn(TIMELINE, duration=trace.t_s[sl]),
                rr.TimeColumn("tick", sequence=np.arange(start, stop))]
+        pos = self.scales.position_scale
         columns = {
-            "signals/position": [trace.reference_m[sl] * 1e3, trace.measured_m[sl] * 1e3, trace.true_position_m[sl] * 1e3],
+            "signals/position": [trace.reference_m[sl] * pos, trace.measured_m[sl] * pos],
             "signals/error_nm": [trace.error_m[sl] * 1e9],
-            "signals/force": [trace.force_command_N[sl], trace.lorentz_force_N[sl], trace.force_ecoil_N[sl]],
-            "signals/current": [trace.current_command_A[sl], trace.current_A[sl]],
-            "signals/dac": [trace.dac1_code[sl], trace.dac2_code[sl]],
+            "signals/true_error_nm": [(trace.true_position_m[sl] - trace.reference_m[sl]) * 1e9],
+            "signals/current_mA": [trace.current_command_A[sl] * 1e3, trace.current_A[sl] * 1e3],
+            "signals/dac1": [trace.dac1_code[sl]],
+            "signals/dac2": [trace.dac2_code[sl]],
+            "signals/ecoil_force_mN": [trace.force_ecoil_N[sl] * 1e3],
+            "signals/force": [trace.force_command_N[sl], trace.lorentz_force_N[sl]],
             "signals/drive_voltage": [trace.drive_voltage_V[sl]],
         }
         for path, values in columns.items():  # one row per sample, one scalar per series of the entity
+            scalars = values[0].astype(float) if len(values) == 1 else np.column_stack(values).astype(float)
             rec.send_columns(self.prefix + path, indexes=idx, columns=rr.Scalars.columns(
-                scalars=np.column_stack(values).astype(float)).partition([len(values)] * (stop - start)))
+                scalars=scalars).partition([len(values)] * (stop - start)))
         pose = np.arange(start + (-start) % TRANSFORM_EVERY, stop, TRANSFORM_EVERY)
         if self.stage and pose.size:
-            x = trace.true_position_m[pose] * 1e3 * self.magnification
-            xi = trace.intermediate_position_m[pose] * 1e3 * self.magnification
-            pidx = [rr.TimeColumn(TIMELINE, duration=trace.t_s[pose]), rr.TimeColumn("tick", sequence=pose)]
-            zeros = np.zeros_like(x)
-            rec.send_columns("stage/head", indexes=pidx,
-                             columns=rr.Transform3D.columns(translation=np.column_stack([x, zeros, zeros])))
-            rec.send_columns("stage/flexure_stage", indexes=pidx,
-                             columns=rr.Transform3D.columns(translation=np.column_stack([xi, zeros, zeros])))
-            force = trace.lorentz_force_N[pose] * 10.0  # 10 mm of arrow per newton
-            rec.send_columns("stage/head/force", indexes=pidx, columns=rr.Arrows3D.columns(
-                vectors=np.column_stack([force, zeros, zeros]), origins=np.tile([8.0, 0.0, 0.0], (pose.size, 1))))
+            self._send_poses(trace, pose)
         for ev in events[self._events_sent:]:
             rec.set_time(TIMELINE, duration=ev.start_s)
             rec.log(f"{self.prefix}events", rr.TextLog(f"{ev.kind} at {ev.start_s:.3f} s", level=rr.TextLogLevel.WARN))
         self._events_sent = len(events)
+
+    def _send_poses(self, trace: Trace, pose: np.ndarray) -> None:
+        mag = self.scales.magnification
+        x = trace.true_position_m[pose] * 1e3 * mag
+        xi = trace.intermediate_position_m[pose] * 1e3 * mag
+        pidx = [rr.TimeColumn(TIMELINE, duration=trace.t_s[pose]), rr.TimeColumn("tick", sequence=pose)]
+        zeros = np.zeros_like(x)
+        self.rec.send_columns("stage/head", indexes=pidx,
+                              columns=rr.Transform3D.columns(translation=np.column_stack([x, zeros, zeros])))
+        self.rec.send_columns("stage/flexure_stage", indexes=pidx,
+                              columns=rr.Transform3D.columns(translation=np.column_stack([xi, zeros, zeros])))
+        force = trace.lorentz_force_N[pose]
+        self.rec.send_columns("stage/head/force", indexes=pidx, columns=rr.Arrows3D.columns(
+            vectors=np.column_stack([force * self.scales.arrow_mm_per_N, zeros, zeros]),
+            origins=np.tile(ARROW_ORIGIN_MM, (pose.size, 1)), radii=np.full(pose.size, 1.2),
+            colors=np.tile(ARROW_RGB, (pose.size, 1)), labels=[f"F = {1e3 * f:.3g} mN" for f in force]))
+
+    def data_ranges(self) -> dict[str, tuple[float, float]]:
+        """The plots' y ranges fitted to the samples streamed so far (``blueprint.data_ranges``)."""
+        return data_ranges(*_plot_signals(self._trace, self._stop, self.scales)) if self._trace is not None else {}
+
+
+ARROW_ORIGIN_MM = (8.0, 0.0, 0.0)  # head frame: 3 mm in front of the head plate's face (x = 5 mm), on the axis
+ARROW_RGB = (214, 39, 40)
+
+
+def _plot_signals(trace: Trace, stop: int, scales: ViewScales) -> tuple[np.ndarray, dict[str, list[np.ndarray]]]:
+    """What each plot of ``blueprint.plots`` draws, in its units."""
+    sl = slice(0, stop)
+    pos = scales.position_scale
+    return trace.t_s[sl], {
+        "position": [trace.reference_m[sl] * pos, trace.measured_m[sl] * pos],
+        "current": [trace.current_command_A[sl] * 1e3, trace.current_A[sl] * 1e3],
+        "dac1": [trace.dac1_code[sl]],
+        "error": [trace.error_m[sl] * 1e9, (trace.true_position_m[sl] - trace.reference_m[sl]) * 1e9],
+        "dac2": [trace.dac2_code[sl]],
+        "ecoil": [trace.force_ecoil_N[sl] * 1e3],
+    }
 
 
 def stage_meshes(model: mujoco.MjModel) -> list[tuple[str, np.ndarray, np.ndarray, tuple[int, int, int]]]:
@@ -184,7 +210,16 @@ def stage_meshes(model: mujoco.MjModel) -> list[tuple[str, np.ndarray, np.ndarra
     return out
 
 
-def _free_loopback_port() -> int:
+def stage_camera(meshes: list[tuple[str, np.ndarray, np.ndarray, tuple[int, int, int]]]) -> Camera:
+    """The eye framed on the head's centre, far enough to see every mesh (the flexure ring included)."""
+    head = np.concatenate([v for path, v, _, _ in meshes if path.startswith("stage/head/")])
+    center = 0.5 * (head.min(axis=0) + head.max(axis=0))
+    everything = np.concatenate([v for _, v, _, _ in meshes])
+    return head_camera(center, float(np.max(np.linalg.norm(everything - center, axis=1))))
+
+
+def free_loopback_port() -> int:
+    """A TCP port free on 127.0.0.1 now (the OS picks it)."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -203,7 +238,7 @@ def rerun_binary() -> str:
 def start_loopback_server(port: int | None = None) -> tuple[subprocess.Popen, str]:
     """Start ``rerun --serve-grpc`` bound to 127.0.0.1; returns the process and its proxy URL."""
     exe = rerun_binary()
-    port = port or _free_loopback_port()
+    port = port or free_loopback_port()
     proc = subprocess.Popen([exe, "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 20.0
@@ -216,24 +251,24 @@ def start_loopback_server(port: int | None = None) -> tuple[subprocess.Popen, st
     raise RuntimeError(f"the rerun server did not start on 127.0.0.1:{port}")
 
 
-def peak_magnification(peak_m: float) -> float:
-    """Magnification that shows ``peak_m`` of motion as 5 mm (at least 1)."""
-    return max(1.0, 5e-3 / peak_m) if peak_m > 0 else 1.0
-
-
 def stream_results(target: RerunTarget, name: str, traces: dict[str, Trace], params: TwinParams) -> None:
-    """Log an experiment's finished runs, each below ``runs/<label>/``, to the recording the flags ask for.
+    """Log an experiment's finished runs, each below ``runs/<label>/``, with one view comparing them.
 
     The runs of an experiment go through a process pool, so they are streamed when the experiment ends.
     """
     if not target.active or not traces:
         return
-    with _recording(target, None) as rec:
-        rec.log("experiment", rr.TextDocument(f"# {name}\n\n" + "\n".join(f"- {label}" for label in traces)),
-                static=True)
-        for label, trace in traces.items():
-            part = re.sub(r"[^A-Za-z0-9_.+-]+", "_", label).strip("_")
-            stream = RerunStream(rec, name=f"{name}: {label}", params=params, prefix=f"runs/{part}/")
+    parts = {label: re.sub(r"[^A-Za-z0-9_.+-]+", "_", label).strip("_") for label in traces}
+    peak = max(float(np.max(np.abs(tr.reference_m))) if len(tr) else 0.0 for tr in traces.values())
+    duration = max(float(tr.t_s[-1]) if len(tr) else 0.0 for tr in traces.values())
+    scales = view_scales(peak, params.mechanics.stiffness_N_per_m, duration_s=duration or None)
+    ranges = merge_ranges([data_ranges(*_plot_signals(tr, len(tr), scales)) for tr in traces.values()])
+    with _recording(target, comparison_blueprint(list(parts.values()), scales, ranges)) as rec:
+        rec.log("experiment", rr.TextDocument(experiment_markdown(name, list(traces), scales),
+                                              media_type=rr.MediaType.MARKDOWN), static=True)
+        for i, (label, trace) in enumerate(traces.items()):
+            stream = RerunStream(rec, name=f"{name}: {label}", params=params, scales=scales,
+                                 prefix=f"runs/{parts[label]}/", run_style=(label, RUN_COLORS[i % len(RUN_COLORS)]))
             stream.on_samples(trace, 0, len(trace), [])
 
 
@@ -263,12 +298,19 @@ def _recording(target: RerunTarget, bp: rrb.Blueprint | None) -> Iterator[rr.Rec
 
 @contextmanager
 def run_stream(target: RerunTarget, name: str, params: TwinParams, model: mujoco.MjModel, *,
-               peak_m: float = 5e-3, description: str = "") -> Iterator[tuple[RerunStream, ...]]:
-    """The observers a run is given: one ``RerunStream`` to ``target`` if it is active, else none."""
+               peak_m: float = 5e-3, duration_s: float | None = None,
+               settings: dict | None = None) -> Iterator[tuple[RerunStream, ...]]:
+    """The observers a run is given: one ``RerunStream`` to ``target`` if it is active, else none.
+
+    The view opens with automatic y ranges (the run is live); when the run ends, the same view is sent again
+    with y ranges fitted to the run (``blueprint.data_ranges``).
+    """
     if not target.active:
         yield ()
         return
-    magnification = target.magnify if target.magnify else peak_magnification(peak_m)
-    with _recording(target, blueprint(magnification)) as rec:
-        yield (RerunStream(rec, name=name, model=model, params=params, magnification=magnification,
-                           description=description),)
+    scales = view_scales(peak_m, params.mechanics.stiffness_N_per_m, magnify=target.magnify, duration_s=duration_s)
+    camera = stage_camera(stage_meshes(model))
+    with _recording(target, run_blueprint(scales, camera)) as rec:
+        stream = RerunStream(rec, name=name, model=model, params=params, scales=scales, settings=settings)
+        yield (stream,)
+        rec.send_blueprint(run_blueprint(scales, camera, stream.data_ranges()))
