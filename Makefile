@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv demo test bench calibrate assets clean
+.PHONY: venv browser demo test bench calibrate assets clean
 
 venv: $(STAMP)
 
@@ -13,6 +13,11 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
+
+# Debian's Chromium for the browser test of the Rerun view (tests/test_view_browser.py); needs root (CI is)
+CHROMIUM := /usr/lib/chromium/chromium
+browser:
+	test -x $(CHROMIUM) || { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; }
 
 demo: venv
 	$(BIN)/twin reproduce --quick --out out/quick

@@ -12,10 +12,12 @@ from rerun.chunk import RrdReader
 
 from conftest import run_cli
 from twin import Sine
+from twin.viz.blueprint import ViewScales
 from twin.viz.streaming import RerunStream, rerun_binary, start_loopback_server
 
-SIGNALS = {"/signals/position": 3, "/signals/error_nm": 1, "/signals/force": 3, "/signals/current": 2,
-           "/signals/dac": 2, "/signals/drive_voltage": 1}  # entity: series per row
+SIGNALS = {"/signals/position": 2, "/signals/error_nm": 1, "/signals/true_error_nm": 1, "/signals/current_mA": 2,
+           "/signals/dac1": 1, "/signals/dac2": 1, "/signals/ecoil_force_mN": 1, "/signals/force": 2,
+           "/signals/drive_voltage": 1}  # entity: series per row
 
 
 def _read(path):
@@ -32,11 +34,14 @@ def _read(path):
         values = batch.column("Scalars:scalars").to_pylist()
         rows[c.entity_path] += c.num_rows
         widths[c.entity_path] = {len(v) for v in values}
-        if c.entity_path == "/signals/position":
+        if c.entity_path in ("/signals/position", "/signals/true_error_nm"):
             ticks = batch.column("tick").to_pylist()
             i = int(np.argmax(ticks))
-            if ticks[i] >= last.get("tick", -1):
-                last = {"tick": ticks[i], "value": values[i][2]}  # series 2: the true position
+            if ticks[i] >= last.get(c.entity_path, (-1,))[0]:
+                last[c.entity_path] = (ticks[i], values[i])
+    if last:  # the true position x = r + (x - r): reference (mm, series 0) plus the true error (nm)
+        (tick, position), (_, true_error) = last["/signals/position"], last["/signals/true_error_nm"]
+        last = {"tick": tick, "value": position[0] + true_error[0] * 1e-6}
     return rows, widths, last
 
 
@@ -44,7 +49,7 @@ def test_saved_recording_holds_every_signal_and_the_final_position(twin, tmp_pat
     path = tmp_path / "run.rrd"
     rec = rr.RecordingStream("test_twin")
     rec.save(str(path))
-    stream = RerunStream(rec, name="test", model=twin.model, params=twin.params, magnification=1000.0)
+    stream = RerunStream(rec, name="test", model=twin.model, params=twin.params, scales=ViewScales(magnification=1e3))
     result = twin.run(Sine(amplitude=0.5e-3, frequency=1.0), duration=0.6, observers=(stream,))
     rec.flush()
     rec.disconnect()
@@ -54,9 +59,10 @@ def test_saved_recording_holds_every_signal_and_the_final_position(twin, tmp_pat
         assert widths[entity] == {series}, entity
     assert rows["/stage/head"] == 60  # one pose every 10 samples
     assert rows["static /stage/head/coil"] == 1 and rows["static /run/description"] == 1
+    assert rows["static /run/parameters"] == 1
     assert rows["static /stage/magnet_1"] == 1 and rows["static /stage/flexure_stage/flexure_1"] == 1
     assert last["tick"] == 599
-    assert last["value"] == pytest.approx(result.trace.true_position_m[-1] * 1e3, rel=1e-12)
+    assert last["value"] == pytest.approx(result.trace.true_position_m[-1] * 1e3, rel=1e-9)
 
 
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")  # the proxy's stream is cut, not closed
@@ -84,7 +90,7 @@ def test_cli_streams_to_a_real_loopback_server(tmp_path):
         assert rows["/signals/position"] == 500
         assert last["tick"] == 499
         import json
-        assert last["value"] == pytest.approx(json.loads(out.stdout)["final_position_m"] * 1e3, rel=1e-12)
+        assert last["value"] == pytest.approx(json.loads(out.stdout)["final_position_m"] * 1e3, rel=1e-9)
     finally:
         if download and download.poll() is None:
             download.kill()

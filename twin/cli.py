@@ -129,7 +129,7 @@ def _cmd_run(args: argparse.Namespace) -> None:
         expected = tw.static_position_m(args.current)
         settings = {"current": args.current, "duration": args.duration, "seed": args.seed}
         with run_stream(target, "run open-loop", tw.params, tw.model, peak_m=abs(expected),
-                        duration_s=args.duration, settings=settings) as observers:
+                        settings=settings) as observers:
             trace, events = tw.run_open_loop(args.current, duration=args.duration, seed=args.seed,
                                              progress=progress, observers=observers)
         payload = {"current_A": args.current, "duration_s": args.duration,
@@ -147,7 +147,7 @@ def _cmd_run(args: argparse.Namespace) -> None:
         settings = {**traj.describe(), "duration": args.duration, "electronic coil": args.ecoil, "seed": args.seed,
                     "Kp": args.kp, "Ki": args.ki, "Kd": args.kd, "A": args.gain_a}
         with run_stream(target, f"run {args.trajectory}", tw.params, tw.model, peak_m=peak,
-                        duration_s=args.duration, settings=settings) as observers:
+                        settings=settings) as observers:
             result = tw.run(traj, duration=args.duration, ecoil=args.ecoil, seed=args.seed,
                             kp=args.kp, ki=args.ki, kd=args.kd, gain_A=args.gain_a,
                             force_to_current=False if args.no_force_to_current else None,

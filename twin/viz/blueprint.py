@@ -49,7 +49,6 @@ class ViewScales:
     magnification: float = 1.0
     arrow_mm_per_N: float = 10.0
     position_unit: str = "mm"
-    duration_s: float | None = None  # the time axes span [0, duration]; None: the data's span
     peak_m: float = 0.0               # the largest |reference|: the position plot's range before data arrives
 
     @property
@@ -57,16 +56,14 @@ class ViewScales:
         return dict(POSITION_UNITS)[self.position_unit]
 
 
-def view_scales(peak_m: float, stiffness_N_per_m: float, *, magnify: float | None = None,
-                duration_s: float | None = None) -> ViewScales:
+def view_scales(peak_m: float, stiffness_N_per_m: float, *, magnify: float | None = None) -> ViewScales:
     """Scales for a run whose largest displacement is ``peak_m``: its peak shown as 5 mm (or ``magnify``),
     the spring force at that peak as a 30 mm arrow, the position in the largest unit that reads >= 0.1."""
     magnification = magnify if magnify else (max(1.0, STAGE_PEAK_SHOWN_MM * 1e-3 / peak_m) if peak_m > 0 else 1.0)
     peak_force = stiffness_N_per_m * peak_m
     arrow = ARROW_PEAK_SHOWN_MM / peak_force if peak_force > 0 else 10.0
     unit = next((u for u, s in POSITION_UNITS if peak_m * s >= READS), POSITION_UNITS[-1][0])
-    return ViewScales(magnification=magnification, arrow_mm_per_N=arrow, position_unit=unit, duration_s=duration_s,
-                      peak_m=peak_m)
+    return ViewScales(magnification=magnification, arrow_mm_per_N=arrow, position_unit=unit, peak_m=peak_m)
 
 
 @dataclass(frozen=True)
@@ -139,10 +136,6 @@ def plots(scales: ViewScales) -> tuple[Plot, ...]:
 
 def _time_series(plot: Plot, contents: list[str], scales: ViewScales,
                  ranges: dict[str, tuple[float, float]]) -> rrb.TimeSeriesView:
-    span = None
-    if scales.duration_s:
-        span = rr.TimeRange(start=rrb.TimeRangeBoundary.absolute(seconds=0.0),
-                            end=rrb.TimeRangeBoundary.absolute(seconds=scales.duration_s))
     steady = plot.steady and plot.key in ranges
     y_range = ranges.get(plot.key)
     if y_range is None and plot.key == "position" and scales.peak_m > 0:  # live, before the data: the reference's
@@ -150,7 +143,7 @@ def _time_series(plot: Plot, contents: list[str], scales: ViewScales,
     return rrb.TimeSeriesView(
         origin="/", contents=contents,
         name=plot.title + (f", y range of t >= {SETTLE_S:g} s" if steady else ""),
-        axis_x=rrb.TimeAxis(link=rrb.components.LinkAxis.LinkToGlobal, view_range=span),
+        axis_x=rrb.TimeAxis(link=rrb.components.LinkAxis.LinkToGlobal),  # zoom one, all follow
         axis_y=rrb.ScalarAxis(range=y_range) if y_range else None,
         plot_legend=rrb.PlotLegend(corner=rrb.components.Corner2D.LeftTop),
         time_ranges=rrb.VisibleTimeRange(TIMELINE, start=rrb.TimeRangeBoundary.infinite(),

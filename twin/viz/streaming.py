@@ -260,8 +260,7 @@ def stream_results(target: RerunTarget, name: str, traces: dict[str, Trace], par
         return
     parts = {label: re.sub(r"[^A-Za-z0-9_.+-]+", "_", label).strip("_") for label in traces}
     peak = max(float(np.max(np.abs(tr.reference_m))) if len(tr) else 0.0 for tr in traces.values())
-    duration = max(float(tr.t_s[-1]) if len(tr) else 0.0 for tr in traces.values())
-    scales = view_scales(peak, params.mechanics.stiffness_N_per_m, duration_s=duration or None)
+    scales = view_scales(peak, params.mechanics.stiffness_N_per_m)
     ranges = merge_ranges([data_ranges(*_plot_signals(tr, len(tr), scales)) for tr in traces.values()])
     with _recording(target, comparison_blueprint(list(parts.values()), scales, ranges)) as rec:
         rec.log("experiment", rr.TextDocument(experiment_markdown(name, list(traces), scales),
@@ -298,8 +297,7 @@ def _recording(target: RerunTarget, bp: rrb.Blueprint | None) -> Iterator[rr.Rec
 
 @contextmanager
 def run_stream(target: RerunTarget, name: str, params: TwinParams, model: mujoco.MjModel, *,
-               peak_m: float = 5e-3, duration_s: float | None = None,
-               settings: dict | None = None) -> Iterator[tuple[RerunStream, ...]]:
+               peak_m: float = 5e-3, settings: dict | None = None) -> Iterator[tuple[RerunStream, ...]]:
     """The observers a run is given: one ``RerunStream`` to ``target`` if it is active, else none.
 
     The view opens with automatic y ranges (the run is live); when the run ends, the same view is sent again
@@ -308,7 +306,7 @@ def run_stream(target: RerunTarget, name: str, params: TwinParams, model: mujoco
     if not target.active:
         yield ()
         return
-    scales = view_scales(peak_m, params.mechanics.stiffness_N_per_m, magnify=target.magnify, duration_s=duration_s)
+    scales = view_scales(peak_m, params.mechanics.stiffness_N_per_m, magnify=target.magnify)
     camera = stage_camera(stage_meshes(model))
     with _recording(target, run_blueprint(scales, camera)) as rec:
         stream = RerunStream(rec, name=name, model=model, params=params, scales=scales, settings=settings)

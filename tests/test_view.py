@@ -1,0 +1,38 @@
+"""The view's numbers: settings in user units, the 3D and plot scales, fitted y ranges, `twin view` errors."""
+import numpy as np
+import pytest
+
+from conftest import run_cli
+from twin.viz.blueprint import data_ranges, format_quantity, view_scales
+
+
+@pytest.mark.parametrize("value, dimension, text", [
+    (0.5e-3, "length", "0.5 mm"), (10e-9, "length", "10 nm"), (2.5e-6, "length", "2.5 µm"),
+    (0.0625, "speed", "62.5 mm/s"), (0.1, "current", "0.1 A"), (1.0, "frequency", "1 Hz"), (0.2, "time", "0.2 s"),
+    (0.0, "length", "0")])
+def test_settings_read_in_the_units_a_user_types(value, dimension, text):
+    assert format_quantity(value, dimension) == text
+
+
+def test_scales_show_the_peak_as_the_stroke_and_the_peak_spring_force_as_30_mm():
+    s = view_scales(0.5e-3, 1691.0)
+    assert s.magnification == pytest.approx(5e-3 / 0.5e-3)
+    assert s.arrow_mm_per_N == pytest.approx(30.0 / (1691.0 * 0.5e-3))  # k x_peak = 0.8455 N -> 30 mm
+    assert s.position_unit == "mm"
+    assert view_scales(50e-9, 1691.0).position_unit == "nm"  # 0.00005 mm, 0.05 um: too small to read
+    assert view_scales(5e-3, 1691.0, magnify=200.0).magnification == 200.0
+
+
+def test_steady_ranges_leave_out_the_start_up_transient():
+    t = np.arange(3000) * 1e-3
+    error = np.where(t < 0.1, 3000.0, 100.0 * np.sin(2 * np.pi * t))  # a 3 um start-up, then +-100 nm
+    r = data_ranges(t, {"error": [error], "position": [error]})
+    assert r["error"] == pytest.approx((-120.0, 120.0), abs=0.01)  # +-100 nm + 10 % of the 200 nm span
+    assert r["position"][1] == pytest.approx(3000.0 + 0.1 * 3100.0, abs=0.01)  # whole run for the others
+
+
+def test_view_of_a_missing_recording_is_a_user_error(tmp_path):
+    out = run_cli("view", str(tmp_path / "none.rrd"), "--web")
+    assert out.returncode == 2
+    assert out.stderr.strip() == f"twin: error: recording not found: {tmp_path / 'none.rrd'} (give a .rrd file " \
+                                 "written with --save FILE.rrd)"
