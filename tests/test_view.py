@@ -36,3 +36,19 @@ def test_view_of_a_missing_recording_is_a_user_error(tmp_path):
     assert out.returncode == 2
     assert out.stderr.strip() == f"twin: error: recording not found: {tmp_path / 'none.rrd'} (give a .rrd file " \
                                  "written with --save FILE.rrd)"
+
+
+def test_mesh_normals_are_smooth_on_a_cylinder_side_and_sharp_at_its_rim_and_a_box():
+    import trimesh
+    from twin.viz.streaming import crease_normals
+    box = trimesh.creation.box()
+    _, n = crease_normals(np.asarray(box.vertices), np.asarray(box.faces))
+    np.testing.assert_allclose(n, np.repeat(box.face_normals, 3, axis=0), atol=1e-12)  # 90 degree edges
+    cyl = trimesh.creation.cylinder(radius=1.0, height=1.0, sections=64)
+    p, n = crease_normals(np.asarray(cyl.vertices), np.asarray(cyl.faces))
+    side = np.abs(n[:, 2]) < 0.5
+    radial = p[side, :2] / np.linalg.norm(p[side, :2], axis=1, keepdims=True)
+    # smooth: within half a section (the unequal triangles around a vertex tilt the average) of the radius
+    assert np.all(np.einsum("ij,ij->i", n[side, :2], radial) >= np.cos(np.pi / 64))
+    np.testing.assert_allclose(n[side, 2], 0.0, atol=1e-12)
+    np.testing.assert_allclose(np.abs(n[~side, 2]), 1.0, atol=1e-12)  # caps: flat, the rim stays sharp

@@ -10,7 +10,7 @@ entity, not one ``rr.log`` per sample), on the ``sim_time`` (duration, s) and ``
   ``signals/force`` [command, lorentz] (N), ``signals/drive_voltage`` (V), ``events`` (text log);
   an entity with several series carries one scalar per series in each row;
 - ``stage/**``: the model's meshes (``assets/meshes``, as MuJoCo compiled them, with vertex normals split at
-  sharp edges) logged once as static, under their body; ``stage/head`` and ``stage/flexure_stage`` follow the
+  sharp edges, ``crease_normals``) logged once as static, under their body; ``stage/head`` and ``stage/flexure_stage`` follow the
   simulated position, magnified by ``ViewScales.magnification`` (stated in the view's title and the run panel);
   ``stage/head/force`` is the Lorentz force as an arrow, ``arrow_mm_per_N`` long per newton, labelled in mN;
 - ``run/description`` (the run's settings in user units), ``run/parameters`` (every parameter, its source).
@@ -39,7 +39,6 @@ import mujoco
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
-import trimesh
 
 from controllers.errors import ConfigError
 from twin.hardware.stage_hardware import Event
@@ -110,10 +109,13 @@ class RerunStream:
         if model is not None:
             meshes = stage_meshes(model)
             rec.log("stage", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+            rec.log("stage/head/force", rr.Arrows3D.from_fields(origins=[ARROW_ORIGIN_MM], radii=[1.2],
+                                                                colors=[ARROW_RGB]), static=True)
             for path, vertices, faces, color in meshes:
-                shaded = trimesh.Trimesh(vertices, faces, process=False).smooth_shaded  # split at sharp edges
-                rec.log(path, rr.Mesh3D(vertex_positions=shaded.vertices, triangle_indices=shaded.faces,
-                                        vertex_normals=shaded.vertex_normals, albedo_factor=color), static=True)
+                positions, normals = crease_normals(vertices, faces)
+                rec.log(path, rr.Mesh3D(vertex_positions=positions, vertex_normals=normals,
+                                        triangle_indices=np.arange(len(positions)).reshape(-1, 3),
+                                        albedo_factor=color), static=True)
         for path, style in SERIES_STYLES.items():
             if run_style is not None:
                 style = run_series_style(path, *run_style)
@@ -164,8 +166,7 @@ class RerunStream:
         force = trace.lorentz_force_N[pose]
         self.rec.send_columns("stage/head/force", indexes=pidx, columns=rr.Arrows3D.columns(
             vectors=np.column_stack([force * self.scales.arrow_mm_per_N, zeros, zeros]),
-            origins=np.tile(ARROW_ORIGIN_MM, (pose.size, 1)), radii=np.full(pose.size, 1.2),
-            colors=np.tile(ARROW_RGB, (pose.size, 1)), labels=[f"F = {1e3 * f:.3g} mN" for f in force]))
+            labels=[f"F = {1e3 * f:.3g} mN" for f in force]))
 
     def data_ranges(self) -> dict[str, tuple[float, float]]:
         """The plots' y ranges fitted to the samples streamed so far (``blueprint.data_ranges``)."""
@@ -208,6 +209,30 @@ def stage_meshes(model: mujoco.MjModel) -> list[tuple[str, np.ndarray, np.ndarra
         out.append((f"{parent}/{model.geom(g).name}", vertices, model.mesh_face[f0:f0 + nf],
                     tuple(int(255 * c) for c in rgba[:3])))
     return out
+
+
+CREASE_COS = np.cos(np.radians(30.0))  # faces meeting at more than 30 degrees keep a sharp edge
+
+
+def crease_normals(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per face corner: its position and a normal averaged (area-weighted) over the faces around that vertex
+    within 30 degrees of the corner's face, so a cylinder's side shades smoothly and its rim stays sharp."""
+    cross = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
+    unit = cross / np.maximum(np.linalg.norm(cross, axis=1, keepdims=True), 1e-300)
+    corner_vertex, corner_face = faces.ravel(), np.repeat(np.arange(len(faces)), 3)
+    # every (corner, face around the corner's vertex) pair: corners sorted by vertex, each paired with its group
+    order = np.argsort(corner_vertex, kind="stable")
+    counts = np.bincount(corner_vertex, minlength=len(vertices))
+    degree = counts[corner_vertex]
+    corner = np.repeat(np.arange(len(corner_vertex)), degree)
+    member = np.arange(len(corner)) - np.repeat(np.cumsum(degree) - degree, degree)
+    face = corner_face[order[np.repeat(np.cumsum(counts)[corner_vertex] - degree, degree) + member]]
+    keep = np.einsum("ij,ij->i", unit[corner_face[corner]], unit[face]) >= CREASE_COS
+    corner, face = corner[keep], face[keep]
+    normals = np.column_stack([np.bincount(corner, weights=cross[face, k], minlength=len(corner_vertex))
+                               for k in range(3)])  # |cross| = twice the area: the weights
+    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+    return vertices[corner_vertex], normals
 
 
 def stage_camera(meshes: list[tuple[str, np.ndarray, np.ndarray, tuple[int, int, int]]]) -> Camera:
