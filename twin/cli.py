@@ -145,7 +145,9 @@ def _cmd_run(args: argparse.Namespace) -> None:
     progress = Progress(f"run {args.trajectory}", enabled=not args.quiet)
     if args.trajectory == "open-loop":
         expected = tw.static_position_m(args.current)
-        with run_stream(target, "run open-loop", tw.params, tw.model, peak_m=abs(expected)) as observers:
+        settings = {"current": args.current, "duration": args.duration, "seed": args.seed}
+        with run_stream(target, "run open-loop", tw.params, tw.model, peak_m=abs(expected),
+                        settings=settings) as observers:
             trace, events = tw.run_open_loop(args.current, duration=args.duration, seed=args.seed,
                                              progress=progress, observers=observers)
         payload = {"current_A": args.current, "duration_s": args.duration,
@@ -162,8 +164,9 @@ def _cmd_run(args: argparse.Namespace) -> None:
         traj.validate(scenario.duration, stroke_m=params.mechanics.stroke_m,
                       max_speed_m_per_s=params.encoder.max_speed_m_per_s)  # before a viewer opens
         peak = float(np.max(np.abs(traj.position(np.arange(0.0, scenario.duration, 1e-3)))))
-        with run_stream(target, f"run {traj.name}", params, tw.model, peak_m=peak,
-                        description=str(traj.describe())) as observers:
+        settings = {**traj.describe(), "duration": scenario.duration, "electronic coil": scenario.ecoil,
+                    "seed": scenario.seed, "Kp": scenario.kp, "Ki": scenario.ki, "Kd": scenario.kd, "A": scenario.gain_A}
+        with run_stream(target, f"run {traj.name}", params, tw.model, peak_m=peak, settings=settings) as observers:
             result = tw.run(scenario, progress=progress, observers=observers)
         trace = result.trace
         payload = result.to_json()
@@ -310,6 +313,11 @@ def _cmd_compare(args: argparse.Namespace) -> None:
     paths = write_comparison(result, Path(args.out), svg=args.svg)
     print("wrote " + ", ".join(str(p) for p in paths), file=sys.stderr)
     _emit(args, result.to_json(), "\n".join(result.table()))
+
+
+def _cmd_view(args: argparse.Namespace) -> None:
+    from twin.viz.viewer import view
+    view(args.file, web=args.web, grpc_port=args.grpc_port, web_port=args.web_port)
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> None:
@@ -468,6 +476,15 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("--show", action="store_true", help="draw on screen instead of writing a file")
     plot.add_argument("--json", action="store_true", help="print the figure's path as JSON")
     plot.set_defaults(func=_cmd_plot)
+
+    view = sub.add_parser("view", help="open a saved recording (.rrd) in the Rerun viewer",
+                          description="Open FILE.rrd (written with --save) in the native Rerun viewer, or with --web "
+                                      "serve it on 127.0.0.1 to a browser: prints the URL, serves until Ctrl-C.")
+    view.add_argument("file", metavar="FILE.rrd", help="recording written by --save")
+    view.add_argument("--web", action="store_true", help="serve the web viewer on 127.0.0.1 and print its URL")
+    view.add_argument("--web-port", type=int, default=None, help="the web page's port (default: a free one)")
+    view.add_argument("--grpc-port", type=int, default=None, help="the recording proxy's port (default: a free one)")
+    view.set_defaults(func=_cmd_view)
 
     cal = sub.add_parser("calibrate", help="re-run the one global calibration of the unknowns (minutes)",
                          description="Calibrate the derivative filter N, the force-constant asymmetry and the "
