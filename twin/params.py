@@ -27,14 +27,25 @@ def _v(default: Any, source: str) -> Any:
 
 @dataclass(frozen=True)
 class Mechanics:
-    """Head on flexures: low-frequency m, c, k and the FEA modes 2-5 (Sec. 2.5, 4.1)."""
+    """The real stage's mechanics (the plant's truth, not the identified model): the head's actual mass, the
+    flexures' measured stiffness, the damping, the wire (cable) to the moving coil, the FEA modes 2-5.
+    The controller's identified m, c, k are ``Control.model_*`` (docs/design.md, D11)."""
 
     stroke_m: float = _v(5e-3, "Sec. 5.3, Table 2: +-5 mm (10 mm in all)")
     end_stop_m: float = _v(5.1e-3, "assumed: end stops 0.1 mm beyond the rated stroke; a run that reaches "
                                    "them has diverged")
-    mass_kg: float = _v(0.085, "identified, Sec. 4.1 (actual 0.089 kg)")
-    damping_N_s_per_m: float = _v(9.243, "identified, Sec. 4.1")
-    stiffness_N_per_m: float = _v(1691.0, "identified, Sec. 4.1 (measured 1650-1655, FEA 1781, Eq. 1 1836)")
+    head_mass_kg: float = _v(0.089, "Sec. 4.1: actual mass of the moving parts (coil, bobbin, head, scale); "
+                                    "the flexures' intermediate stage comes on top")
+    damping_N_s_per_m: float = _v(9.243, f"air damping bobbin-pole (Sec. 2.5) plus the flexures' share at low "
+                                         f"frequency; {CALIBRATED} on the identification (9.243 identified, Sec. 4.1)")
+    stiffness_N_per_m: float = _v(1652.5, "measured, the flexure assembly: 1655 (Sec. 2.5), 1650 (Sec. 4.1) "
+                                          "(FEA 1781, Eq. 1 1836, identified 1691)")
+    wire_stiffness_N_per_m: float = _v(0.0, f"the coil's supple wires (Sec. 2.5, 5.1), head to ground; {CALIBRATED} "
+                                            "on the identification, bounds [0, 200] N/m")
+    wire_hysteresis_N: float = _v(0.0, f"the wires' rate-independent hysteresis (Dahl), saturation force; "
+                                       f"{CALIBRATED}, bounds [0, 2e-3] N")
+    wire_hysteresis_length_m: float = _v(5e-6, "assumed: the wires' Dahl transition length (force reaches 63 % of "
+                                               "saturation after 5 um of travel), microslip of stranded copper")
     mode2_hz: float = _v(117.47, "FEA, Sec. 2.5: second axial mode")
     mode3_hz: float = _v(122.14, "FEA, Sec. 2.5: assigned to the head's torsion about x")
     mode4_hz: float = _v(203.5, "FEA, Sec. 2.5: assigned to the head's tilt about y")
@@ -52,10 +63,13 @@ class Mechanics:
         check_range("mechanics.stroke_m", self.stroke_m, 1e-6, 0.1, unit="m")
         check_range("mechanics.end_stop_m", self.end_stop_m, self.stroke_m, 0.2, unit="m",
                     hint="the end stops lie beyond the stroke")
-        check_positive("mechanics.mass_kg", self.mass_kg, unit="kg")
+        check_positive("mechanics.head_mass_kg", self.head_mass_kg, unit="kg", hint="the paper's is 0.089 kg")
         check_range("mechanics.damping_N_s_per_m", self.damping_N_s_per_m, 0.0, 1e4, unit="N s/m")
         check_positive("mechanics.stiffness_N_per_m", self.stiffness_N_per_m, unit="N/m",
-                       hint="the flexures' stiffness is ~1691 N/m")
+                       hint="the flexures' measured stiffness is ~1652 N/m")
+        check_range("mechanics.wire_stiffness_N_per_m", self.wire_stiffness_N_per_m, 0.0, 1e4, unit="N/m")
+        check_range("mechanics.wire_hysteresis_N", self.wire_hysteresis_N, 0.0, 1.0, unit="N")
+        check_positive("mechanics.wire_hysteresis_length_m", self.wire_hysteresis_length_m, unit="m")
         for name in ("mode2_hz", "mode3_hz", "mode4_hz", "mode5_hz", "head_inertia_x_kg_m2",
                      "head_inertia_yz_kg_m2"):
             check_positive(f"mechanics.{name}", getattr(self, name))
@@ -176,8 +190,9 @@ class Disturbances:
     d1: Disturbance = _v(Disturbance(), "DAC1 output noise (V rms) beyond its quantization; none known")
     d2: Disturbance = _v(Disturbance(), "U1/U2 buffer noise and offset (V); none: the AD817s are offset-trimmed (Sec. 2.3)")
     d3: Disturbance = _v(Disturbance(), f"current-drive output noise (A rms); {CALIBRATED}")
-    d4: Disturbance = _v(Disturbance(), "relative force-constant error of the plant vs its table; "
-                                        "level = rms drawn once per run, offset = fixed")
+    d4: Disturbance = _v(Disturbance(), "relative error of the plant's force constant against the measured table "
+                                        "(Sec. 3.2: 'measurement errors'); offset: " + CALIBRATED + " on the "
+                                        "identification, bounds [-0.05, 0.10]; level: rms drawn once per run")
     d5: Disturbance = _v(Disturbance(), f"environmental force on the head (N rms); {CALIBRATED}")
     d6: Disturbance = _v(Disturbance(), "DAC2 output noise (V rms) beyond its quantization; none known")
     d7: Disturbance = _v(Disturbance(), "U3 summer output noise and offset (V); none: offset-trimmed (Sec. 2.3)")
@@ -200,11 +215,11 @@ class Control:
     force_to_current: bool = _v(True, "Sec. 3.2")
     average_N_per_A: float = _v(13.5, "Sec. 3.2: measured average")
     force_table: str | None = _v(None, "the controller's own table; None = the plant's table (docs/design.md, D7)")
-    model_mass_kg: float | None = _v(None, "None = mechanics.mass_kg (identified)")
-    model_damping_N_s_per_m: float | None = _v(None, "None = mechanics.damping_N_s_per_m")
-    model_stiffness_N_per_m: float | None = _v(None, "None = mechanics.stiffness_N_per_m")
-    transconductance_A_per_V: float | None = _v(None, "None = drive.transconductance_A_per_V")
-    drive_offset_A: float | None = _v(None, "None = drive.offset_A")
+    model_mass_kg: float = _v(0.085, "identified, Sec. 4.1: the controller's model (the plant: mechanics.*)")
+    model_damping_N_s_per_m: float = _v(9.243, "identified, Sec. 4.1")
+    model_stiffness_N_per_m: float = _v(1691.0, "identified, Sec. 4.1")
+    transconductance_A_per_V: float | None = _v(None, "None = drive.transconductance_A_per_V, as measured (Sec. 3.1)")
+    drive_offset_A: float | None = _v(None, "None = drive.offset_A, as measured (Sec. 3.1)")
     sample_time_s: float = _v(1e-3, "Sec. 3.1: 1 kHz")
 
 

@@ -7,8 +7,9 @@
   held (zero-order hold) until the next write: the computation delay is taken as zero;
 - ``advance()`` -> one controller sample (Ts = 1 ms): the physics runs ``substeps`` MuJoCo steps.
 
-Behind it: DACs -> summing amplifier -> current drive -> coil current (MuJoCo activation, 5 kHz filter)
--> Lorentz force (``mjcb_act_gain``) -> flexure mechanics -> encoder. Disturbances d1-d7 (Sec. 3.3) are
+Behind it: DACs -> summing amplifier -> current drive -> coil current (``DriveLag``, the 5 kHz lag
+integrated exactly) -> Lorentz force (``mjcb_act_gain``) -> flexure mechanics and wires (a spring in the
+model, their Dahl hysteresis applied here once per sample) -> encoder. Disturbances d1-d7 (Sec. 3.3) are
 drawn from the run's one ``numpy.random.Generator``; the same seed gives bit-identical runs. Saturations
 and encoder overspeed are recorded as events (onset time and number of samples).
 """
@@ -25,6 +26,7 @@ from twin.plant.actuator import force_constant, model_table
 from twin.hardware.electronics import CurrentDriveModel, Dac, DriveLag, SummingAmplifierModel
 from twin.hardware.encoder import EncoderModel
 from twin.plant.model import StagePhysics
+from twin.plant.wire import DahlHysteresis
 from twin.params import TwinParams
 
 NOISE_COLUMNS = ("d1", "d2_u1", "d2_u2", "d3", "d5", "d6", "d7")
@@ -84,6 +86,9 @@ class StageHardware:
             n = int(table[0])
             table[2 + n:] *= 1.0 + d4.offset + d4.level * self.rng.standard_normal()
         self.physics = StagePhysics(model)
+        mech = params.mechanics
+        self.wire = DahlHysteresis(mech.wire_hysteresis_N, mech.wire_hysteresis_length_m) \
+            if mech.wire_hysteresis_N > 0 else None
         self.dac1 = Dac(params.dac, self.rng)
         self.dac2 = Dac(params.dac, self.rng)
         self.summer = SummingAmplifierModel(params.summing, params.control.gain_A, self.rng)
@@ -144,7 +149,8 @@ class StageHardware:
         ph = self.physics
         back_emf = self._force_constant() * ph.head_velocity_m_per_s
         current, limited = self.drive.current(vd, d3, back_emf)
-        ph.xfrc_applied[ph.head_body, 0] = d5
+        wire = self.wire.force_on_head(ph.head_position_m) if self.wire is not None else 0.0
+        ph.xfrc_applied[ph.head_body, 0] = d5 + wire  # held over the sample, like d5
         model, data, ctrl, a = ph.model, ph.data, ph.ctrl, ph.actuator
         steps = self.drive_lag.substep_currents(current)
         for applied in steps:  # the steps in which the coil current still settles, one at a time

@@ -67,7 +67,9 @@ def build_model(params: TwinParams, table: ForceConstantTable, *, path: Path | N
         joint = spec.joint(name)
         joint.stiffness[0] = k
         joint.damping[0] = c
-    spec.tendon("head_x").damping[0] = chain.damping_N_s_per_m
+    tendon = spec.tendon("head_x")
+    tendon.damping[0] = chain.damping_N_s_per_m
+    tendon.stiffness[0] = chain.wire_stiffness_N_per_m  # a spring to ground at the home length 0
     if damper_compensated:
         head.mass = chain.head_mass_kg - chain.damping_N_s_per_m * mech.physics_timestep_s / 2.0
     if not visual:
@@ -101,7 +103,7 @@ def tendon_jacobian(model: mujoco.MjModel, tendon: int = 0) -> np.ndarray:
 
 
 def _matrices(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Mass, stiffness and damping matrices (nv x nv) at the home configuration."""
+    """Mass, stiffness and damping matrices (nv x nv) at the home configuration, tendon springs and dampers in."""
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     mass = np.zeros((model.nv, model.nv))
@@ -109,10 +111,12 @@ def _matrices(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray, np.ndarray
     stiff = np.zeros(model.nv)
     stiff[model.jnt_dofadr] = model.jnt_stiffness
     damp = np.diag(model.dof_damping.copy())
+    stiff = np.diag(stiff)
     for t in range(model.ntendon):
         j = tendon_jacobian(model, t)
         damp += model.tendon_damping[t] * np.outer(j, j)
-    return mass, np.diag(stiff), damp
+        stiff += model.tendon_stiffness[t] * np.outer(j, j)
+    return mass, stiff, damp
 
 
 def modal_frequencies_hz(model: mujoco.MjModel) -> np.ndarray:

@@ -139,9 +139,7 @@ class Twin:
             pid=PIDGains(pick(kp, c.kp), pick(ki, c.ki), pick(kd, c.kd), c.derivative_filter_per_s, c.pid_form),
             ecoil_pi=PIDGains(c.ecoil_kp, c.ecoil_ki, 0.0, c.derivative_filter_per_s, c.pid_form),
             ecoil=ecoil, gain_A=pick(gain_A, c.gain_A),
-            model=MassSpringDamper(pick(c.model_mass_kg, p.mechanics.mass_kg),
-                                   pick(c.model_damping_N_s_per_m, p.mechanics.damping_N_s_per_m),
-                                   pick(c.model_stiffness_N_per_m, p.mechanics.stiffness_N_per_m)),
+            model=MassSpringDamper(c.model_mass_kg, c.model_damping_N_s_per_m, c.model_stiffness_N_per_m),
             feedforward_scheme=c.feedforward_scheme,
             force_to_current=pick(force_to_current, c.force_to_current),
             average_N_per_A=c.average_N_per_A,
@@ -274,8 +272,13 @@ class Twin:
         return trace, list(hardware.events.events)
 
     def static_position_m(self, current_A: float) -> float:
-        """x solving k x = Kf(x, sign i) i with the plant's table: where a constant current holds the head."""
-        return static_position_m(self.plant_table, current_A, self.params.mechanics.stiffness_N_per_m)
+        """x solving (k + k_wire) x = (1 + d4) Kf(x, sign i) i with the plant's table: where a constant current
+        holds the head (without the wires' hysteresis, which shifts it by up to F_s / k)."""
+        p = self.params
+        d4 = p.disturbances.d4
+        gain = 1.0 + (d4.offset if d4.enabled else 0.0)  # the plant's force against its table (d4.level: per run)
+        return static_position_m(self.plant_table.scaled(gain), current_A,
+                                 p.mechanics.stiffness_N_per_m + p.mechanics.wire_stiffness_N_per_m)
 
     def describe(self) -> list[tuple[str, Any, str]]:
         return list(self.params.describe())

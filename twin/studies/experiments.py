@@ -286,9 +286,9 @@ def identify(*, quick: bool = False, overrides: dict | None = None, seed: int = 
 
 
 def paper_identified() -> dict[str, float]:
-    """The paper's identified m, c, k (Sec. 4.1), as the parameter set carries them (its defaults, uncalibrated)."""
-    mech = TwinParams().mechanics
-    return {"m_kg": mech.mass_kg, "c_N_s_per_m": mech.damping_N_s_per_m, "k_N_per_m": mech.stiffness_N_per_m}
+    """The paper's identified m, c, k (Sec. 4.1): the controller's model as the parameter set carries it."""
+    c = TwinParams().control
+    return {"m_kg": c.model_mass_kg, "c_N_s_per_m": c.model_damping_N_s_per_m, "k_N_per_m": c.model_stiffness_N_per_m}
 
 
 def phase_lag(*, quick: bool = False, overrides: dict | None = None, **options: Any) -> ExperimentResult:
