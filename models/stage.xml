@@ -3,18 +3,18 @@
   Specification: Goteea, Zhang, Dong, "Electronically enhancing the long-range nanopositioning accuracy of a
   Lorentz force actuator"; design decisions in docs/design.md. SI units.
 
-  Mechanics (derived by twin/plant/mechanics.py; `python -m twin.plant.mechanics` prints these numbers):
+  Mechanics: the real stage (the plant's truth); the controller holds the identified m = 0.085 kg,
+  c = 9.243 N s/m, k = 1691 N/m (Sec. 4.1) instead (docs/design.md, D11). Derived by twin/plant/mechanics.py
+  (`python -m twin.plant.mechanics` prints these numbers) from the calibrated parameter set:
     ground --k_outer-- flexure_stage (m_i) --k_inner-- head (m_h), fixed tendon head_x = q_outer + q_inner
     is the head's absolute position relative to the stator.
-    Targets: low-frequency m = 0.085 kg, c = 9.243 N s/m, k = 1691 N/m (Sec. 4.1); modes 2-5 at
-    117.47, 122.14, 203.5, 203.5 Hz (FEA, Sec. 2.5).
-    alpha = 0.5 (secondary stage travels half the stroke): k_outer = k_inner = k/(alpha(1-alpha)) = 3382 N/m
-    m_h + alpha^2 m_i = 0.085 kg and det(K - (2 pi 117.47)^2 M) = 0  =>  m_i = 0.0129263 kg, m_h = 0.0817684 kg
-    first mode then 22.43 Hz (sqrt(k/m)/2pi = 22.45 Hz).
+    m_h = 0.089 kg (actual, Sec. 4.1); flexures k = 1652.5 N/m (measured, Sec. 2.5 / 4.1), alpha = 0.5:
+    k_outer = k_inner = k/(alpha(1-alpha)) = 3305 N/m; the wires add 180.63 N/m head-to-ground (calibrated:
+    stiffness on tendon head_x); det(K - (2 pi 117.47)^2 M) = 0 (FEA second mode) => m_i = 0.0125791 kg.
     Air damping between bobbin and center pole (Sec. 2.5) acts head-to-ground: damping on tendon head_x.
     Flexure material damping, zeta = 1 % (assumed), stiffness-proportional: c_j = 2 zeta / (2 pi 117.47) * k_j
-    = 0.0916425 N s/m per axial joint; it adds 0.0458 N s/m at low frequency, taken off the air damper:
-    9.243 - 0.0458 = 9.19718 N s/m on head_x. Rotational joints: c = 2 zeta I w.
+    = 0.089556 N s/m per axial joint; it adds 0.0448 N s/m at low frequency, taken off the air damper:
+    10.0199 (calibrated) - 0.0448 = 9.97512 N s/m on head_x. Rotational joints: c = 2 zeta I w.
     Parasitic modes: torsion about x (122.14 Hz), tilts about y and z (203.5 Hz): stiffness = I (2 pi f)^2
     with assumed head inertias Ix = 1.6e-5, Iyz = 1.1e-5 kg m^2.
 
@@ -92,18 +92,18 @@
       <geom name="encoder_reader" class="visual" mesh="encoder_reader" material="scale"/>
     </body>
     <body name="flexure_stage">
-      <joint name="flexure_outer" class="flexure_axial" stiffness="3382" damping="0.0916425"/>
-      <inertial pos="0.0055 0 0" mass="0.0129263" diaginertia="2e-6 1e-6 1e-6"/>
+      <joint name="flexure_outer" class="flexure_axial" stiffness="3305" damping="0.089556"/>
+      <inertial pos="0.0055 0 0" mass="0.0125791" diaginertia="2e-6 1e-6 1e-6"/>
       <geom name="flexure_1" class="visual" mesh="flexure_1" material="flexure"/>
       <geom name="flexure_2" class="visual" mesh="flexure_2" material="flexure"/>
       <geom name="flexure_3" class="visual" mesh="flexure_3" material="flexure"/>
       <body name="head">
-        <joint name="flexure_inner" class="flexure_axial" stiffness="3382" damping="0.0916425"/>
+        <joint name="flexure_inner" class="flexure_axial" stiffness="3305" damping="0.089556"/>
         <!-- torsion 122.14 Hz: 1.6e-5 * (2 pi 122.14)^2 ; tilts 203.5 Hz: 1.1e-5 * (2 pi 203.5)^2 -->
         <joint name="head_torsion" class="flexure_rotation" axis="1 0 0" stiffness="9.42314" damping="0.000245577"/>
         <joint name="head_tilt_y" class="flexure_rotation" axis="0 1 0" stiffness="17.9838" damping="0.000281298"/>
         <joint name="head_tilt_z" class="flexure_rotation" axis="0 0 1" stiffness="17.9838" damping="0.000281298"/>
-        <inertial pos="0 0 0" mass="0.0817684" diaginertia="1.6e-5 1.1e-5 1.1e-5"/>
+        <inertial pos="0 0 0" mass="0.089" diaginertia="1.6e-5 1.1e-5 1.1e-5"/>
         <geom name="coil" class="visual" mesh="coil" material="copper"/>
         <geom name="bobbin" class="visual" mesh="bobbin" material="aluminium"/>
         <geom name="head" class="visual" mesh="head" material="aluminium"/>
@@ -116,7 +116,7 @@
   </worldbody>
 
   <tendon>
-    <fixed name="head_x" damping="9.19718">
+    <fixed name="head_x" damping="9.97512" stiffness="180.63">
       <joint joint="flexure_outer" coef="1"/>
       <joint joint="flexure_inner" coef="1"/>
     </fixed>

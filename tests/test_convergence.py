@@ -9,6 +9,7 @@ from twin import Sine, Twin
 from twin.plant.model import _matrices, tendon_jacobian
 
 QUIET = {"disturbances.d3.level": 0.0, "disturbances.d5.level": 0.0}
+LINEAR = {**QUIET, "mechanics.wire_hysteresis_N": 0.0, "disturbances.d4.offset": 0.0}  # no path-dependent force
 
 
 def test_tracking_error_is_the_same_at_a_five_times_finer_step():
@@ -30,7 +31,7 @@ def test_open_loop_phase_is_the_continuous_plant_and_drive_lag(frequency_hz, tmp
     """
     flat = tmp_path / "flat.csv"
     flat.write_text("position_m,push_N_per_A,pull_N_per_A\n-0.006,13.5,13.5\n0.006,13.5,13.5\n")
-    tw = Twin(**QUIET, **{"dac.bits": 24, "coil.force_table": str(flat)})
+    tw = Twin(**LINEAR, **{"dac.bits": 24, "coil.force_table": str(flat)})
     ts, n_periods = tw.params.control.sample_time_s, 20
     w = 2 * math.pi * frequency_hz
     n = int(round(n_periods / frequency_hz / ts)) + 500

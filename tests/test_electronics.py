@@ -100,10 +100,11 @@ def test_same_seed_bit_identical_other_seed_different(twin):
 
 def test_force_constant_error_d4_scales_the_static_displacement(twin):
     from twin.sim.api import static_position_m
-    scaled = twin.with_overrides(**{"disturbances.d4.offset": 0.05})
-    base_trace, _ = twin.run_open_loop(0.1, duration=1.0)
+    exact = twin.with_overrides(**{"disturbances.d4.offset": 0.0, "mechanics.wire_hysteresis_N": 0.0})
+    scaled = exact.with_overrides(**{"disturbances.d4.offset": 0.05})
+    base_trace, _ = exact.run_open_loop(0.1, duration=1.0)
     d4_trace, _ = scaled.run_open_loop(0.1, duration=1.0)
-    k = twin.params.mechanics.stiffness_N_per_m
+    k = twin.params.mechanics.stiffness_N_per_m + twin.params.mechanics.wire_stiffness_N_per_m
     # the same DAC code, hence the same current, in both runs: the ratio of positions is the ratio of statics
     i = base_trace.current_A[-1]
     expected = static_position_m(twin.plant_table.scaled(1.05), i, k) / static_position_m(twin.plant_table, i, k)

@@ -11,6 +11,11 @@ from tests.conftest import run_cli
 # the controller's model held at the identified values, whatever the plant's defaults become
 NOMINAL_MODEL = {"control.model_mass_kg": 0.085, "control.model_stiffness_N_per_m": 1691.0,
                  "control.model_damping_N_s_per_m": 9.243}
+# a plant that is the controller's model: a head of 81.77 g on the 117.47 Hz chain has the low-frequency mass
+# 0.085 kg (m_h + m_i / 4, m_i = 12.93 g), no wires, no force-gain error
+PLANT_AS_MODEL = {"mechanics.head_mass_kg": 0.0817684, "mechanics.stiffness_N_per_m": 1691.0,
+                  "mechanics.damping_N_s_per_m": 9.243, "mechanics.wire_stiffness_N_per_m": 0.0,
+                  "mechanics.wire_hysteresis_N": 0.0, "disturbances.d4.offset": 0.0}
 
 
 class Proportional:
@@ -31,35 +36,40 @@ class Proportional:
 def test_user_controller_runs_and_obeys_its_static_stiffness(twin):
     from twin import Sine
     assert isinstance(Proportional(None, None), Controller)
-    r = twin.run(Sine(amplitude=0.0, offset=0.1e-3, frequency=1.0), duration=1.5, controller=Proportional,
-                 transient_s=1.0)
-    # static: the commanded 2000 (r - y) N arrives scaled by Kf_push(y) / 13.5 (the example divides by the
-    # average constant), against k y: y = r g / (k + g), g = 2000 Kf / 13.5
-    g = 2000.0 * twin.plant_table.constant(52e-6, 1.0) / 13.5
-    expected = 0.1e-3 * g / (twin.params.mechanics.stiffness_N_per_m + g)
+    tw = twin.with_overrides(**{"mechanics.wire_hysteresis_N": 0.0})  # the wires' hysteresis would shift it
+    r = tw.run(Sine(amplitude=0.0, offset=0.1e-3, frequency=1.0), duration=1.5, controller=Proportional,
+               transient_s=1.0)
+    # static: the commanded 2000 (r - y) N arrives scaled by (1 + d4) Kf_push(y) / 13.5 (the example divides by
+    # the average constant), against (k + k_wire) y: y = r g / (k + k_wire + g), g = 2000 (1 + d4) Kf / 13.5
+    p = tw.params
+    g = 2000.0 * (1 + p.disturbances.d4.offset) * tw.plant_table.constant(52e-6, 1.0) / 13.5
+    expected = 0.1e-3 * g / (p.mechanics.stiffness_N_per_m + p.mechanics.wire_stiffness_N_per_m + g)
     assert r.trace.measured_m[-1] == pytest.approx(expected, abs=0.1e-6)  # the 23 Hz mode has rung down
     assert math.isnan(r.trace.force_command_N[0])
 
 
-def test_zpetc_and_ilc_beat_pid_at_10_hz(twin):
-    from twin import Sine
+def test_zpetc_and_ilc_beat_pid_at_10_hz():
+    from twin import Sine, Twin
+    twin = Twin(**NOMINAL_MODEL, **PLANT_AS_MODEL)  # the model's prediction of the PID's error holds for it
     sine = Sine(amplitude=0.5e-3, frequency=10.0)
     pid = twin.run(sine, duration=2.0, kp=175, transient_s=1.0)
     zp = twin.run(sine, duration=2.0, kp=175, transient_s=1.0, controller="zpetc")
     ilc = twin.run(sine, duration=2.0, kp=175, transient_s=1.0, controller="ilc", iterations=8)
-    # PID: the model's |T_r - 1| at 10 Hz (9.7e-4) times 0.5 mm / sqrt(2)
-    assert pid.rmse == pytest.approx(0.5e-3 * 9.7e-4 / math.sqrt(2), rel=0.1)
+    # PID: the model's |T_r - 1| at 10 Hz (9.7e-4) times 0.5 mm / sqrt(2); the plant also has the drive's 32 us
+    # lag and the second mode, which the controller's model leaves out: measured +11 %
+    assert pid.rmse == pytest.approx(0.5e-3 * 9.7e-4 / math.sqrt(2), rel=0.15)
     assert zp.rmse < pid.rmse / 3
     assert ilc.rmse < 30e-9 and ilc.rmse < pid.rmse / 10
     assert len(ilc.iterations) == 8 and ilc.iterations[-1]["rmse_m"] == ilc.rmse
 
 
-@pytest.mark.parametrize("overrides", [{"mechanics.mass_kg": 0.085 * 1.1}, {"mechanics.mass_kg": 0.085 * 0.9},
+@pytest.mark.parametrize("overrides", [{"mechanics.head_mass_kg": 0.0817684 * 1.1},
+                                       {"mechanics.head_mass_kg": 0.0817684 * 0.9},
                                        {"mechanics.stiffness_N_per_m": 1691.0 * 1.05},
                                        {"mechanics.stiffness_N_per_m": 1691.0 * 0.95}])
 def test_ilc_converges_monotonically_with_plant_model_mismatch(overrides):
     from twin import Sine, Twin
-    tw = Twin(**NOMINAL_MODEL, **overrides)
+    tw = Twin(**NOMINAL_MODEL, **{**PLANT_AS_MODEL, **overrides})
     r = tw.run(Sine(amplitude=0.5e-3, frequency=10.0), duration=2.0, kp=175, transient_s=1.0,
                controller="ilc", iterations=5)
     rmse = [t["rmse_m"] for t in r.iterations]
@@ -72,8 +82,7 @@ def test_ilc_converges_monotonically_with_plant_model_mismatch(overrides):
 def test_loop_analysis_matches_the_analytic_loop_below_100_hz():
     from twin import Twin
     from twin.studies.loop_analysis import analyze_loop
-    tw = Twin(**NOMINAL_MODEL, **{"mechanics.mass_kg": 0.085, "mechanics.stiffness_N_per_m": 1691.0,
-                                  "mechanics.damping_N_s_per_m": 9.243})
+    tw = Twin(**NOMINAL_MODEL, **PLANT_AS_MODEL)
     d = analyze_loop(tw, kp=15, ecoil=False, quick=True)
     assert d["below_100hz_max_deviation_db"] < 1.0
     assert d["below_100hz_max_deviation_deg"] < 5.0

@@ -28,30 +28,42 @@ def test_standalone_model_loads_and_steps_without_warnings():
     assert model.body("head") and model.actuator("coil")
 
 
-def test_standalone_model_matches_the_derivation():
+def _hand_chain(mech):
+    """m_i and the low-frequency m, c, k by hand: det(K - w2^2 M) = 0 is linear in m_i; the static split of the
+    series flexures (k_o = k_i = 2 k at alpha = 0.5) gives the intermediate stage's share of the motion."""
+    k_o = k_i = 2.0 * mech.stiffness_N_per_m
+    k_w, m_h = mech.wire_stiffness_N_per_m, mech.head_mass_kg
+    lam = (2 * np.pi * 117.47) ** 2
+    m_i = (k_o + k_i - k_i ** 2 / (k_i + k_w - lam * m_h)) / lam
+    alpha = k_i / (k_o + k_i)  # the intermediate stage's share of the head's static displacement
+    return m_i, m_h + alpha ** 2 * m_i, mech.damping_N_s_per_m, mech.stiffness_N_per_m + k_w
+
+
+def test_standalone_model_is_the_calibrated_plant():
+    """models/stage.xml carries the numbers the twin compiles from the calibrated parameter set."""
     standalone = mujoco.MjModel.from_xml_path(str(model_path()))
-    np.testing.assert_allclose(modal_frequencies_hz(standalone), chain_frequencies_hz(derive_chain(Mechanics())),
-                               rtol=1e-5)
+    _, m, c, k = _hand_chain(TwinParams.default().mechanics)
     lf = low_frequency_plant(standalone)
-    assert (lf.mass_kg, lf.damping_N_s_per_m, lf.stiffness_N_per_m) == pytest.approx((0.085, 9.243, 1691.0), rel=1e-5)
+    assert (lf.mass_kg, lf.damping_N_s_per_m, lf.stiffness_N_per_m) == pytest.approx((m, c, k), rel=1e-5)
 
 
-def test_modal_frequencies_within_2_percent(twin):
-    np.testing.assert_allclose(modal_frequencies_hz(twin.model), PAPER_MODES_HZ, rtol=0.02)
+def test_modal_frequencies_2_to_5_are_the_fea_values(twin):
+    np.testing.assert_allclose(modal_frequencies_hz(twin.model)[1:], PAPER_MODES_HZ[1:], rtol=1e-6)
 
 
-def test_low_frequency_m_c_k_within_1_percent(twin):
+def test_low_frequency_m_c_k_of_the_plant(twin):
+    m_i, m, c, k = _hand_chain(twin.params.mechanics)
     lf = low_frequency_plant(twin.model)
-    assert lf.mass_kg == pytest.approx(0.085, rel=0.01)
-    assert lf.damping_N_s_per_m == pytest.approx(9.243, rel=0.01)
-    assert lf.stiffness_N_per_m == pytest.approx(1691.0, rel=0.01)
+    assert twin.model.body("flexure_stage").mass[0] == pytest.approx(m_i, rel=1e-9)
+    assert twin.model.body("head").mass[0] == pytest.approx(0.089, rel=1e-12)  # Sec. 4.1, actual
+    assert (lf.mass_kg, lf.damping_N_s_per_m, lf.stiffness_N_per_m) == pytest.approx((m, c, k), rel=1e-6)
 
 
 def test_stiffness_override_goes_through_mjspec():
     tw_params = TwinParams.default().with_overrides(**{"mechanics.stiffness_N_per_m": 1781.0})
     from twin import Twin
     lf = low_frequency_plant(Twin(tw_params).model)
-    assert lf.stiffness_N_per_m == pytest.approx(1781.0, rel=1e-9)
+    assert lf.stiffness_N_per_m == pytest.approx(1781.0 + tw_params.mechanics.wire_stiffness_N_per_m, rel=1e-9)
 
 
 def _settle(twin, current: float) -> float:
@@ -63,14 +75,25 @@ def _settle(twin, current: float) -> float:
     return ph.head_position_m
 
 
+def _hand_static(twin, current: float) -> float:
+    """x = Kf(x, sign i) i / (k + k_wire) by fixed point, Kf from the table's CSV columns with np.interp."""
+    lines = [line for line in twin.params.resolve(twin.params.coil.force_table).read_text().splitlines()
+             if line and not line.startswith("#")]
+    header = lines[0].split(",")
+    values = np.array([[float(v) for v in line.split(",")] for line in lines[1:]])
+    table = {name: values[:, i] for i, name in enumerate(header)}
+    column = table["push_N_per_A"] if current >= 0 else table["pull_N_per_A"]
+    k = twin.params.mechanics.stiffness_N_per_m + twin.params.mechanics.wire_stiffness_N_per_m
+    x = 0.0
+    for _ in range(60):
+        x = np.interp(x, table["position_m"], column) * current / k
+    return float(x)
+
+
 @pytest.mark.parametrize("current", [0.1, -0.1, 0.3, -0.3])
 def test_static_position_is_kf_times_current_over_k(twin, current):
-    x = _settle(twin, current)
-    expected = twin.static_position_m(current)
-    # the static balance k x = Kf(x, sign i) i is exact; the residual is the 5 kHz filter's and damping's decay
-    assert x == pytest.approx(expected, rel=1e-6)
-    kf = twin.plant_table.constant(x, current)
-    assert x == pytest.approx(kf * current / 1691.0, rel=1e-6)
+    """The physical model held at a current (no electronics, so no d4): (k + k_wire) x = Kf(x, sign i) i."""
+    assert _settle(twin, current) == pytest.approx(_hand_static(twin, current), rel=1e-6)
 
 
 def test_push_and_pull_differ_as_the_table_says(twin):
@@ -162,7 +185,7 @@ def test_meshes_are_reproducible_from_the_generator(tmp_path):
 def test_toml_overrides(tmp_path):
     from twin import Twin
     toml = tmp_path / "p.toml"
-    toml.write_text("[control]\ngain_A = 27\n\n[mechanics]\nstiffness_N_per_m = 1700.0\n")
+    toml.write_text("[control]\ngain_A = 27\n\n[mechanics]\nstiffness_N_per_m = 1700.0\nwire_stiffness_N_per_m = 0\n")
     tw = Twin(toml=toml)
     assert tw.params.control.gain_A == 27.0
     assert low_frequency_plant(tw.model).stiffness_N_per_m == pytest.approx(1700.0, rel=1e-9)
@@ -183,7 +206,7 @@ def test_mujoco_batch_accepts_the_compiled_callback_and_refuses_the_python_one(t
         for _ in range(15000):  # 1.5 s: static
             batch.step()
         heads = qpos[:, 0] + qpos[:, 1]  # head_x = q_outer + q_inner
-    assert heads == pytest.approx([twin.static_position_m(0.1), twin.static_position_m(-0.1)], rel=1e-6)
+    assert heads == pytest.approx([_hand_static(twin, 0.1), _hand_static(twin, -0.1)], rel=1e-6)
     with lorentz_gain_installed(compiled=False):
         with pytest.raises(ValueError, match="mjcb_act_gain"):
             Batch(twin.model, nsim=1).step()

@@ -71,7 +71,7 @@ def test_values_coerce_from_the_declared_type_not_the_current_value(key, value, 
     with pytest.raises(ConfigError, match=message):
         TwinParams().with_overrides({key: value})
     assert TwinParams().with_overrides({"control.model_mass_kg": "0.09"}).control.model_mass_kg == 0.09
-    assert TwinParams().with_overrides({"control.model_mass_kg": "none"}).control.model_mass_kg is None
+    assert TwinParams().with_overrides({"control.drive_offset_A": "none"}).control.drive_offset_A is None
 
 
 PAPER_CONSTANTS = {13.5: "average force constant (Sec. 3.2)", 0.4217: "transconductance (Sec. 3.1)",

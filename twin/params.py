@@ -36,8 +36,9 @@ class Mechanics:
                                    "them has diverged")
     head_mass_kg: float = _v(0.089, "Sec. 4.1: actual mass of the moving parts (coil, bobbin, head, scale); "
                                     "the flexures' intermediate stage comes on top")
-    damping_N_s_per_m: float = _v(9.243, f"air damping bobbin-pole (Sec. 2.5) plus the flexures' share at low "
-                                         f"frequency; {CALIBRATED} on the identification (9.243 identified, Sec. 4.1)")
+    damping_N_s_per_m: float = _v(10.0, f"air damping bobbin-pole (Sec. 2.5) plus the flexures' share at low "
+                                        f"frequency; {CALIBRATED} on the identification; 10.0 before calibration "
+                                        "(the identified c times the force gain ~1.08)")
     stiffness_N_per_m: float = _v(1652.5, "measured, the flexure assembly: 1655 (Sec. 2.5), 1650 (Sec. 4.1) "
                                           "(FEA 1781, Eq. 1 1836, identified 1691)")
     wire_stiffness_N_per_m: float = _v(0.0, f"the coil's supple wires (Sec. 2.5, 5.1), head to ground; {CALIBRATED} "
