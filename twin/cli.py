@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from pathlib import Path
 from typing import Any, Sequence
@@ -26,6 +27,32 @@ def _q(dimension: str, name: str):
             raise argparse.ArgumentTypeError(str(exc)) from None
     parse.__name__ = dimension
     return parse
+
+
+def _whole(name: str, low: int):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a whole number, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"{name} must be >= {low}, got {value}")
+        return value
+    parse.__name__ = "integer"
+    return parse
+
+
+def _fault(text: str):
+    from twin.hardware.faults import parse_fault
+    try:
+        return parse_fault(text)
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _fault_kinds() -> list[str]:
+    from twin.hardware.faults import FAULT_KINDS
+    return list(FAULT_KINDS)
 
 
 def parse_set(items: list[str] | None) -> dict[str, Any]:
@@ -131,7 +158,8 @@ def _scenario(args: argparse.Namespace):
                                    q_cutoff_hz=args.q_cutoff)
     return Scenario(_trajectory(args), args.duration, ecoil=args.ecoil, seed=args.seed, kp=args.kp, ki=args.ki,
                     kd=args.kd, gain_A=args.gain_a, force_to_current=False if args.no_force_to_current else None,
-                    transient_s=args.transient, controller=controller, iterations=args.iterations)
+                    transient_s=args.transient, controller=controller, iterations=args.iterations,
+                    faults=tuple(args.fault or ()), safety=args.safety)
 
 
 def _cmd_run(args: argparse.Namespace) -> None:
@@ -173,6 +201,8 @@ def _cmd_run(args: argparse.Namespace) -> None:
                 f"{result.controller_name}; {len(result.events)} events")
         if result.iterations:
             text += "\ntrials RMSE (um): " + ", ".join(f"{i['rmse_m'] * 1e6:.4f}" for i in result.iterations)
+        if result.safety_trip is not None:
+            text += f"\nsafety trip at {result.safety_trip.t_s:.3f} s: {result.safety_trip.reason}"
         if result.learning_note and "diverged" in result.learning_note:
             print(f"twin: warning: {result.learning_note}", file=sys.stderr)
     if args.save_trace:
@@ -317,9 +347,32 @@ def _cmd_calibrate(args: argparse.Namespace) -> None:
     calibrate(Path(args.out) if args.out else None, log=lambda msg: print(msg, file=sys.stderr, flush=True))
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with the twin's one-line errors (``twin: error: ...``, exit 2) instead of a usage block."""
+
+    def error(self, message: str):
+        where = self.prog.removeprefix("twin").strip()
+        self.exit(2, f"twin: error: {where + ': ' if where else ''}{message} (see {self.prog} --help)\n")
+
+
+_NEGATIVE = re.compile(r"^-(\d|\.\d)")
+
+
+def _join_negative_values(argv: Sequence[str]) -> list[str]:
+    """``--offset -4.9mm`` as ``--offset=-4.9mm``: argparse takes '-4.9mm' for an option (only bare numbers
+    like '-4.9' pass), so a negative quantity with a unit is bound to the option before it."""
+    out: list[str] = []
+    for token in argv:
+        if out and _NEGATIVE.match(token) and out[-1].startswith("--") and "=" not in out[-1]:
+            out[-1] = f"{out[-1]}={token}"
+        else:
+            out.append(token)
+    return out
+
+
 def build_parser() -> argparse.ArgumentParser:
     from twin.version import __version__
-    parser = argparse.ArgumentParser(prog="twin", description="Digital twin of a Lorentz-force nanopositioning "
+    parser = _Parser(prog="twin", description="Digital twin of a Lorentz-force nanopositioning "
                                      "stage with an electronic coil (MuJoCo physics).")
     parser.add_argument("--version", action="version", version=f"twin {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -356,7 +409,7 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("path", help="TOML file with [trajectory], [run], [controller], [parameters] tables")
             continue
         p.add_argument("--duration", type=_q("time", "--duration"), default=3.0, help="run length (default 3s)")
-        p.add_argument("--seed", type=int, default=0, help="seed of the run's noise (default 0)")
+        p.add_argument("--seed", type=_whole("--seed", 0), default=0, help="seed of the run's noise (default 0)")
         if name == "open-loop":
             p.add_argument("--current", type=_q("current", "--current"), required=True, help="coil current, e.g. 0.1A")
             continue
@@ -371,13 +424,18 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--controller", choices=["pid", "zpetc", "ilc"], default="pid",
                        help="pid: the paper's FF + PID (default); zpetc: ZPETC-shaped reference; ilc: iterative "
                             "learning over repeated trials")
-        p.add_argument("--iterations", type=int, default=None, help="ILC trials, 1 to 1000 (default 10)")
+        p.add_argument("--iterations", type=_whole("--iterations", 1), default=None, help="ILC trials, 1 to 1000 (default 10)")
         p.add_argument("--learning-gain", type=float, default=None, help="ILC learning gain (default 0.5)")
         p.add_argument("--q-cutoff", type=_q("frequency", "--q-cutoff"), default=None,
                        help="ILC robustness (Q) filter cut-off (default 60Hz)")
-        p.add_argument("--preview", type=int, default=None, help="ZPETC preview in samples, 2 to 50 (default 4)")
+        p.add_argument("--preview", type=_whole("--preview", 1), default=None, help="ZPETC preview in samples, 2 to 50 (default 4)")
         p.add_argument("--transient", type=_q("time", "--transient"), default=None,
                        help="start-up excluded from RMSE/MAXE (default 1s after the ramp-in; 0 for runs under 2 s)")
+        p.add_argument("--fault", action="append", type=_fault, metavar="KIND@T[:DURATION][=SIZE]",
+                       help="schedule a hardware fault (repeatable), e.g. wire-snag@1.5s:0.2s=5mN, "
+                            "encoder-glitch@1.5s=50, supply-sag@1s=8V; kinds: " + ", ".join(_fault_kinds()))
+        p.add_argument("--safety", action=argparse.BooleanOptionalAction, default=None,
+                       help="the controller's safety layer (default: on when a --fault is given)")
         p.add_argument("--ramp-in", type=_q("time", "--ramp-in"), default=0.0,
                        help="blend the reference in from rest over this time (quintic, jerk-limited), e.g. 0.2s; "
                             "needed for references starting more than 1 mm away from 0 (default: none)")
@@ -392,11 +450,11 @@ def build_parser() -> argparse.ArgumentParser:
         elif name == "staircase":
             p.add_argument("--step-height", type=_q("length", "--step-height"), default=10e-9, help="default 10nm")
             p.add_argument("--dwell", type=_q("time", "--dwell"), default=0.2, help="default 0.2s")
-            p.add_argument("--steps", type=int, default=5, help="steps up (then as many down), default 5")
+            p.add_argument("--steps", type=_whole("--steps", 1), default=5, help="steps up (then as many down), default 5")
         elif name == "random":
             p.add_argument("--amplitude", type=_q("length", "--amplitude"), default=1e-3, help="peak, default 1mm")
             p.add_argument("--bandwidth", type=_q("frequency", "--bandwidth"), default=2.0, help="default 2Hz")
-            p.add_argument("--path-seed", type=int, default=0, help="seed of the path (default 0)")
+            p.add_argument("--path-seed", type=_whole("--path-seed", 0), default=0, help="seed of the path (default 0)")
         elif name == "file":
             p.add_argument("path", help="CSV file with header time_s,position_m")
     run.set_defaults(func=_cmd_run)
@@ -406,12 +464,12 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("name", nargs="?", choices=sorted(EXPERIMENTS), help="the experiment (see --list)")
     exp.add_argument("--list", action="store_true", help="one line per experiment, then exit")
     exp.add_argument("--quick", action="store_true", help="shorter runs (same physics)")
-    exp.add_argument("--seed", type=int, default=0, help="seed of every run's noise (default 0)")
+    exp.add_argument("--seed", type=_whole("--seed", 0), default=0, help="seed of every run's noise (default 0)")
     exp.add_argument("--kp", type=float, default=None, help="PID Kp of every closed-loop run (default 15; "
                      "table1 keeps the paper's Kp per frequency and identify runs open loop: both refuse it)")
     exp.add_argument("--out", metavar="DIR", help="also write NAME.json, NAME.md and the figures to DIR")
     exp.add_argument("--svg", action="store_true", help="with --out: figures as SVG too")
-    exp.add_argument("--workers", type=int, default=None, help="parallel processes (default: one per core)")
+    exp.add_argument("--workers", type=_whole("--workers", 1), default=None, help="parallel processes (default: one per core)")
     _add_common(exp)
     _add_rerun(exp)
     exp.set_defaults(func=_cmd_experiment)
@@ -432,7 +490,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep = sub.add_parser("reproduce", help="run every experiment and write report.md, results.json and figures")
     rep.add_argument("--out", metavar="DIR", help="output folder (default out/quick or out/full)")
     rep.add_argument("--quick", action="store_true", help="shorter runs: about 2 minutes on 2 cores")
-    rep.add_argument("--workers", type=int, default=None, help="parallel processes (default: one per core)")
+    rep.add_argument("--workers", type=_whole("--workers", 1), default=None, help="parallel processes (default: one per core)")
     rep.add_argument("--svg", action="store_true", help="figures as SVG too (PNG always)")
     _add_common(rep)
     _add_rerun(rep)
@@ -450,9 +508,9 @@ def build_parser() -> argparse.ArgumentParser:
                           "(default: sine and staircase)")
     cmp.add_argument("--duration", type=_q("time", "--duration"), default=None,
                      help="run length (default: each preset's own; needed for a CSV)")
-    cmp.add_argument("--seed", type=int, default=0, help="seed of every run's noise (default 0)")
+    cmp.add_argument("--seed", type=_whole("--seed", 0), default=0, help="seed of every run's noise (default 0)")
     cmp.add_argument("--kp", type=float, default=None, help="PID Kp of every run (default: the parameter set's)")
-    cmp.add_argument("--workers", type=int, default=None, help="parallel processes (default: one per core)")
+    cmp.add_argument("--workers", type=_whole("--workers", 1), default=None, help="parallel processes (default: one per core)")
     cmp.add_argument("--out", metavar="DIR", default="out/compare", help="output folder (default out/compare)")
     cmp.add_argument("--svg", action="store_true", help="the figure as SVG too")
     cmp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
@@ -480,7 +538,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_join_negative_values(sys.argv[1:] if argv is None else argv))
     try:
         args.func(args)
     except ConfigError as exc:

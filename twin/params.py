@@ -208,8 +208,29 @@ class Control:
     sample_time_s: float = _v(1e-3, "Sec. 3.1: 1 kHz")
 
 
+@dataclass(frozen=True)
+class Safety:
+    """The controller's safety layer (``controllers.safety``); the paper describes none: all assumed."""
+
+    tracking_error_m: float = _v(5e-6, "assumed: above the 0.9-2.2 um a 5 mN wire snag gives at the default gains "
+                                       "and the < 0.3 um of the paper's runs after start-up; lower it for a nanometre "
+                                       "job (0.3 um catches a 50-count encoder glitch on a staircase)")
+    tracking_error_lag_s: float = _v(3e-3, "assumed: a loop tracking a moving reference lags it ~1.5 samples (the 5 mm "
+                                           "step: 91 um at 62.5 mm/s); twice that")
+    speed_hold_s: float = _v(0.05, "assumed: the reference's peak speed is held while the loop settles (~50 ms)")
+    dac_end_s: float = _v(0.02, "assumed: DAC1 at its end for 20 ms means the main coil cannot follow")
+    frozen_count_s: float = _v(0.01, "assumed: 10 samples without a count ...")
+    frozen_reference_m: float = _v(1e-7, "... while the reference moved 10 counts: the encoder stopped")
+
+    def __post_init__(self) -> None:
+        for name in ("tracking_error_m", "speed_hold_s", "dac_end_s", "frozen_count_s", "frozen_reference_m"):
+            check_positive(f"safety.{name}", getattr(self, name))
+        check_range("safety.tracking_error_lag_s", self.tracking_error_lag_s, 0.0, 1.0, unit="s")
+
+
 SECTIONS = {"mechanics": Mechanics, "coil": Coil, "drive": CurrentDrive, "dac": Dacs,
-            "summing": SummingAmplifier, "encoder": Encoder, "disturbances": Disturbances, "control": Control}
+            "summing": SummingAmplifier, "encoder": Encoder, "disturbances": Disturbances, "control": Control,
+            "safety": Safety}
 
 
 @dataclass(frozen=True)
@@ -224,6 +245,7 @@ class TwinParams:
     encoder: Encoder = Encoder()
     disturbances: Disturbances = Disturbances()
     control: Control = Control()
+    safety: Safety = Safety()
 
     @classmethod
     def default(cls) -> "TwinParams":

@@ -17,6 +17,7 @@ UNITS = {
     "current": {"A": 1.0, "mA": 1e-3},
     "speed": {"m/s": 1.0, "mm/s": 1e-3},
     "force": {"N": 1.0, "mN": 1e-3},
+    "voltage": {"V": 1.0, "mV": 1e-3},
     "number": {},
 }
 _NUMBER = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([^\s\d].*)?$")

@@ -89,13 +89,16 @@ class CurrentDriveModel:
     params: CurrentDrive
     coil_resistance_ohm: float
 
-    def current(self, drive_voltage_V: float, noise_A: float, back_emf_V: float) -> tuple[float, bool]:
-        """(commanded coil current A, limited?) for an input voltage, the drive noise d3 and back-EMF Kf v."""
+    def current(self, drive_voltage_V: float, noise_A: float, back_emf_V: float,
+                compliance_voltage_V: float | None = None) -> tuple[float, bool]:
+        """(commanded coil current A, limited?) for an input voltage, the drive noise d3 and back-EMF Kf v;
+        ``compliance_voltage_V`` replaces the parameter's (a sagging supply)."""
         p = self.params
         i = p.transconductance_A_per_V * drive_voltage_V + p.offset_A + noise_A
         r = self.coil_resistance_ohm
-        high = min(p.current_limit_A, (p.compliance_voltage_V - back_emf_V) / r)
-        low = max(-p.current_limit_A, (-p.compliance_voltage_V - back_emf_V) / r)
+        vc = p.compliance_voltage_V if compliance_voltage_V is None else compliance_voltage_V
+        high = min(p.current_limit_A, (vc - back_emf_V) / r)
+        low = max(-p.current_limit_A, (-vc - back_emf_V) / r)
         if i > high:
             return high, True
         if i < low:

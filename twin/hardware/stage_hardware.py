@@ -11,6 +11,9 @@ Behind it: DACs -> summing amplifier -> current drive -> coil current (MuJoCo ac
 -> Lorentz force (``mjcb_act_gain``) -> flexure mechanics -> encoder. Disturbances d1-d7 (Sec. 3.3) are
 drawn from the run's one ``numpy.random.Generator``; the same seed gives bit-identical runs. Saturations
 and encoder overspeed are recorded as events (onset time and number of samples).
+Scheduled faults (``twin.hardware.faults``) act here, where they would on the stage: on the count and the
+read head's alarm line (``encoder_alarm``), the DAC outputs, the drive and the head; each is an event
+``fault_<kind>`` while it acts.
 """
 from __future__ import annotations
 
@@ -24,6 +27,7 @@ from controllers.errors import ConfigError
 from twin.plant.actuator import force_constant, model_table
 from twin.hardware.electronics import CurrentDriveModel, Dac, DriveLag, SummingAmplifierModel
 from twin.hardware.encoder import EncoderModel
+from twin.hardware.faults import Fault, FaultSchedule
 from twin.plant.model import StagePhysics
 from twin.params import TwinParams
 
@@ -38,9 +42,11 @@ class Event:
     kind: str
     start_s: float
     samples: int = 1
+    detail: str = ""  # e.g. why the safety layer tripped
 
     def to_json(self) -> dict:
-        return {"kind": self.kind, "start_s": round(self.start_s, 6), "samples": self.samples}
+        return {"kind": self.kind, "start_s": round(self.start_s, 6), "samples": self.samples,
+                **({"detail": self.detail} if self.detail else {})}
 
 
 @dataclass
@@ -68,7 +74,8 @@ class EventLog:
 class StageHardware:
     """The simulated stage and electronics for one run (one seed)."""
 
-    def __init__(self, params: TwinParams, model: mujoco.MjModel, *, seed: int = 0) -> None:
+    def __init__(self, params: TwinParams, model: mujoco.MjModel, *, seed: int = 0,
+                 faults: tuple[Fault, ...] = ()) -> None:
         self.params = params
         self.rng = np.random.default_rng(seed)
         ts = params.control.sample_time_s
@@ -97,9 +104,12 @@ class StageHardware:
         self.events = EventLog()
         self.sample = 0
         self.codes = (0, 0)
+        self._held_codes = (0, 0)  # the codes the DACs output in the last sample (a stuck DAC keeps its)
         self.drive_voltage_V = 0.0
         self.commanded_current_A = 0.0
         self.saturated = False  # the last sample hit a limit: a DAC's end code, a rail, the drive's, the encoder's
+        self.faults = FaultSchedule(tuple(faults), ts)
+        self.encoder_alarm = False  # the read head's alarm line, as the card reads it with the count
         self._noise: list[list[float]] = []
 
     @property
@@ -112,8 +122,12 @@ class StageHardware:
         return self.drive_lag.current_A
 
     def read_encoder(self) -> int:
-        """Encoder count at the present sample."""
-        return self.encoder.count(self.physics.scale_position_m)
+        """Encoder count at the present sample (``encoder_alarm`` is the alarm line at the same sample)."""
+        count = self.encoder.count(self.physics.scale_position_m)
+        if self.faults:
+            count = self.faults.encoder(count, self.time_s)
+            self.encoder_alarm = self.faults.alarm
+        return count
 
     def write_dacs(self, code1: int, code2: int) -> None:
         """Set both analog outputs (held until the next write)."""
@@ -138,12 +152,23 @@ class StageHardware:
         """Run the electronics on the held codes and the physics for one controller sample."""
         d1, d2a, d2b, d3, d5, d6, d7 = self._noise_row()
         t = self.time_s
+        faults = self.faults
+        if faults:
+            self.codes = faults.codes(self.codes, self._held_codes, t)
+            self._held_codes = self.codes
         v1, clip1 = self.dac1.volts(self.codes[0])
         v2, clip2 = self.dac2.volts(self.codes[1])
         vd, rail = self.summer.drive_voltage(v1 + d1, v2 + d6, d2a, d2b, d7)
         ph = self.physics
         back_emf = self._force_constant() * ph.head_velocity_m_per_s
-        current, limited = self.drive.current(vd, d3, back_emf)
+        if faults:
+            current, limited = self.drive.current(vd, d3, back_emf, faults.compliance_voltage_V(
+                t, self.params.drive.compliance_voltage_V))
+            if faults.coil_open(t):  # the drive's output runs to its compliance and no current flows
+                current, limited = 0.0, True
+            d5 += faults.head_force_N(t)
+        else:
+            current, limited = self.drive.current(vd, d3, back_emf)
         ph.xfrc_applied[ph.head_body, 0] = d5
         model, data, ctrl, a = ph.model, ph.data, ph.ctrl, ph.actuator
         steps = self.drive_lag.substep_currents(current)
@@ -164,3 +189,7 @@ class StageHardware:
         ev.mark("summer_rail", rail, t)
         ev.mark("drive_limit", limited, t)
         ev.mark("encoder_overspeed", overspeed, self.time_s)
+        if faults:
+            acting = faults.active_kinds(t)
+            for kind in faults.kinds:
+                ev.mark(f"fault_{kind}", kind in acting, t)

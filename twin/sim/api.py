@@ -28,6 +28,7 @@ from controllers.errors import ConfigError, check_range
 from controllers.ilc import IlcSettings, IterativeLearningController
 from controllers.open_loop import OpenLoopCurrent
 from controllers.protocol import Controller, LearningController
+from controllers.safety import SafetyLimits, SafetyMonitor, SafetyTrip
 from controllers.zpetc import ZpetcController
 from twin.plant.actuator import lorentz_gain_installed
 from twin.hardware.stage_hardware import Event, StageHardware
@@ -60,6 +61,7 @@ class RunResult:
     controller_name: str = "pid"
     iterations: list[dict] | None = None  # a learning controller's trials: rmse_m, maxe_m of each
     learning_note: str | None = None  # why learning stopped early, if it did
+    safety_trip: SafetyTrip | None = None  # when and why the safety layer stopped the drive
 
     @property
     def rmse(self) -> float:
@@ -80,6 +82,8 @@ class RunResult:
             "final_position_m": float(self.trace.true_position_m[-1]) if len(self.trace) else None,
             "samples": len(self.trace),
             "events": [e.to_json() for e in self.events],
+            "faults": [f.to_json() for f in self.scenario.faults],
+            "safety_trip": None if self.safety_trip is None else self.safety_trip.to_json(),
             **({"iterations": self.iterations, "learning_note": self.learning_note} if self.iterations else {}),
         }
 
@@ -151,12 +155,23 @@ class Twin:
             encoder_resolution_m=p.encoder.resolution_m,
         )
 
-    def hardware(self, *, seed: int = 0, gain_A: float | None = None) -> StageHardware:
-        """Fresh simulated hardware; the summing amplifier's R2 follows ``gain_A`` unless summing.r2_ohm is set."""
+    def hardware(self, *, seed: int = 0, gain_A: float | None = None, faults: tuple = ()) -> StageHardware:
+        """Fresh simulated hardware with its scheduled ``faults``; the summing amplifier's R2 follows ``gain_A``
+        unless summing.r2_ohm is set."""
         params = self.params
         if gain_A is not None and gain_A != params.control.gain_A:
             params = params.with_overrides(**{"control.gain_A": gain_A})
-        return StageHardware(params, self.stepping_model, seed=seed)
+        return StageHardware(params, self.stepping_model, seed=seed, faults=faults)
+
+    def safety_monitor(self, config: StageControllerConfig) -> SafetyMonitor:
+        """The safety layer for a controller configured as ``config``, with the limits of ``params.safety``."""
+        s, dac = self.params.safety, config.dac
+        return SafetyMonitor(SafetyLimits(
+            sample_time_s=config.sample_time_s, encoder_resolution_m=config.encoder_resolution_m,
+            tracking_error_m=s.tracking_error_m, tracking_error_lag_s=s.tracking_error_lag_s,
+            speed_hold_s=s.speed_hold_s, dac_end_s=s.dac_end_s, frozen_count_s=s.frozen_count_s,
+            frozen_reference_m=s.frozen_reference_m, dac_code_min=dac.code_min, dac_code_max=dac.code_max,
+            zero_codes=(dac.code(-config.drive.voltage(0.0)), 0)))  # the summer inverts; DAC2 has no offset
 
     def run(self, scenario: Scenario | Trajectory, *, duration: float | None = None,
             observers: tuple[Observer, ...] = (), progress: Callable[[float], None] | None = None,
@@ -208,14 +223,16 @@ class Twin:
         trials = _trials(sc.iterations, learning, name, trajectory, sc.duration)
 
         def one_trial(trial: int) -> RunResult:
-            hardware = self.hardware(seed=sc.seed, gain_A=config.gain_A)
+            hardware = self.hardware(seed=sc.seed, gain_A=config.gain_A, faults=sc.faults)
+            safety = self.safety_monitor(config) if sc.safety_on else None
             ctrl.reset()
             part = None if progress is None else (lambda f: progress((trial + f) / trials))
             with lorentz_gain_installed(compiled=self.compiled_gain):
                 trace = run_closed_loop(hardware, ctrl, reference, observers=observers if trial == trials - 1
-                                        or not learning else (), progress=part)
+                                        or not learning else (), progress=part, safety=safety)
             return RunResult(trace, metrics(trace, transient_s), list(hardware.events.events),
-                             trajectory.describe(), sc.ecoil, sc.seed, config, sc, name)
+                             trajectory.describe(), sc.ecoil, sc.seed, config, sc, name,
+                             safety_trip=None if safety is None else safety.trip)
 
         if not learning:
             return one_trial(0)

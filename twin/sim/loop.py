@@ -27,6 +27,7 @@ import numpy as np
 
 from controllers.errors import ConfigError
 from controllers.protocol import Controller
+from controllers.safety import SafetyMonitor
 from twin.hardware.stage_hardware import Event, StageHardware
 
 LOST_TRACKING_M = 1e-3  # an error of a fifth of the stroke: the loop oscillates against its saturations
@@ -183,13 +184,17 @@ def limit_cycle_hz(dac1_code: np.ndarray, saturated: np.ndarray, sample_time_s: 
 def run_closed_loop(hardware: StageHardware, controller: Controller, reference_m: np.ndarray, *,
                     observers: tuple[Observer, ...] = (), observe_every: int = 1000,
                     lost_tracking_m: float = LOST_TRACKING_M,
-                    progress: Callable[[float], None] | None = None) -> Trace:
+                    progress: Callable[[float], None] | None = None,
+                    safety: SafetyMonitor | None = None) -> Trace:
     """Run ``len(reference_m)`` samples; ``reference_m[k]`` is r at t_k. Returns the full trace.
 
     ``lost_tracking_m`` is the error beyond which the run counts as diverged; ``inf`` (open loop) also turns
     off the limit-cycle check, since an open-loop current has no loop to oscillate.
     Any ``controllers.Controller`` runs; its optional ``plan(reference)`` is called first, and without a
     ``last`` (``ControllerSignals``) the trace's force columns are NaN.
+    ``safety`` (a ``SafetyMonitor``) sees the count, the alarm line, r_k and the controller's codes; once it
+    trips, zero current is written and the run goes on open loop (the tracking and limit-cycle checks end
+    with the loop; the end stops stay), so that the head's coast-down is in the trace; the trip is an event.
     """
     n = len(reference_m)
     tr = Trace.empty(n)
@@ -212,10 +217,11 @@ def run_closed_loop(hardware: StageHardware, controller: Controller, reference_m
         x = ph.head_position_m
         r = ref[k]
         y = count * res
-        lost = abs(y - r) > lost_tracking_m
+        tripped = safety is not None and safety.trip is not None
+        lost = abs(y - r) > lost_tracking_m and not tripped
         cycle_hz = None
         if k % 100 == 0:
-            if closed and k >= LIMIT_CYCLE_WINDOW:
+            if closed and not tripped and k >= LIMIT_CYCLE_WINDOW:
                 window = slice(k - LIMIT_CYCLE_WINDOW, k)
                 cycle_hz = limit_cycle_hz(tr.dac1_code[window], saturated[window], ts)
         if not (abs(x) <= end_stop) or lost or cycle_hz is not None or (k % 100 == 0 and ph.warnings()):
@@ -235,6 +241,10 @@ def run_closed_loop(hardware: StageHardware, controller: Controller, reference_m
             raise RunDiverged(f"the closed loop diverged at t = {k * ts:.4f} s: {what}; lower the gains "
                               "or check the parameters", partial)
         code1, code2 = controller.step(count, r, ref_next[k])
+        if safety is not None:
+            code1, code2 = safety.check(count, hardware.encoder_alarm, r, (code1, code2))
+            if not tripped and safety.trip is not None:
+                hardware.events.events.append(Event("safety_trip", safety.trip.t_s, 1, safety.trip.reason))
         s = getattr(controller, "last", None) or nan_signals
         tr.measured_m[k] = y
         tr.true_position_m[k] = x

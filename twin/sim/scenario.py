@@ -2,7 +2,9 @@
 
 A scenario holds the trajectory, the duration (s), the controller (PID by default, or ZPETC, ILC, a user's
 own) and its per-run choices (Kp, Ki, Kd, the e-coil, its gain A, the force-to-current block), the seed of the run's noise, the metrics' transient (s),
-parameter overrides (dotted keys, as ``--set``) and a label. It is what the CLI builds from its options,
+parameter overrides (dotted keys, as ``--set``), a label, scheduled ``faults`` (``twin.hardware.faults.Fault``s,
+or their strings ``"wire-snag@1.5s:0.2s=5mN"``) and ``safety`` (the safety layer: None = on when faults are
+scheduled, the paper's runs have none). It is what the CLI builds from its options,
 what ``Twin.run`` takes and what a sweep ships to its workers. ``None`` means "the parameter set's value".
 
 TOML form (numbers in SI units, or strings with a unit suffix as on the command line)::
@@ -16,6 +18,7 @@ TOML form (numbers in SI units, or strings with a unit suffix as on the command 
     duration = "3s"
     ecoil = true
     seed = 0
+    faults = ["wire-snag@1.5s:0.2s=5mN"]   # optional; safety = true/false (default: on with faults)
 
     [controller]
     kp = 175
@@ -32,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from controllers.errors import ConfigError, check_range
+from twin.hardware.faults import Fault, faults_from
 from twin.params import flatten_overrides, parse_bool
 from twin.sim.trajectories import FileReference, RandomPath, Sine, Staircase, Step, Trajectory
 from twin.units import parse_quantity
@@ -62,6 +66,8 @@ class Scenario:
     label: str = ""
     controller: Any = None  # "pid" (None), "zpetc", "ilc", or a picklable factory (see Twin.run)
     iterations: int | None = None  # trials of a learning controller
+    faults: tuple[Fault, ...] = ()  # a list, strings or dicts are accepted and stored as a tuple of Faults
+    safety: bool | None = None  # the safety layer; None: on when faults are scheduled
 
     def __post_init__(self) -> None:
         if not isinstance(self.trajectory, Trajectory):
@@ -78,6 +84,13 @@ class Scenario:
             value = getattr(self, name)
             if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ConfigError(f"{name} must be a finite number >= 0, got {value!r}")
+        object.__setattr__(self, "faults", faults_from(self.faults))
+        late = [f for f in self.faults if f.start_s >= self.duration]
+        if late:
+            raise ConfigError(f"fault {late[0].kind} starts at {late[0].start_s:g} s, not before the run's end "
+                              f"({self.duration:g} s)")
+        if self.safety is not None and not isinstance(self.safety, bool):
+            raise ConfigError(f"safety must be true, false or None, got {self.safety!r}")
         if isinstance(self.overrides, dict):  # accept the natural form; store a hashable, ordered one
             object.__setattr__(self, "overrides", tuple(sorted(flatten_overrides(self.overrides).items())))
 
@@ -96,7 +109,7 @@ class Scenario:
             raise ConfigError(f"{path}: unknown table(s) {sorted(unknown)}; use [trajectory], [run], "
                               "[controller], [parameters]")
         run, ctrl = dict(data.get("run", {})), dict(data.get("controller", {}))
-        allowed_run = {"duration", "ecoil", "seed", "transient", "label"}
+        allowed_run = {"duration", "ecoil", "seed", "transient", "label", "faults", "safety"}
         allowed_ctrl = {"kind", "kp", "ki", "kd", "gain_A", "force_to_current", "iterations"}
         for table, keys, allowed in (("run", run, allowed_run), ("controller", ctrl, allowed_ctrl)):
             if set(keys) - allowed:
@@ -105,7 +118,7 @@ class Scenario:
         if "duration" not in run:
             raise ConfigError(f"{path}: [run] needs a duration, e.g. duration = \"3s\"")
         bools = {k: parse_bool(v, f"{path}: {k}") for k, v in {**run, **ctrl}.items()
-                 if k in ("ecoil", "force_to_current")}
+                 if k in ("ecoil", "force_to_current", "safety")}
         seed = run.get("seed", 0)
         if isinstance(seed, bool) or not isinstance(seed, int):
             raise ConfigError(f"{path}: seed must be a non-negative integer, got {seed!r}")
@@ -117,14 +130,26 @@ class Scenario:
                    transient_s=(parse_quantity(run["transient"], "time", name="transient")
                                 if "transient" in run else None),
                    overrides=data.get("parameters", {}), label=str(run.get("label", "")),
-                   controller=ctrl.get("kind"), iterations=ctrl.get("iterations"))
+                   controller=ctrl.get("kind"), iterations=ctrl.get("iterations"),
+                   faults=_fault_list(run.get("faults", []), path), safety=bools.get("safety"))
+
+    @property
+    def safety_on(self) -> bool:
+        return bool(self.faults) if self.safety is None else self.safety
 
     def describe(self) -> dict[str, Any]:
         """JSON-ready: every field, the trajectory as its description."""
         out = {f.name: getattr(self, f.name) for f in fields(self)}
         out["trajectory"] = self.trajectory.describe()
         out["overrides"] = dict(self.overrides)
+        out["faults"] = [f.to_json() for f in self.faults]
         return out
+
+
+def _fault_list(items: Any, path: Path) -> list:
+    if not isinstance(items, list):
+        raise ConfigError(f"{path}: faults must be a list of strings like \"wire-snag@1.5s:0.2s=5mN\", got {items!r}")
+    return items
 
 
 def _number(table: dict, key: str) -> float | None:
