@@ -150,3 +150,23 @@ def test_safety_trips_on_a_frozen_count_and_a_dac_at_its_end_and_latches():
         if m.trip:
             break
     assert m.trip.reason.startswith("DAC1 at its end code") and m.trip.t_s == pytest.approx(0.019)
+
+
+def test_faults_and_the_trip_are_streamed_to_rerun_as_events(twin, tmp_path):
+    import rerun as rr
+    from rerun.chunk import RrdReader
+    from twin.viz.streaming import RerunStream
+    path = tmp_path / "fault.rrd"
+    rec = rr.RecordingStream("test_faults")
+    rec.save(str(path))
+    stream = RerunStream(rec, name="test", model=twin.model, params=twin.params, magnification=1000.0)
+    twin.run(SINE, duration=0.7, faults=["encoder-dropout@0.5s"], observers=(stream,))
+    rec.flush()
+    rec.disconnect()
+    texts = []
+    for c in RrdReader(str(path)).stream().to_chunks():
+        batch = c.to_record_batch()
+        if c.entity_path.endswith("/events") and "TextLog:text" in batch.schema.names:
+            texts += [str(t) for t in batch.column("TextLog:text").to_pylist()]
+    assert any("fault_encoder-dropout at 0.500 s" in t for t in texts), texts
+    assert any("safety_trip at 0.500 s: encoder alarm" in t for t in texts), texts

@@ -160,7 +160,9 @@ class RerunStream:
                 vectors=np.column_stack([force, zeros, zeros]), origins=np.tile([8.0, 0.0, 0.0], (pose.size, 1))))
         for ev in events[self._events_sent:]:
             rec.set_time(TIMELINE, duration=ev.start_s)
-            rec.log(f"{self.prefix}events", rr.TextLog(f"{ev.kind} at {ev.start_s:.3f} s", level=rr.TextLogLevel.WARN))
+            detail = f": {ev.detail}" if ev.detail else ""  # faults (fault_<kind>) and a safety trip come this way too
+            rec.log(f"{self.prefix}events", rr.TextLog(f"{ev.kind} at {ev.start_s:.3f} s{detail}",
+                                                       level=rr.TextLogLevel.WARN))
         self._events_sent = len(events)
 
 
