@@ -100,6 +100,9 @@ def _json_default(o: Any) -> Any:
         return o.item()
     if isinstance(o, np.ndarray):
         return o.tolist()
+    import dataclasses
+    if dataclasses.is_dataclass(o):  # a parameter group's value, e.g. a Disturbance
+        return dataclasses.asdict(o)
     raise TypeError(f"not JSON serializable: {type(o).__name__}")
 
 
@@ -168,6 +171,9 @@ def _cmd_run(args: argparse.Namespace) -> None:
     from twin.sim.loop import check_trace_path
     if args.save_trace:
         check_trace_path(args.save_trace)  # before the run, not after it
+        _check_writable(args.save_trace, "--save-trace")
+    if args.save:
+        _check_writable(args.save, "--save")
     tw = _twin(args)
     target = _rerun_target(args)
     progress = Progress(f"run {args.trajectory}", enabled=not args.quiet)
@@ -224,9 +230,24 @@ def _add_rerun(p: argparse.ArgumentParser) -> None:
     add_rerun_args(p)
 
 
+def _check_writable(path: str, option: str) -> None:
+    """A file ``option`` will write: refused before the run if it is a folder or its folder does not exist."""
+    p = Path(path)
+    if p.is_dir():
+        raise ConfigError(f"{option} {path} is a folder; give a file name")
+    if not p.parent.is_dir():
+        raise ConfigError(f"{option} {path}: the folder {p.parent} does not exist")
+
+
 def _rerun_target(args: argparse.Namespace):
     """Rerun's standard flags as a plain ``RerunTarget``."""
     from twin.viz.streaming import RerunTarget
+    if args.magnify is not None and not (args.magnify > 0 and np.isfinite(args.magnify)):
+        raise ConfigError(f"--magnify must be a positive finite factor, got {args.magnify:g}")
+    if args.url and not args.url.startswith(("rerun://", "rerun+http://", "rerun+https://")):
+        raise ConfigError(f"--url {args.url!r} is not a Rerun URL; give e.g. rerun+http://127.0.0.1:9876/proxy")
+    if args.save:
+        _check_writable(args.save, "--save")
     return RerunTarget(connect=bool(args.connect), url=args.url, serve=bool(args.serve), save=args.save,
                        stdout=bool(args.stdout), headless=bool(args.headless), magnify=args.magnify)
 

@@ -81,6 +81,10 @@ class Coil:
                                         "current); off by default: the paper gives no number")
 
     def __post_init__(self) -> None:
+        check_range("coil.turns", self.turns, 1, 1e5)
+        check_positive("coil.inductance_H", self.inductance_H, unit="H")
+        check_positive("coil.gap_field_T", self.gap_field_T, unit="T")
+        check_positive("coil.mean_circumference_m", self.mean_circumference_m, unit="m")
         check_range("coil.gap_widening_per_A", self.gap_widening_per_A, 0.0, 1.0, unit="1/A")
         check_positive("coil.resistance_ohm", self.resistance_ohm, unit="ohm")
 
@@ -206,6 +210,9 @@ class Control:
     transconductance_A_per_V: float | None = _v(None, "None = drive.transconductance_A_per_V")
     drive_offset_A: float | None = _v(None, "None = drive.offset_A")
     sample_time_s: float = _v(1e-3, "Sec. 3.1: 1 kHz")
+
+    def __post_init__(self) -> None:
+        check_range("control.sample_time_s", self.sample_time_s, 1e-5, 0.1, unit="s", hint="the paper's loop runs at 1 ms")
 
 
 @dataclass(frozen=True)
@@ -360,6 +367,8 @@ def _coerce(value: Any, declared: Any, key: str) -> Any:
             if isinstance(value, bool):
                 raise ValueError
             number = float(value)
+            if not math.isfinite(number):
+                raise ConfigError(f"parameter {key!r} must be a finite number, got {value!r}")
             if kind == "int":
                 if not math.isfinite(number) or number != int(number):
                     raise ValueError

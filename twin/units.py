@@ -11,7 +11,7 @@ import re
 from controllers.errors import ConfigError
 
 UNITS = {
-    "length": {"m": 1.0, "mm": 1e-3, "um": 1e-6, "µm": 1e-6, "nm": 1e-9},
+    "length": {"m": 1.0, "mm": 1e-3, "um": 1e-6, "µm": 1e-6, "μm": 1e-6, "nm": 1e-9},
     "frequency": {"Hz": 1.0, "kHz": 1e3},
     "time": {"s": 1.0, "ms": 1e-3, "us": 1e-6},
     "current": {"A": 1.0, "mA": 1e-3},

@@ -75,6 +75,16 @@ class Sine(Trajectory):
     def position(self, t: np.ndarray) -> np.ndarray:
         return self.offset + self.amplitude * np.sin(2.0 * math.pi * self.frequency * np.asarray(t, float))
 
+    def validate(self, duration_s: float, *, stroke_m: float, max_speed_m_per_s: float) -> None:
+        speed = 2.0 * math.pi * self.frequency * self.amplitude  # the continuous peak: samples may alias it
+        if speed > max_speed_m_per_s * (1 + 1e-6):
+            raise ConfigError(f"{self.name}: the reference moves at up to {speed:.4g} m/s (2 pi f A), faster than "
+                              f"the encoder's {max_speed_m_per_s:g} m/s; reduce amplitude or frequency")
+        if self.frequency >= 0.5 / _CHECK_DT:
+            raise ConfigError(f"{self.name}: {self.frequency:g} Hz is at or above the 1 kHz loop's Nyquist "
+                              f"frequency {0.5 / _CHECK_DT:g} Hz; the loop cannot represent it")
+        super().validate(duration_s, stroke_m=stroke_m, max_speed_m_per_s=max_speed_m_per_s)
+
 
 @dataclass(frozen=True)
 class Step(Trajectory):
