@@ -445,11 +445,11 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--controller", choices=["pid", "zpetc", "ilc"], default="pid",
                        help="pid: the paper's FF + PID (default); zpetc: ZPETC-shaped reference; ilc: iterative "
                             "learning over repeated trials")
-        p.add_argument("--iterations", type=_whole("--iterations", 1), default=None, help="ILC trials, 1 to 1000 (default 10)")
+        p.add_argument("--iterations", type=int, default=None, help="ILC trials, 1 to 1000 (default 10)")
         p.add_argument("--learning-gain", type=float, default=None, help="ILC learning gain (default 0.5)")
         p.add_argument("--q-cutoff", type=_q("frequency", "--q-cutoff"), default=None,
                        help="ILC robustness (Q) filter cut-off (default 60Hz)")
-        p.add_argument("--preview", type=_whole("--preview", 1), default=None, help="ZPETC preview in samples, 2 to 50 (default 4)")
+        p.add_argument("--preview", type=int, default=None, help="ZPETC preview in samples, 2 to 50 (default 4)")
         p.add_argument("--transient", type=_q("time", "--transient"), default=None,
                        help="start-up excluded from RMSE/MAXE (default 1s after the ramp-in; 0 for runs under 2 s)")
         p.add_argument("--fault", action="append", type=_fault, metavar="KIND@T[:DURATION][=SIZE]",
