@@ -96,6 +96,10 @@ class Coil:
                                         "current); off by default: the paper gives no number")
 
     def __post_init__(self) -> None:
+        check_range("coil.turns", self.turns, 1, 1e5)
+        check_positive("coil.inductance_H", self.inductance_H, unit="H")
+        check_positive("coil.gap_field_T", self.gap_field_T, unit="T")
+        check_positive("coil.mean_circumference_m", self.mean_circumference_m, unit="m")
         check_range("coil.gap_widening_per_A", self.gap_widening_per_A, 0.0, 1.0, unit="1/A")
         check_positive("coil.resistance_ohm", self.resistance_ohm, unit="ohm")
 
@@ -223,9 +227,33 @@ class Control:
     drive_offset_A: float | None = _v(None, "None = drive.offset_A, as measured (Sec. 3.1)")
     sample_time_s: float = _v(1e-3, "Sec. 3.1: 1 kHz")
 
+    def __post_init__(self) -> None:
+        check_range("control.sample_time_s", self.sample_time_s, 1e-5, 0.1, unit="s", hint="the paper's loop runs at 1 ms")
+
+
+@dataclass(frozen=True)
+class Safety:
+    """The controller's safety layer (``controllers.safety``); the paper describes none: all assumed."""
+
+    tracking_error_m: float = _v(5e-6, "assumed: above the 0.9-2.2 um a 5 mN wire snag gives at the default gains "
+                                       "and the < 0.3 um of the paper's runs after start-up; lower it for a nanometre "
+                                       "job (0.3 um catches a 50-count encoder glitch on a staircase)")
+    tracking_error_lag_s: float = _v(3e-3, "assumed: a loop tracking a moving reference lags it ~1.5 samples (the 5 mm "
+                                           "step: 91 um at 62.5 mm/s); twice that")
+    speed_hold_s: float = _v(0.05, "assumed: the reference's peak speed is held while the loop settles (~50 ms)")
+    dac_end_s: float = _v(0.02, "assumed: DAC1 at its end for 20 ms means the main coil cannot follow")
+    frozen_count_s: float = _v(0.01, "assumed: 10 samples without a count ...")
+    frozen_reference_m: float = _v(1e-7, "... while the reference moved 10 counts: the encoder stopped")
+
+    def __post_init__(self) -> None:
+        for name in ("tracking_error_m", "speed_hold_s", "dac_end_s", "frozen_count_s", "frozen_reference_m"):
+            check_positive(f"safety.{name}", getattr(self, name))
+        check_range("safety.tracking_error_lag_s", self.tracking_error_lag_s, 0.0, 1.0, unit="s")
+
 
 SECTIONS = {"mechanics": Mechanics, "coil": Coil, "drive": CurrentDrive, "dac": Dacs,
-            "summing": SummingAmplifier, "encoder": Encoder, "disturbances": Disturbances, "control": Control}
+            "summing": SummingAmplifier, "encoder": Encoder, "disturbances": Disturbances, "control": Control,
+            "safety": Safety}
 
 
 @dataclass(frozen=True)
@@ -240,6 +268,7 @@ class TwinParams:
     encoder: Encoder = Encoder()
     disturbances: Disturbances = Disturbances()
     control: Control = Control()
+    safety: Safety = Safety()
 
     @classmethod
     def default(cls) -> "TwinParams":
@@ -354,6 +383,8 @@ def _coerce(value: Any, declared: Any, key: str) -> Any:
             if isinstance(value, bool):
                 raise ValueError
             number = float(value)
+            if not math.isfinite(number):
+                raise ConfigError(f"parameter {key!r} must be a finite number, got {value!r}")
             if kind == "int":
                 if not math.isfinite(number) or number != int(number):
                     raise ValueError

@@ -17,6 +17,7 @@ UNITS = {
     "current": {"A": 1.0, "mA": 1e-3},
     "speed": {"m/s": 1.0, "mm/s": 1e-3},
     "force": {"N": 1.0, "mN": 1e-3},
+    "voltage": {"V": 1.0, "mV": 1e-3},
     "number": {},
 }
 _NUMBER = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([^\s\d].*)?$")
@@ -31,7 +32,7 @@ def parse_quantity(text: str | float, dimension: str, *, name: str = "value") ->
         if not match:
             raise ConfigError(f"{name}: {text!r} is not a number (examples: {_examples(dimension)})")
         value = float(match.group(1))
-        suffix = (match.group(2) or "").strip()
+        suffix = (match.group(2) or "").strip().replace("\u03bc", "\u00b5")  # Greek mu typed for the micro sign
         if suffix:
             table = UNITS[dimension]
             if suffix not in table:
