@@ -1,54 +1,70 @@
 """Parallel sweeps: many independent closed-loop runs on a process pool or any ``concurrent.futures.Executor``.
 
 ``sweep(configs)`` runs each ``Scenario`` (picklable: trajectory, run options and parameter overrides;
-``RunConfig`` is its older name) in a worker and returns one ``SweepOutcome`` per config, in input order. A run that fails (bad input, divergence)
-is reported with its config and error while the others finish. The default executor is a
-``ProcessPoolExecutor`` with one worker per core (at most the number of configs); pass ``executor=`` to use
-another, e.g. ``dask.distributed.Client(...).get_executor()`` or a Ray executor, unchanged.
-``workers=1`` runs serially in this process (the results are bit-identical to the parallel ones: each run
-draws from its own seeded generator).
+``RunConfig`` is its older name) in a worker and returns one ``SweepOutcome`` per config, in input order. A run
+that fails (bad input, divergence) is reported with its config and error while the others finish. The default
+executor is a ``ProcessPoolExecutor`` with one worker per core (at most the number of configs); pass
+``executor=`` to use another, e.g. a Dask cluster's (``twin.sim.cluster.dask_executor``) or a Ray executor,
+unchanged. ``workers=1`` runs serially in this process (the results are bit-identical to the parallel ones:
+each run draws from its own seeded generator).
+
+``keep_traces=False`` returns summaries only (``SweepOutcome.summary``: metrics, settings, events; no trace),
+built in the worker, so a study of thousands of runs neither ships nor holds thousands of traces.
+
+A worker that dies (a crashed process, a lost Dask worker) fails the runs it held without a result; those runs
+are retried once, each in a process of its own (on the own pool) or on the given executor, and reported as
+failed if they fail again; the study completes either way.
 
 Each worker keeps one default twin, whose variants (``Twin.variant``) are compiled once per distinct
 overrides, so a sweep over gains or trajectories compiles the model once per worker.
 """
 from __future__ import annotations
 
+import functools
 import os
+import threading
 import traceback
-from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 from controllers.errors import ConfigError
 from twin.sim.api import RunResult, Twin
 from twin.sim.scenario import Scenario
 
 RunConfig = Scenario  # the name sweeps used before scenarios were the one description of a run
+WORKER_DIED = "worker died"  # the error prefix of a run whose worker was lost twice
 
 
 @dataclass
 class SweepOutcome:
-    """A config and either its result or the error that stopped it."""
+    """A config and either its result (or, without traces, its summary) or the error that stopped it."""
 
     config: Scenario
     result: RunResult | None = None
     error: str | None = None
     details: str = field(default="", repr=False)
+    summary: dict[str, Any] | None = None  # RunResult.to_json() of a successful run
 
     @property
     def ok(self) -> bool:
-        return self.result is not None
+        return self.error is None
 
 
 _TWIN: list[Twin] = []  # this process's default twin, built at its first run
+# Runs share the process-wide MuJoCo callback (twin.plant.actuator): one run at a time per process, also when
+# an executor runs tasks in threads (a Dask worker with several threads)
+_RUN_LOCK = threading.Lock()
 
 
-def run_config(config: Scenario) -> SweepOutcome:
+def run_config(config: Scenario, keep_trace: bool = True) -> SweepOutcome:
     """Run one scenario (in whatever process calls it); never raises for a failing run."""
     try:
-        if not _TWIN:
-            _TWIN.append(Twin())
-        return SweepOutcome(config, _TWIN[0].run(config))
+        with _RUN_LOCK:
+            if not _TWIN:
+                _TWIN.append(Twin())
+            result = _TWIN[0].run(config)
+        return SweepOutcome(config, result if keep_trace else None, summary=result.to_json())
     except ConfigError as exc:
         return SweepOutcome(config, None, str(exc))
     except Exception as exc:  # a bug or a MuJoCo failure: keep the other runs, report this one fully
@@ -60,32 +76,84 @@ def default_workers(n_configs: int) -> int:
 
 
 def sweep(configs: Sequence[Scenario], *, executor: Executor | None = None, workers: int | None = None,
-          progress: Callable[[float], None] | None = None) -> list[SweepOutcome]:
-    """Run ``configs`` and return their outcomes in input order."""
+          progress: Callable[[float], None] | None = None, keep_traces: bool = True) -> list[SweepOutcome]:
+    """Run ``configs`` and return their outcomes in input order.
+
+    ``progress`` is called with the fraction done; if it has a ``runs(done, total, failed)`` method
+    (``twin.progress.Progress``), that is called instead, with the failures so far.
+    """
     configs = list(configs)
     if not configs:
         return []
     outcomes: list[SweepOutcome | None] = [None] * len(configs)
+    task = functools.partial(run_config, keep_trace=keep_traces)
+    report = _reporter(progress, len(configs))
     n = workers if workers is not None else default_workers(len(configs))
     if executor is None and n <= 1:
         for i, cfg in enumerate(configs):
-            outcomes[i] = run_config(cfg)
-            if progress:
-                progress((i + 1) / len(configs))
+            outcomes[i] = task(cfg)
+            report(outcomes[i])
         return outcomes  # type: ignore[return-value]
-    own = executor is None
-    pool = executor or ProcessPoolExecutor(max_workers=n)
+    lost = _collect(executor or ProcessPoolExecutor(max_workers=n), executor is None, task, configs,
+                    range(len(configs)), outcomes, report, final=False)
+    if lost:  # once more, each in a fresh process of its own (a run that kills its worker harms no other)
+        retry = executor or _IsolatedProcesses(min(n, len(lost)))
+        _collect(retry, executor is None, task, configs, lost, outcomes, report, final=True)
+    return outcomes  # type: ignore[return-value]
+
+
+def _collect(pool: Executor, own: bool, task: Callable[[Scenario], SweepOutcome], configs: list[Scenario],
+             indices: Sequence[int], outcomes: list[SweepOutcome | None], report: Callable[[SweepOutcome], None],
+             *, final: bool) -> list[int]:
+    """Run ``configs[i]`` for ``i`` in ``indices`` on ``pool``; fill ``outcomes``; return the runs whose worker
+    died (recorded as failed when ``final``)."""
+    lost = []
     try:
-        futures = {pool.submit(run_config, cfg): i for i, cfg in enumerate(configs)}
-        for done, fut in enumerate(as_completed(futures), start=1):
+        futures = {pool.submit(task, configs[i]): i for i in indices}
+        for fut in as_completed(futures):
             i = futures[fut]
             try:
                 outcomes[i] = fut.result()
-            except Exception as exc:  # the worker itself died
-                outcomes[i] = SweepOutcome(configs[i], None, f"{type(exc).__name__}: {exc}")
-            if progress:
-                progress(done / len(configs))
+            except Exception as exc:  # run_config never raises: the worker itself was lost
+                if not final:
+                    lost.append(i)
+                    continue
+                outcomes[i] = SweepOutcome(configs[i], None, f"{WORKER_DIED} twice ({type(exc).__name__}: {exc})")
+            report(outcomes[i])
     finally:
         if own:
             pool.shutdown(wait=True, cancel_futures=True)
-    return outcomes  # type: ignore[return-value]
+    return sorted(lost)
+
+
+class _IsolatedProcesses(Executor):
+    """Runs each task in a fresh single-worker process pool, ``workers`` at a time."""
+
+    def __init__(self, workers: int) -> None:
+        self._threads = ThreadPoolExecutor(max_workers=workers)
+
+    def submit(self, fn: Callable, /, *args: Any, **kwargs: Any) -> Future:
+        return self._threads.submit(_in_own_process, fn, *args, **kwargs)
+
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
+        self._threads.shutdown(wait=wait, cancel_futures=cancel_futures)
+
+
+def _in_own_process(fn: Callable, *args: Any, **kwargs: Any) -> Any:
+    with ProcessPoolExecutor(max_workers=1) as pool:
+        return pool.submit(fn, *args, **kwargs).result()
+
+
+def _reporter(progress: Callable[[float], None] | None, total: int) -> Callable[[SweepOutcome], None]:
+    """A callback per finished run that forwards the count (and failures) to ``progress``."""
+    state = {"done": 0, "failed": 0}
+    runs = getattr(progress, "runs", None)
+
+    def report(outcome: SweepOutcome) -> None:
+        state["done"] += 1
+        state["failed"] += not outcome.ok
+        if runs is not None:
+            runs(state["done"], total, state["failed"])
+        elif progress is not None:
+            progress(state["done"] / total)
+    return report
