@@ -189,6 +189,12 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
 
+def _add_scheduler(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help="send the runs to a running Dask scheduler, e.g. tcp://HOST:8786 (pip install "
+                        "'stage-twin[cluster]'; workers need the package too)")
+
+
 def _add_rerun(p: argparse.ArgumentParser) -> None:
     from twin.viz.streaming import add_rerun_args
     add_rerun_args(p)
@@ -201,10 +207,38 @@ def _rerun_target(args: argparse.Namespace):
                        stdout=bool(args.stdout), headless=bool(args.headless), magnify=args.magnify)
 
 
+STUDY_OPTIONS = ("runs", "samples", "tolerances", "sampler", "spec_rmse", "spec_maxe", "keep_traces", "method",
+                 "metric", "study_trajectory")
+
+
+def _executor(args: argparse.Namespace):
+    """A context giving the executor of ``--scheduler`` (a Dask cluster), or None (the local pool)."""
+    import contextlib
+    if not getattr(args, "scheduler", None):
+        return contextlib.nullcontext(None)
+    from twin.sim.cluster import dask_executor
+    return dask_executor(args.scheduler)
+
+
+def _study_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The options of monte-carlo and sensitivity that were given; other experiments refuse them."""
+    from twin.studies.experiments import STUDIES
+    given = {k: getattr(args, k) for k in STUDY_OPTIONS if getattr(args, k) not in (None, False)}
+    if args.name not in STUDIES:
+        if given:
+            flags = ", ".join("--" + k.replace("study_", "").replace("_", "-") for k in given)
+            raise ConfigError(f"{flags} apply to the studies {' and '.join(STUDIES)}, not {args.name}")
+        return {}
+    if args.keep_traces and not args.out:
+        raise ConfigError("--keep-traces writes every run's trace to the --out folder; give --out DIR")
+    names = {"spec_rmse": "spec_rmse_m", "spec_maxe": "spec_maxe_m", "study_trajectory": "trajectories"}
+    return {names.get(k, k): v for k, v in given.items()}
+
+
 def _cmd_experiment(args: argparse.Namespace) -> None:
     from twin.params import TwinParams
     from twin.progress import Progress
-    from twin.studies.experiments import EXPERIMENTS, experiment_list
+    from twin.studies.experiments import EXPERIMENTS, STUDIES, SWEEPING, experiment_list
     from twin.viz.streaming import recording, stream_results
     if args.list:
         print("\n".join(experiment_list()))
@@ -215,16 +249,26 @@ def _cmd_experiment(args: argparse.Namespace) -> None:
         raise ConfigError(f"--seed must be a non-negative integer, got {args.seed}")
     if args.svg and not args.out:
         raise ConfigError("--svg writes figures to the --out folder; give --out DIR")
+    if args.scheduler and args.name not in SWEEPING:
+        raise ConfigError(f"--scheduler sends the runs of a sweep to a cluster; {args.name} runs in this process "
+                          f"(use it with {', '.join(SWEEPING)})")
+    study = _study_options(args)
     overrides = overrides_from_args(args)
     params = TwinParams.default().with_overrides(overrides)  # a bad override fails here, before any run
     progress = Progress(f"experiment {args.name}", enabled=not args.quiet)
-    result = EXPERIMENTS[args.name](quick=args.quick, overrides=overrides, seed=args.seed, kp=args.kp,
-                                    workers=args.workers, progress=progress)
+    with _executor(args) as executor:
+        result = EXPERIMENTS[args.name](quick=args.quick, overrides=overrides, seed=args.seed, kp=args.kp,
+                                        workers=args.workers, executor=executor, progress=progress, **study)
     _print_result(args, result)
     if args.out:
-        from twin.studies.report import write_experiment
-        paths = write_experiment(result, Path(args.out), svg=args.svg)
-        print("wrote " + ", ".join(str(p) for p in paths), file=sys.stderr)
+        if args.name in STUDIES:
+            from twin.studies.monte_carlo import write_study as write
+        else:
+            from twin.studies.report import write_experiment as write
+        paths = write(result, Path(args.out), svg=args.svg)
+        shown = [str(p) for p in paths if p.parent == Path(args.out)]
+        print("wrote " + ", ".join(shown) + (f" and {len(paths) - len(shown)} traces" if len(shown) < len(paths)
+                                             else ""), file=sys.stderr)
     with recording(_rerun_target(args)) as rec:
         stream_results(rec, args.name, result.traces, params)
 
@@ -268,9 +312,10 @@ def _cmd_reproduce(args: argparse.Namespace) -> None:
     out = Path(args.out or ("out/quick" if args.quick else "out/full"))
     overrides = overrides_from_args(args)
     params = TwinParams.default().with_overrides(overrides)  # also checks the overrides before any run
-    with recording(_rerun_target(args)) as rec:  # one recording (one server for --serve) for every experiment
-        reproduce(out, quick=args.quick, workers=args.workers, progress_enabled=not args.quiet, overrides=overrides,
-                  svg=args.svg, on_result=lambda r: stream_results(rec, r.name, r.traces, params))
+    with _executor(args) as executor, recording(_rerun_target(args)) as rec:  # one recording for every experiment
+        reproduce(out, quick=args.quick, workers=args.workers, executor=executor, progress_enabled=not args.quiet,
+                  overrides=overrides, svg=args.svg,
+                  on_result=lambda r: stream_results(rec, r.name, r.traces, params))
     print(f"wrote {out / 'report.md'}, {out / 'results.json'} and figures", file=sys.stderr)
     if args.json:
         print(json.dumps({"report": str(out / "report.md"), "results": str(out / "results.json")}))
@@ -412,6 +457,26 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--out", metavar="DIR", help="also write NAME.json, NAME.md and the figures to DIR")
     exp.add_argument("--svg", action="store_true", help="with --out: figures as SVG too")
     exp.add_argument("--workers", type=int, default=None, help="parallel processes (default: one per core)")
+    _add_scheduler(exp)
+    mc = exp.add_argument_group("monte-carlo and sensitivity (stages drawn from their tolerances)")
+    mc.add_argument("--runs", type=int, default=None, help="monte-carlo: stages drawn (default 200, --quick 16)")
+    mc.add_argument("--samples", type=int, default=None,
+                    help="sensitivity: base samples (sobol: N (d + 2) runs, default 64, --quick 8; "
+                         "morris: trajectories, N (d + 1) runs, default 20, --quick 4)")
+    mc.add_argument("--trajectory", dest="study_trajectory", action="append", default=None,
+                    help="preset sine|step|staircase|random (repeatable for monte-carlo; default sine, 3 s)")
+    mc.add_argument("--tolerances", metavar="FILE.toml", default=None,
+                    help="tolerances to draw from (default: the package's assets/tolerances.toml)")
+    mc.add_argument("--sampler", choices=["sobol", "lhs"], default=None,
+                    help="monte-carlo: scrambled Sobol' (default) or Latin hypercube, seeded by --seed")
+    mc.add_argument("--spec-rmse", type=_q("length", "--spec-rmse"), default=None,
+                    help="monte-carlo: the yield's RMSE limit (default 0.1um)")
+    mc.add_argument("--spec-maxe", type=_q("length", "--spec-maxe"), default=None,
+                    help="monte-carlo: also a MAXE limit for the yield")
+    mc.add_argument("--keep-traces", action="store_true",
+                    help="monte-carlo: keep every run's trace and write it to --out DIR/traces (default: summaries)")
+    mc.add_argument("--method", choices=["sobol", "morris"], default=None, help="sensitivity: indices (default sobol)")
+    mc.add_argument("--metric", choices=["rmse", "maxe"], default=None, help="sensitivity: of RMSE (default) or MAXE")
     _add_common(exp)
     _add_rerun(exp)
     exp.set_defaults(func=_cmd_experiment)
@@ -433,6 +498,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", metavar="DIR", help="output folder (default out/quick or out/full)")
     rep.add_argument("--quick", action="store_true", help="shorter runs: about 2 minutes on 2 cores")
     rep.add_argument("--workers", type=int, default=None, help="parallel processes (default: one per core)")
+    _add_scheduler(rep)
     rep.add_argument("--svg", action="store_true", help="figures as SVG too (PNG always)")
     _add_common(rep)
     _add_rerun(rep)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -42,6 +43,7 @@ CONTROLLERS: dict[str, Callable[[StageControllerConfig, ForceConstantTable], Con
     "pid": StageController, "zpetc": ZpetcController, "ilc": IterativeLearningController}
 DEFAULT_TRIALS = 10  # a learning controller's trials unless told: the issue's "after <= 10 trials"
 MAX_TRIALS = 1000
+MAX_VARIANTS = 16  # compiled variants a twin keeps (about 1 MB each)
 ControllerChoice = str | Callable[[StageControllerConfig, ForceConstantTable], Controller] | Controller | None
 
 
@@ -114,18 +116,23 @@ class Twin:
                                  else self.plant_table)
         self.model: mujoco.MjModel = build_model(self.params, self.plant_table)  # physical, with meshes
         self.stepping_model: mujoco.MjModel = build_stepping_model(self.params, self.plant_table)
-        self._variants: dict[tuple[tuple[str, Any], ...], Twin] = {}
+        self._variants: OrderedDict[tuple[tuple[str, Any], ...], Twin] = OrderedDict()
 
     def with_overrides(self, **overrides: Any) -> "Twin":
         return Twin(self.params.with_overrides(**overrides), compiled_gain=self.compiled_gain)
 
     def variant(self, overrides: tuple[tuple[str, Any], ...]) -> "Twin":
-        """This twin with ``overrides`` (dotted keys) applied; compiled once per distinct overrides and kept."""
+        """This twin with ``overrides`` (dotted keys) applied; compiled once per distinct overrides and kept
+        (the ``MAX_VARIANTS`` most recently used: a Monte Carlo study draws new overrides for every run)."""
         if not overrides:
             return self
-        if overrides not in self._variants:
+        if overrides in self._variants:
+            self._variants.move_to_end(overrides)
+        else:
             self._variants[overrides] = Twin(self.params.with_overrides(dict(overrides)),
                                              compiled_gain=self.compiled_gain)
+            if len(self._variants) > MAX_VARIANTS:
+                self._variants.popitem(last=False)
         return self._variants[overrides]
 
     def controller_config(self, *, ecoil: bool = True, kp: float | None = None, ki: float | None = None,

@@ -337,10 +337,27 @@ def design(**_: Any) -> ExperimentResult:
     return ExperimentResult("design", {"values": design_values()})
 
 
+def monte_carlo(**options: Any) -> ExperimentResult:
+    """Monte Carlo tolerance analysis: stages drawn from their tolerances, RMSE/MAXE percentiles and yield."""
+    from twin.studies.monte_carlo import monte_carlo as study
+    return study(**options)
+
+
+def sensitivity(**options: Any) -> ExperimentResult:
+    """Global sensitivity of RMSE (or MAXE) to the tolerances: Sobol' S1/ST or Morris mu*/sigma (SALib)."""
+    from twin.studies.monte_carlo import sensitivity as study
+    return study(**options)
+
+
 EXPERIMENTS: dict[str, Callable[..., ExperimentResult]] = {
     "identify": identify, "table1": table1, "step": step, "resolution": resolution, "gain-sweep": gain_sweep,
     "random-path": random_path, "ablation": ablation, "phase-lag": phase_lag, "loop-margins": loop_margins,
+    "monte-carlo": monte_carlo, "sensitivity": sensitivity,
 }
+# studies beyond the paper, of many drawn stages (twin.studies.monte_carlo): not in the report, own options
+STUDIES = ("monte-carlo", "sensitivity")
+# experiments whose runs go through twin.sweep, so --scheduler can send them to a cluster
+SWEEPING = ("table1", "step", "resolution", "gain-sweep", "random-path", "ablation", "phase-lag") + STUDIES
 
 
 def experiment_list() -> list[str]:
@@ -351,6 +368,9 @@ def experiment_list() -> list[str]:
 def summary_lines(result: ExperimentResult) -> list[str]:
     """Human-readable lines for a result (the CLI's text output)."""
     d = result.data
+    if result.name in STUDIES:
+        from twin.studies.monte_carlo import summary_lines as study_lines
+        return study_lines(result)
     if result.name == "identify":
         p = d["paper"]
         return [f"m = {d['m_kg']:.4f} kg, c = {d['c_N_s_per_m']:.3f} N s/m, k = {d['k_N_per_m']:.1f} N/m, "

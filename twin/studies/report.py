@@ -14,6 +14,7 @@ import os
 import sys
 import time
 from pathlib import Path
+from concurrent.futures import Executor
 from typing import Any, Callable
 
 
@@ -239,11 +240,13 @@ def write_experiment(result: ExperimentResult, out_dir: Path, *, svg: bool = Fal
     return paths + write_figures(result.name, result, out_dir, svg=svg)
 
 
-def reproduce(out_dir: Path, *, quick: bool, workers: int | None = None, progress_enabled: bool = True,
+def reproduce(out_dir: Path, *, quick: bool, workers: int | None = None, executor: Executor | None = None,
+              progress_enabled: bool = True,
               overrides: dict[str, Any] | None = None, svg: bool = False,
               on_result: Callable[[ExperimentResult], None] | None = None) -> dict:
     """Run every experiment, writing results and report after each one; returns the results.
 
+    ``executor`` (e.g. a Dask cluster's) runs every sweep instead of a local pool of ``workers``;
     ``overrides`` (dotted parameter keys) apply to every experiment; ``svg`` adds SVG figures to the PNGs;
     ``on_result`` sees each experiment's
     result as it finishes (the CLI streams it to Rerun).
@@ -260,7 +263,7 @@ def reproduce(out_dir: Path, *, quick: bool, workers: int | None = None, progres
     flush()
     for i, name in enumerate(ORDER, start=1):
         label = f"reproduce [{i}/{len(ORDER)}] {name}"
-        result = EXPERIMENTS[name](quick=quick, workers=workers, overrides=overrides,
+        result = EXPERIMENTS[name](quick=quick, workers=workers, executor=executor, overrides=overrides,
                                    progress=Progress(label, enabled=progress_enabled))
         results[name] = result.data
         write_figures(name, result, out_dir, svg=svg)
