@@ -223,7 +223,7 @@ def _executor(args: argparse.Namespace):
 def _study_options(args: argparse.Namespace) -> dict[str, Any]:
     """The options of monte-carlo and sensitivity that were given; other experiments refuse them."""
     from twin.studies.experiments import STUDIES
-    given = {k: getattr(args, k) for k in STUDY_OPTIONS if getattr(args, k) not in (None, False)}
+    given = {k: getattr(args, k) for k in STUDY_OPTIONS if getattr(args, k) is not None and getattr(args, k) is not False}
     if args.name not in STUDIES:
         if given:
             flags = ", ".join("--" + k.replace("study_", "").replace("_", "-") for k in given)
