@@ -1,12 +1,17 @@
 """Benchmarks: the closed loop's speed as ratios against raw MuJoCo stepping of the same model, same run.
 
 (a) raw: ``models/stage.xml`` at the twin's physics timestep, the coil switched to a fixed gain (no callback),
-    stepped in chunks of 10 steps (one controller sample) with a constant control;
+    stepped in chunks of 10 steps (one controller sample) with a constant control; the full shipped model
+    (meshes and all), as the issue defines it; ``lean_over_full_step``: the same stepping of the lean model
+    runs are stepped on (``Twin.stepping_model``) over the full one;
 (b) loop: the full closed loop, electronic coil on, no Rerun (1 Hz, 0.5 mm sine);
 (c) rerun: the same, streamed to an .rrd file;
 (d) sweep: 8 closed-loop runs of the same length on 1 worker and on 2 workers;
 (e) memory: peak resident memory of a 60 s run with its full trace, in a fresh process;
-(f) ilc_trial_over_pid: one ILC trial (its learning update included) over one PID run of the same length.
+(f) ilc_trial_over_pid: one ILC trial (its learning update included) over one PID run of the same length;
+(g) dask_over_pool: the 8-run sweep of (d) on a running 2-worker Dask ``LocalCluster`` (loopback, one thread per
+    worker; started before the timing, as a cluster is running before a study is sent) over the 2-worker pool;
+(h) monte_carlo_runs_per_minute: a Monte Carlo study of 3 s runs (the default tolerances) on 2 workers.
 (a), (b) and (c) are timed in turn in each of ``--repeat`` rounds; each ratio is the median of the rounds'
 ratios, each time the median of the rounds. Ratios are what compare across machines; absolute
 times vary with the machine and its load. ``--json`` prints one JSON object.
@@ -37,8 +42,8 @@ def _median_time(fn, repeat: int) -> float:
     return statistics.median(times)
 
 
-def raw_stepping(twin, sim_s: float) -> None:
-    model = copy.copy(twin.model)
+def raw_stepping(twin, sim_s: float, model: mujoco.MjModel | None = None) -> None:
+    model = copy.copy(twin.model if model is None else model)
     model.actuator_gaintype[:] = mujoco.mjtGain.mjGAIN_FIXED
     model.actuator_gainprm[:, 0] = 13.5
     data = mujoco.MjData(model)
@@ -70,17 +75,36 @@ def with_rerun(twin, sim_s: float) -> None:
         rec.disconnect()
 
 
-def sweep_time(workers: int) -> float:
+def sweep_time(workers: int, executor=None) -> float:
     from twin import Sine
     from twin.sim.scenario import Scenario
-from twin.sim.sweep import sweep
+    from twin.sim.sweep import sweep
     configs = [Scenario(Sine(amplitude=0.5e-3, frequency=1.0), SIM_S, gain_A=a, transient_s=0.0)
                for a in (1, 2.2, 4.7, 10, 27, 47, 68, 100)]
     t0 = time.perf_counter()
-    outcomes = sweep(configs, workers=workers)
+    outcomes = sweep(configs, workers=workers, executor=executor)
     elapsed = time.perf_counter() - t0
     assert all(o.ok for o in outcomes), [o.error for o in outcomes if not o.ok]
     return elapsed
+
+
+def monte_carlo_rate(runs: int) -> float:
+    """Runs per minute of a Monte Carlo study of ``runs`` 3 s runs on 2 workers."""
+    from twin.studies.monte_carlo import monte_carlo
+    t0 = time.perf_counter()
+    result = monte_carlo(runs=runs, workers=2)
+    elapsed = time.perf_counter() - t0
+    assert result.data["runs"] == runs
+    return 60.0 * runs / elapsed
+
+
+def dask_ratios(repeat: int) -> list[float]:
+    """(d)'s 2-worker sweep on a LocalCluster over the same on the process pool, interleaved."""
+    from distributed import Client, LocalCluster
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        executor = client.get_executor(pure=False)
+        return [sweep_time(2, executor) / sweep_time(2) for _ in range(repeat)]
 
 
 # VmHWM, not ru_maxrss: Linux carries ru_maxrss across exec, so a child would report the parent's peak
@@ -102,20 +126,23 @@ def main() -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--repeat", type=int, default=5, help="repetitions per timing (median), default 5")
+    parser.add_argument("--mc-runs", type=int, default=40, help="runs of the timed Monte Carlo study, default 40")
     args = parser.parse_args()
     from twin import Twin
     twin = Twin()
     closed_loop(twin, 0.2)  # warm-up: imports, the compiled callback, caches
     ilc_trial(twin, 1.0)
     with_rerun(twin, 0.2)
-    raws, loops, reruns = [], [], []
+    raws, loops, reruns, leans = [], [], [], []
     for _ in range(args.repeat):  # interleaved, so that the machine's load affects (a), (b), (c) alike
         raws.append(_median_time(lambda: raw_stepping(twin, SIM_S), 1))
+        leans.append(_median_time(lambda: raw_stepping(twin, SIM_S, twin.stepping_model), 1))
         loops.append(_median_time(lambda: closed_loop(twin, SIM_S), 1))
         reruns.append(_median_time(lambda: with_rerun(twin, SIM_S), 1))
     raw, loop, rerun = statistics.median(raws), statistics.median(loops), statistics.median(reruns)
     loop_over_raw = statistics.median(b / a for a, b in zip(raws, loops))
     rerun_over_loop = statistics.median(c / b for b, c in zip(loops, reruns))
+    lean_over_full = statistics.median(b / a for a, b in zip(raws, leans))
     pairs = [(sweep_time(1), sweep_time(2)) for _ in range(args.repeat)]  # interleaved like (a)-(c)
     sweep1, sweep2 = statistics.median(p[0] for p in pairs), statistics.median(p[1] for p in pairs)
     speedup = statistics.median(p[0] / p[1] for p in pairs)
@@ -125,6 +152,8 @@ def main() -> None:
         ilc_s = _median_time(lambda: ilc_trial(twin, SIM_S), 1)
         ilc_ratios.append(ilc_s / pid_s)
     memory = peak_memory_mb()
+    dask_over_pool = statistics.median(dask_ratios(args.repeat))
+    mc_rate = statistics.median(monte_carlo_rate(args.mc_runs) for _ in range(max(1, args.repeat // 2)))
     sim_ms = SIM_S * 1e3
     result = {
         "cores": os.cpu_count(),
@@ -133,12 +162,16 @@ def main() -> None:
         "rerun_us_per_sim_ms": rerun / sim_ms * 1e6,
         "realtime_factor": SIM_S / loop,
         "loop_over_raw": loop_over_raw,
+        "lean_over_full_step": lean_over_full,
         "rerun_over_loop": rerun_over_loop,
         "sweep_1_worker_s": sweep1,
         "sweep_2_workers_s": sweep2,
         "sweep_speedup_2_workers": speedup,
         "peak_memory_mb": memory,
         "ilc_trial_over_pid": statistics.median(ilc_ratios),
+        "dask_over_pool": dask_over_pool,
+        "monte_carlo_runs_per_minute": mc_rate,
+        "monte_carlo_runs": args.mc_runs,
         "repeat": args.repeat,
     }
     if args.json:
@@ -149,12 +182,15 @@ def main() -> None:
             ("(b) closed loop, e-coil on", f"{result['us_per_sim_ms']:.1f} us per simulated ms, "
                                            f"real-time factor {result['realtime_factor']:.1f}"),
             ("(c) closed loop + Rerun to .rrd", f"{result['rerun_us_per_sim_ms']:.1f} us per simulated ms"),
-            ("(b) / (a)", f"{result['loop_over_raw']:.2f}   (target <= 2.0)"),
+            ("(b) / (a)", f"{result['loop_over_raw']:.2f}   (target <= 1.5, never above 2.0)"),
+            ("lean / full model stepping", f"{result['lean_over_full_step']:.2f}   (target <= 0.8)"),
             ("(c) / (b)", f"{result['rerun_over_loop']:.2f}   (target <= 1.2)"),
             ("(d) sweep of 8 runs, 1 / 2 workers", f"{sweep1:.2f} s / {sweep2:.2f} s, speedup "
-                                                    f"{result['sweep_speedup_2_workers']:.2f} (target >= 1.7)"),
+                                                    f"{result['sweep_speedup_2_workers']:.2f} (target >= 1.8)"),
             ("(e) peak memory, 60 s run + trace", f"{memory:.0f} MB   (target <= 100)"),
-            ("(f) one ILC trial / one PID run", f"{result['ilc_trial_over_pid']:.2f}   (target <= 1.1)")]
+            ("(f) one ILC trial / one PID run", f"{result['ilc_trial_over_pid']:.2f}   (target <= 1.1)"),
+            ("(g) sweep on Dask / on the pool", f"{result['dask_over_pool']:.2f}   (target <= 1.15)"),
+            ("(h) Monte Carlo, 3 s runs, 2 workers", f"{mc_rate:.0f} runs per minute")]
     width = max(len(r[0]) for r in rows)
     for name, value in rows:
         print(f"{name:{width}s}  {value}")

@@ -1,7 +1,6 @@
 """Studies at scale: the lean stepping model, tolerance draws, Monte Carlo and sensitivity, lost workers,
 and Dask (a LocalCluster, and a scheduler and worker started with the dask CLI)."""
 import dataclasses
-import math
 import os
 import socket
 import subprocess
@@ -189,19 +188,20 @@ def test_unreachable_scheduler_is_a_clear_error_and_writes_nothing(tmp_path):
 def test_dask_cli_scheduler_and_worker_run_a_study_bit_for_bit(tmp_path):
     """A scheduler and a worker started with the dask CLI as separate processes (the installed package only,
     started in another folder): the Monte Carlo study's JSON equals the local pool's."""
-    pytest.importorskip("distributed")
+    distributed = pytest.importorskip("distributed")
     port = _free_port()
-    dask = [sys.executable, "-m", "distributed.cli.dask_scheduler"]  # what the `dask scheduler` CLI runs
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    procs = [subprocess.Popen([str(Path(sys.executable).parent / "dask"), "scheduler", "--host", "127.0.0.1",
+    dask = str(Path(sys.executable).parent / "dask")  # the CLI the package installs beside this Python
+    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1",
                                "--port", str(port), "--no-dashboard"], cwd=tmp_path, env=env,
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
     try:
-        time.sleep(1.0)
-        procs.append(subprocess.Popen([str(Path(sys.executable).parent / "dask"), "worker",
+        procs.append(subprocess.Popen([dask, "worker",
                                        f"tcp://127.0.0.1:{port}", "--nthreads", "1", "--nworkers", "2",
                                        "--no-dashboard"], cwd=tmp_path, env=env,
                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        with distributed.Client(f"tcp://127.0.0.1:{port}", timeout="60s") as client:
+            client.wait_for_workers(2, timeout=120)  # both worker processes up, however loaded the machine
         args = ["experiment", "monte-carlo", "--runs", "4", "--quiet", "--json"]
         remote = run_cli(*args, "--scheduler", f"tcp://127.0.0.1:{port}", timeout=180)
         local = run_cli(*args, "--workers", "2", timeout=180)
@@ -211,4 +211,3 @@ def test_dask_cli_scheduler_and_worker_run_a_study_bit_for_bit(tmp_path):
         for p in reversed(procs):
             p.terminate()
             p.wait(timeout=30)
-    del dask
