@@ -20,7 +20,7 @@ from controllers.errors import ConfigError
 from twin.sim.scenario import Scenario
 from twin.sim.sweep import sweep
 from twin.sim.trajectories import FileReference, RandomPath, Sine, Staircase, Step, Trajectory
-from twin.studies.experiments import ExperimentResult
+from twin.studies.result import ExperimentResult
 from twin.viz.plots import error_scale, new_figure, save_figure, settings_caption
 
 # paper-like runs as the experiments run them (Table 1's first row, Fig. 11's step, Fig. 12's staircase,

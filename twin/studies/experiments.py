@@ -20,18 +20,18 @@ Closed-loop runs go through ``twin.sweep`` (a process pool by default). Definiti
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numpy as np
 
 from controllers.errors import ConfigError
-from twin.sim.api import RunResult, Twin
+from twin.sim.api import Twin
 from twin.sim.loop import Trace
 from twin.params import TwinParams
 from twin.sim.scenario import Scenario
 from twin.sim.sweep import SweepOutcome, sweep
 from twin.sim.trajectories import RandomPath, Sine, Staircase, Step
+from twin.studies.result import ExperimentResult
 
 TABLE1_ROWS = [(0.5e-3, 1.0), (0.5e-3, 5.0), (0.5e-3, 10.0), (1.0e-3, 1.0), (2.5e-3, 1.0), (5.0e-3, 1.0)]
 PAPER_TABLE1_COIL_ONLY_UM = {(0.5e-3, 1.0): (0.119, 0.394), (0.5e-3, 5.0): (0.280, 0.547),
@@ -55,22 +55,6 @@ def paper_kp(frequency_hz: float) -> float:
         if frequency_hz <= f + 1e-9:
             return PAPER_KP_BY_FREQUENCY_HZ[f]
     return PAPER_KP_BY_FREQUENCY_HZ[max(PAPER_KP_BY_FREQUENCY_HZ)]
-
-
-@dataclass
-class ExperimentResult:
-    """An experiment's JSON-ready ``data``, and per run label the ``traces`` and ``settings``
-    (``RunResult.to_json()`` without its events) that figures draw and caption."""
-
-    name: str
-    data: dict[str, Any]
-    traces: dict[str, Trace] = field(default_factory=dict)
-    settings: dict[str, dict[str, Any]] = field(default_factory=dict)
-
-    def keep(self, label: str, result: RunResult, *, trace: bool = True) -> None:
-        if trace:
-            self.traces[label] = result.trace
-        self.settings[label] = {k: v for k, v in result.to_json().items() if k != "events"}
 
 
 Options = dict[str, Any]
@@ -338,13 +322,13 @@ def design(**_: Any) -> ExperimentResult:
 
 
 def monte_carlo(**options: Any) -> ExperimentResult:
-    """Monte Carlo tolerance analysis: stages drawn from their tolerances, RMSE/MAXE percentiles and yield."""
+    """Monte Carlo tolerance analysis: stages drawn from the tolerances of Sec. 2.3-4.1, RMSE/MAXE percentiles, yield."""
     from twin.studies.monte_carlo import monte_carlo as study
     return study(**options)
 
 
 def sensitivity(**options: Any) -> ExperimentResult:
-    """Global sensitivity of RMSE (or MAXE) to the tolerances: Sobol' S1/ST or Morris mu*/sigma (SALib)."""
+    """Global sensitivity of RMSE (or MAXE) to the tolerances of Sec. 2.3-4.1: Sobol' S1/ST or Morris mu*/sigma."""
     from twin.studies.monte_carlo import sensitivity as study
     return study(**options)
 

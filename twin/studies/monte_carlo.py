@@ -30,7 +30,7 @@ from twin.params import TwinParams
 from twin.sim.scenario import Scenario
 from twin.sim.sweep import sweep
 from twin.studies.compare import PRESETS, trajectory_for
-from twin.studies.experiments import ExperimentResult
+from twin.studies.result import ExperimentResult
 from twin.studies.tolerances import draw, load_tolerances, unit_overrides
 
 MAX_RUNS = 100_000
@@ -76,7 +76,7 @@ def monte_carlo(*, runs: int | None = None, trajectories: Any = None, tolerances
                 seed: int = 0, sampler: str = "sobol", spec_rmse_m: float | None = SPEC_RMSE_M,
                 spec_maxe_m: float | None = None, keep_traces: bool = False, quick: bool = False,
                 overrides: dict | None = None, kp: float | None = None, **options: Any) -> ExperimentResult:
-    """Monte Carlo tolerance analysis: stages drawn from their tolerances, RMSE/MAXE percentiles and yield."""
+    """Monte Carlo tolerance analysis: stages drawn from the tolerances of Sec. 2.3-4.1, RMSE/MAXE percentiles, yield."""
     runs = _count("--runs", runs, DEFAULT_RUNS[quick])
     names = _trajectories(trajectories)
     spec_rmse_m, spec_maxe_m = _spec("--spec-rmse", spec_rmse_m), _spec("--spec-maxe", spec_maxe_m)
@@ -140,7 +140,7 @@ def _influence(tols, values: np.ndarray, metric: np.ndarray) -> list[dict[str, A
 def sensitivity(*, method: str = "sobol", samples: int | None = None, trajectories: Any = None,
                 metric: str = "rmse", tolerances: str | Path | None = None, seed: int = 0, quick: bool = False,
                 overrides: dict | None = None, kp: float | None = None, **options: Any) -> ExperimentResult:
-    """Global sensitivity of RMSE (or MAXE) to the tolerances: Sobol' S1/ST or Morris mu*/sigma (SALib)."""
+    """Global sensitivity of RMSE (or MAXE) to the tolerances of Sec. 2.3-4.1: Sobol' S1/ST or Morris mu*/sigma."""
     if method not in METHODS:
         raise ConfigError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
     if metric not in METRICS:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from twin.studies.experiments import ExperimentResult
+from twin.studies.result import ExperimentResult
 from twin.viz.plots import new_figure
 
 

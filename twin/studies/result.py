@@ -1,0 +1,24 @@
+"""What every experiment and study returns: ``ExperimentResult`` (JSON-ready data, and the traces its figures draw)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from twin.sim.api import RunResult
+from twin.sim.loop import Trace
+
+
+@dataclass
+class ExperimentResult:
+    """An experiment's JSON-ready ``data``, and per run label the ``traces`` and ``settings``
+    (``RunResult.to_json()`` without its events) that figures draw and caption."""
+
+    name: str
+    data: dict[str, Any]
+    traces: dict[str, Trace] = field(default_factory=dict)
+    settings: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def keep(self, label: str, result: RunResult, *, trace: bool = True) -> None:
+        if trace:
+            self.traces[label] = result.trace
+        self.settings[label] = {k: v for k, v in result.to_json().items() if k != "events"}
