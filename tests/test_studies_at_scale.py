@@ -121,6 +121,7 @@ def test_monte_carlo_summaries_percentiles_yield_and_failures(tmp_path):
     k_nom = TwinParams.default().mechanics.stiffness_N_per_m
     off = [abs(u["parameters"]["mechanics.stiffness_N_per_m"] - k_nom) for u in d["units"]]
     assert spearmanr(off, rmse).statistic > 0.8, (off, rmse)
+    assert d["influence"]["sine"][0]["spearman_rho_deviation"] == pytest.approx(spearmanr(off, rmse).statistic)
     # Kp far beyond the loop's stability (the e-coil's loop is unstable above Kp ~ 1e4): every run diverges,
     # is counted as failed, and keeps its drawn parameters
     bad = monte_carlo(runs=3, tolerances=tol, workers=1, kp=1e6, quick=True).data

@@ -9,8 +9,9 @@ electronics vary, the controller keeps its nominal model). Runs go through ``twi
   noise seed) on each trajectory preset (``twin.studies.compare.PRESETS``; the metrics window as there).
   Percentiles p5/p50/p95 of RMSE and MAXE per trajectory; the yield is the fraction of stages whose every run
   finished with RMSE <= ``spec_rmse_m`` (and MAXE <= ``spec_maxe_m`` if given). A failed (diverged) run counts
-  against the yield and is listed with its parameters. ``influence`` ranks the parameters by the magnitude of
-  their Spearman rank correlation with the RMSE.
+  against the yield and is listed with its parameters. ``influence`` ranks the parameters by the Spearman
+  rank correlation of their deviation from nominal, |x - x0|, with the RMSE: the controller is matched to the
+  nominal stage, so a part off either way costs accuracy (the value itself correlates with ~0).
 - sensitivity: SALib's Sobol' indices (Saltelli sampling, first-order S1 and total ST with 95 % confidence
   intervals, ``samples`` base samples -> samples (d + 2) runs) or Morris elementary effects (mu*, sigma,
   ``samples`` trajectories -> samples (d + 1) runs) of the RMSE (or MAXE) of one trajectory, one noise seed.
@@ -126,15 +127,15 @@ def monte_carlo(*, runs: int | None = None, trajectories: Any = None, tolerances
 
 
 def _influence(tols, values: np.ndarray, metric: np.ndarray) -> list[dict[str, Any]]:
-    """Parameters ranked by |Spearman rho| with the metric (0 for a parameter that did not vary)."""
+    """Parameters ranked by Spearman rho of |x - nominal| with the metric (0 for one that did not vary)."""
     rows = []
     for j, t in enumerate(tols):
-        column = values[:, j] if len(values) else np.array([])
+        column = np.abs(values[:, j] - t.nominal) if len(values) else np.array([])
         rho = 0.0
         if len(column) > 2 and np.ptp(column) > 0 and np.ptp(metric) > 0:
             rho = float(spearmanr(column, metric).statistic)
-        rows.append({"parameter": t.name, "spearman_rho": rho})
-    return sorted(rows, key=lambda r: -abs(r["spearman_rho"]))
+        rows.append({"parameter": t.name, "spearman_rho_deviation": rho})
+    return sorted(rows, key=lambda r: -r["spearman_rho_deviation"])
 
 
 def sensitivity(*, method: str = "sobol", samples: int | None = None, trajectories: Any = None,
@@ -205,7 +206,8 @@ def summary_lines(result: ExperimentResult) -> list[str]:
             top = d["influence"][name][0] if d["influence"][name] else None
             lines.append(f"{name}: RMSE p5/p50/p95 " + ("-" if r is None else "/".join(_um(r[k]) for k in r))
                          + ", MAXE " + ("-" if m is None else "/".join(_um(m[k]) for k in m))
-                         + (f"; most influential {top['parameter']} (rho {top['spearman_rho']:+.2f})" if top else ""))
+                         + (f"; most influential {top['parameter']} (rho of |deviation| {top['spearman_rho_deviation']:+.2f})"
+                            if top else ""))
         lines += [f"failed: unit {f['unit']} {f['trajectory']}: {f['error']}" for f in d["failed_runs"][:10]]
         return lines
     if d["indices"] is None:

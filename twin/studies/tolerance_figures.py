@@ -36,8 +36,11 @@ def _monte_carlo(d: dict):
         if top is not None:
             x = np.array([u["parameters"][top] for u in ok])
             ax.scatter(x, rmse, s=8, alpha=0.6)
-            rho = d["influence"][name][0]["spearman_rho"]
-            ax.set(xlabel=top, ylabel="RMSE (um)", title=f"most influential: Spearman rho {rho:+.2f}")
+            rho = d["influence"][name][0]["spearman_rho_deviation"]
+            nominal = next(t["nominal"] for t in d["tolerances"] if t["name"] == top)
+            ax.axvline(nominal, color="grey", lw=0.8, label="nominal (the controller's model)")
+            ax.legend()
+            ax.set(xlabel=top, ylabel="RMSE (um)", title=f"most influential: Spearman rho of |deviation| {rho:+.2f}")
         ax.grid(alpha=0.3)
     fig.suptitle(f"Monte Carlo: {d['runs']} stages ({d['sampler']}, seed {d['seed']}), yield "
                  f"{100 * d['yield']:.1f} %, {len(d['failed_runs'])} failed runs")
