@@ -212,4 +212,5 @@ class StagePhysics:
 
     def warnings(self) -> list[str]:
         """Names of MuJoCo warnings raised so far."""
-        return [mujoco.mjtWarning(i).name for i, w in enumerate(self.data.warning) if w.number > 0]
+        # the struct array's number field at once: iterating the structs costs ~100 us per call
+        return [mujoco.mjtWarning(int(i)).name for i in np.flatnonzero(self.data.warning.number)]
