@@ -20,18 +20,18 @@ Closed-loop runs go through ``twin.sweep`` (a process pool by default). Definiti
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numpy as np
 
 from controllers.errors import ConfigError
-from twin.sim.api import RunResult, Twin
+from twin.sim.api import Twin
 from twin.sim.loop import Trace
 from twin.params import TwinParams
 from twin.sim.scenario import Scenario
 from twin.sim.sweep import SweepOutcome, sweep
 from twin.sim.trajectories import RandomPath, Sine, Staircase, Step
+from twin.studies.result import ExperimentResult
 
 TABLE1_ROWS = [(0.5e-3, 1.0), (0.5e-3, 5.0), (0.5e-3, 10.0), (1.0e-3, 1.0), (2.5e-3, 1.0), (5.0e-3, 1.0)]
 PAPER_TABLE1_COIL_ONLY_UM = {(0.5e-3, 1.0): (0.119, 0.394), (0.5e-3, 5.0): (0.280, 0.547),
@@ -55,22 +55,6 @@ def paper_kp(frequency_hz: float) -> float:
         if frequency_hz <= f + 1e-9:
             return PAPER_KP_BY_FREQUENCY_HZ[f]
     return PAPER_KP_BY_FREQUENCY_HZ[max(PAPER_KP_BY_FREQUENCY_HZ)]
-
-
-@dataclass
-class ExperimentResult:
-    """An experiment's JSON-ready ``data``, and per run label the ``traces`` and ``settings``
-    (``RunResult.to_json()`` without its events) that figures draw and caption."""
-
-    name: str
-    data: dict[str, Any]
-    traces: dict[str, Trace] = field(default_factory=dict)
-    settings: dict[str, dict[str, Any]] = field(default_factory=dict)
-
-    def keep(self, label: str, result: RunResult, *, trace: bool = True) -> None:
-        if trace:
-            self.traces[label] = result.trace
-        self.settings[label] = {k: v for k, v in result.to_json().items() if k != "events"}
 
 
 Options = dict[str, Any]
@@ -337,10 +321,27 @@ def design(**_: Any) -> ExperimentResult:
     return ExperimentResult("design", {"values": design_values()})
 
 
+def monte_carlo(**options: Any) -> ExperimentResult:
+    """Monte Carlo tolerance analysis: stages drawn from the tolerances of Sec. 2.3-4.1, RMSE/MAXE percentiles, yield."""
+    from twin.studies.monte_carlo import monte_carlo as study
+    return study(**options)
+
+
+def sensitivity(**options: Any) -> ExperimentResult:
+    """Global sensitivity of RMSE (or MAXE) to the tolerances of Sec. 2.3-4.1: Sobol' S1/ST or Morris mu*/sigma."""
+    from twin.studies.monte_carlo import sensitivity as study
+    return study(**options)
+
+
 EXPERIMENTS: dict[str, Callable[..., ExperimentResult]] = {
     "identify": identify, "table1": table1, "step": step, "resolution": resolution, "gain-sweep": gain_sweep,
     "random-path": random_path, "ablation": ablation, "phase-lag": phase_lag, "loop-margins": loop_margins,
+    "monte-carlo": monte_carlo, "sensitivity": sensitivity,
 }
+# studies beyond the paper, of many drawn stages (twin.studies.monte_carlo): not in the report, own options
+STUDIES = ("monte-carlo", "sensitivity")
+# experiments whose runs go through twin.sweep, so --scheduler can send them to a cluster
+SWEEPING = ("table1", "step", "resolution", "gain-sweep", "random-path", "ablation", "phase-lag") + STUDIES
 
 
 def experiment_list() -> list[str]:
@@ -351,6 +352,9 @@ def experiment_list() -> list[str]:
 def summary_lines(result: ExperimentResult) -> list[str]:
     """Human-readable lines for a result (the CLI's text output)."""
     d = result.data
+    if result.name in STUDIES:
+        from twin.studies.monte_carlo import summary_lines as study_lines
+        return study_lines(result)
     if result.name == "identify":
         p = d["paper"]
         return [f"m = {d['m_kg']:.4f} kg, c = {d['c_N_s_per_m']:.3f} N s/m, k = {d['k_N_per_m']:.1f} N/m, "
