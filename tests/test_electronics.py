@@ -4,6 +4,9 @@ import math
 import mujoco
 import numpy as np
 import pytest
+import scipy.signal
+
+from conftest import kf_reference, static_reference_m
 
 from twin.hardware.electronics import CurrentDriveModel, Dac, SummingAmplifierModel
 from twin.hardware.encoder import EncoderModel
@@ -13,18 +16,34 @@ from twin.params import CurrentDrive, Dacs, Encoder, SummingAmplifier
 LSB = 20.0 / 65536
 
 
-def test_dac_lsb_and_clipping():
+def test_dac_lsb_and_clipping_at_the_end_codes():
+    """Codes -32768..32767 pass unclipped; one code beyond either end clips to it and raises the flag."""
     dac = Dac(Dacs())
     assert dac.scale.lsb_V == pytest.approx(305.176e-6, rel=1e-5)
-    assert dac.volts(1) == (pytest.approx(LSB), False)
-    assert dac.volts(40000) == (pytest.approx(32767 * LSB), True)
-    assert dac.volts(-40000) == (pytest.approx(-10.0), True)
+    assert dac.volts(1) == (pytest.approx(LSB, rel=1e-12), False)
+    assert dac.volts(32767) == (pytest.approx(32767 * LSB, rel=1e-12), False)
+    assert dac.volts(32768) == (pytest.approx(32767 * LSB, rel=1e-12), True)
+    assert dac.volts(40000) == (pytest.approx(32767 * LSB, rel=1e-12), True)
+    assert dac.volts(-32768) == (pytest.approx(-10.0, rel=1e-12), False)
+    assert dac.volts(-32769) == (pytest.approx(-10.0, rel=1e-12), True)
 
 
-def test_dac_inl_bow_is_largest_at_mid_scale():
-    dac = Dac(Dacs(inl_lsb=2.0), np.random.default_rng(0))
-    assert dac.volts(0)[0] == pytest.approx(2.0 * LSB)
-    assert dac.volts(-32768)[0] == pytest.approx(-10.0)
+@pytest.mark.parametrize("code, bow_lsb", [
+    (0, 2.0), (16384, 1.5), (-16384, 1.5), (8192, 2.0 * (1 - 1 / 16)), (-32768, 0.0),
+    (32767, 2.0 * (1 - (32767 / 32768) ** 2)),
+])
+def test_dac_inl_is_a_parabolic_bow_of_the_stated_peak(code, bow_lsb):
+    """INL 2 LSB: error = 2 (1 - u^2) LSB with u = code / 32768: the peak at mid-scale, zero at the ends."""
+    v, clipped = Dac(Dacs(inl_lsb=2.0), np.random.default_rng(0)).volts(code)
+    assert (v - code * LSB) / LSB == pytest.approx(bow_lsb, abs=1e-9) and not clipped
+
+
+def test_dac_inl_and_dnl_add():
+    """With both options the per-code error is the bow plus the same seeded DNL draws as without the bow."""
+    dnl_only = Dac(Dacs(dnl_lsb=0.5), np.random.default_rng(1)).error_V / LSB
+    both = Dac(Dacs(inl_lsb=1.0, dnl_lsb=0.5), np.random.default_rng(1)).error_V / LSB
+    u = np.arange(-32768, 32768) / 32768
+    np.testing.assert_allclose(both - dnl_only, 1.0 - u * u, atol=1e-9)
 
 
 def test_summing_amplifier_eq4_with_A_47():
@@ -50,8 +69,10 @@ def test_current_drive_transconductance_and_limits():
     wide = CurrentDriveModel(CurrentDrive(compliance_voltage_V=100.0), 11.9)
     assert wide.current(15.0, 0.0, 0.0) == (4.0, True)
     assert wide.current(-15.0, 0.0, 0.0) == (-4.0, True)
-    # back-EMF Kf v eats into the compliance in the direction of motion
-    assert drive.current(15.0, 0.0, 2.0)[0] == pytest.approx(22.0 / 11.9)
+    # back-EMF Kf v eats into the compliance in the direction of motion and adds to it against it
+    assert drive.current(15.0, 0.0, 2.0) == (pytest.approx(22.0 / 11.9, rel=1e-12), True)
+    assert drive.current(-15.0, 0.0, 2.0) == (pytest.approx(-26.0 / 11.9, rel=1e-12), True)
+    assert drive.current(-15.0, 0.0, -2.0) == (pytest.approx(-22.0 / 11.9, rel=1e-12), True)
 
 
 def test_drive_step_response_time_constant(twin):
@@ -91,15 +112,13 @@ def test_same_seed_bit_identical_other_seed_different(twin):
 
 
 def test_force_constant_error_d4_scales_the_static_displacement(twin):
-    from twin.sim.api import static_position_m
     scaled = twin.with_overrides(**{"disturbances.d4.offset": 0.05})
     base_trace, _ = twin.run_open_loop(0.1, duration=1.0)
     d4_trace, _ = scaled.run_open_loop(0.1, duration=1.0)
-    k = twin.params.mechanics.stiffness_N_per_m
     # the same DAC code, hence the same current, in both runs: the ratio of positions is the ratio of statics
     i = base_trace.current_A[-1]
-    expected = static_position_m(twin.plant_table.scaled(1.05), i, k) / static_position_m(twin.plant_table, i, k)
-    assert d4_trace.true_position_m[-1] / base_trace.true_position_m[-1] == pytest.approx(expected, rel=1e-6)
+    assert base_trace.true_position_m[-1] == pytest.approx(static_reference_m(i), rel=1e-6)
+    assert d4_trace.true_position_m[-1] == pytest.approx(static_reference_m(i, scale=1.05), rel=1e-6)
 
 
 def _hold_codes(twin, code1: int, code2: int, samples: int = 1500) -> float:
@@ -123,12 +142,12 @@ def test_one_dac_lsb_moves_the_head_by_eq2(twin):
     base = -2000  # V_drive = +0.61 V (the summer inverts): a push current of 0.25 A
     i0 = t * (-base * lsb) + offset
     x0 = _hold_codes(twin, base, 0)
-    assert x0 == pytest.approx(twin.static_position_m(i0), rel=1e-6)
+    assert x0 == pytest.approx(static_reference_m(i0), rel=1e-6)
     step1 = _hold_codes(twin, base - 1, 0) - x0
     step2 = _hold_codes(twin, base, -1) - x0
-    assert step1 == pytest.approx(twin.static_position_m(i0 + t * lsb) - x0, rel=1e-4)  # 0.92 um: coil only
-    assert step2 == pytest.approx(twin.static_position_m(i0 + t * lsb / 47.0) - x0, rel=1e-3)  # 20 nm: e-coil
-    kf = twin.plant_table.constant(x0, 1.0)
+    assert step1 == pytest.approx(static_reference_m(i0 + t * lsb) - x0, rel=1e-4)  # 0.92 um: coil only
+    assert step2 == pytest.approx(static_reference_m(i0 + t * lsb / 47.0) - x0, rel=1e-3)  # 20 nm: e-coil
+    kf = kf_reference(x0, 1.0)
     assert step1 == pytest.approx(lsb * t * kf / 1691.0, rel=0.025)  # Eq. 2 itself
 
 
@@ -140,11 +159,103 @@ def test_dac_dnl_option_draws_per_code_errors_of_the_stated_rms():
     assert dac.volts(1)[0] == pytest.approx(LSB * (1 + errors[32769]))
 
 
+def _hardware(twin, **overrides):
+    from twin.hardware.stage_hardware import StageHardware
+    tw = twin.with_overrides(**overrides) if overrides else twin
+    return StageHardware(tw.params, tw.model)
+
+
 def test_encoder_reads_the_scale_so_a_head_tilt_shows_as_abbe_error(twin):
-    """The scale sits 24.5 mm off the axis: a tilt theta about z moves its reading by -0.0245 m * theta."""
-    ph = StagePhysics(twin.model)
-    theta = 1e-6
-    ph.data.qpos[twin.model.jnt_qposadr[twin.model.joint("head_tilt_z").id]] = theta
-    ph.sync()
-    assert ph.head_position_m == 0.0
-    assert ph.scale_position_m == pytest.approx(-0.0245 * theta, rel=1e-6)
+    """A torque tilts the head about z; the scale, 24.5 mm off the axis (and 5 mm ahead), reads the tilt.
+
+    tau = 1 mN m on the tilt stiffness I (2 pi 203.5 Hz)^2 = 17.98 N m/rad gives theta = 5.6e-5 rad, so the
+    scale moves by 0.005 (cos theta - 1) - 0.0245 sin theta = -1.36 um: 136 counts, while the head's x stays.
+    """
+    from twin.plant.actuator import lorentz_gain_installed
+    hw = _hardware(twin)
+    ph = hw.physics
+    tau = 1e-3
+    ph.xfrc_applied[ph.head_body, 5] = tau  # torque about z; advance() writes only the x force d5
+    with lorentz_gain_installed():
+        for _ in range(1000):  # 1 s: the tilt mode (zeta 1 %, 1279 rad/s) decays by e^-12.8
+            hw.write_dacs(-39, 0)  # cancels the drive's -5 mA offset to 19 uA
+            hw.advance()
+    theta = tau / (1.1e-5 * (2 * math.pi * 203.5) ** 2)
+    shift = 0.005 * (math.cos(theta) - 1.0) - 0.0245 * math.sin(theta)
+    assert shift / 10e-9 == pytest.approx(-136.2, abs=0.1)
+    assert ph.scale_position_m - ph.head_position_m == pytest.approx(shift, rel=1e-3)
+    assert abs(hw.read_encoder() - (ph.head_position_m + shift) / 10e-9) <= 0.5 + 0.2
+
+
+def test_dac_codes_take_effect_in_the_sample_they_are_written(twin):
+    """Zero computation delay: the drive voltage and current of a sample come from the codes written in it."""
+    from twin.plant.actuator import lorentz_gain_installed
+    hw = _hardware(twin)
+    with lorentz_gain_installed():
+        hw.write_dacs(-2000, 0)
+        hw.advance()
+        assert hw.drive_voltage_V == pytest.approx(2000 * LSB, rel=1e-12)
+        i = 0.4217 * 2000 * LSB - 0.005
+        assert hw.commanded_current_A == pytest.approx(i, rel=1e-12)
+        # and the 5 kHz drive (tau = 31.8 us) has reached it within the 1 ms sample
+        assert hw.physics.coil_current_A == pytest.approx(i, rel=1e-9)
+        hw.write_dacs(0, -4700)
+        hw.advance()
+        assert hw.drive_voltage_V == pytest.approx(4700 * LSB / 47.0, rel=1e-12)
+        hw.write_dacs(32767, 32767)  # the top codes: not clipped
+        hw.advance()
+        hw.write_dacs(-32768, 32768)  # the bottom code is not clipped; one beyond the top is
+        hw.advance()
+    assert [(e.kind, e.start_s, e.samples) for e in hw.events.events if e.kind.startswith("dac")] == [
+        ("dac2_clip", pytest.approx(0.003), 1)]
+
+
+@pytest.mark.parametrize("velocity", [0.05, -0.05])
+def test_back_emf_narrows_the_drive_compliance_in_the_direction_of_motion(twin, velocity):
+    """A coil moving at v induces Kf v against the drive: of the 24 V, 24 - Kf v is left for R i while
+    pushing along +x, and 24 + Kf v while pulling (Kf v signed). The drive is asked for 4.2 A either way."""
+    from twin.plant.actuator import lorentz_gain_installed
+    emf = {}
+    for code1, sign in ((-32768, 1.0), (32767, -1.0)):
+        hw = _hardware(twin)
+        ph = hw.physics
+        ph.data.qvel[0] = velocity  # the outer slide: the head (q_outer + q_inner) moves at v
+        hw.write_dacs(code1, 0)
+        with lorentz_gain_installed():
+            hw.advance()
+        # at rest at x = 0 with no current yet, the back-EMF uses Kf(0, push)
+        emf[sign] = kf_reference(0.0, 1.0) * velocity
+        assert hw.commanded_current_A == pytest.approx(sign * (24.0 - sign * emf[sign]) / 11.9, rel=1e-12)
+        assert any(e.kind == "drive_limit" for e in hw.events.events)
+
+
+def test_summer_r2_follows_the_runs_gain_A(twin):
+    """R2 = A RF for the A of each run (D5): V_drive = -(V1 + V2 / A) with A = 10 here, not the default 47."""
+    from twin import Staircase
+    result = twin.run(Staircase(step_height=10e-9, dwell=0.05, steps=2, start=0.05), duration=0.2, gain_A=10.0)
+    tr = result.trace
+    assert np.count_nonzero(tr.dac2_code) > 50
+    np.testing.assert_allclose(tr.drive_voltage_V, -(tr.dac1_code * LSB + tr.dac2_code * LSB / 10.0),
+                               rtol=1e-12, atol=1e-15)
+    assert twin.hardware(gain_A=10.0).summer.r2_ohm == pytest.approx(100e3, rel=1e-12)
+    fixed = twin.with_overrides(**{"summing.r2_ohm": 220e3})  # a fitted resistor overrides A
+    assert fixed.hardware(gain_A=10.0).summer.r2_ohm == 220e3
+
+
+def test_environmental_force_d5_sets_the_standstill_spectrum(twin):
+    """d5 (white, sigma = 1 mN held per 1 ms sample) seen by the encoder at standstill: below 15 Hz the head
+    follows the low-frequency plant, S_x(f) = 2 sigma^2 Ts sinc^2(f Ts) |1 / (k - m w^2 + j c w)|^2 (one-sided).
+
+    8 s at 1 Hz resolution gives 15 Welch segments; the mean of 14 bins of their ratio has a spread of ~8 %,
+    so 25 % is three of those. Without d5 the head stands still (the spectrum is the quantization's, ~1e-5).
+    """
+    sigma, ts = 1e-3, 1e-3
+    noisy = twin.with_overrides(**{"disturbances.d5.level": sigma})
+    trace, _ = noisy.run_open_loop(0.0, duration=8.0, seed=4)
+    f, psd = scipy.signal.welch(trace.measured_m, fs=1 / ts, nperseg=1000)
+    band = (f >= 2.0) & (f <= 15.0)
+    w = 2 * math.pi * f[band]
+    expected = 2 * sigma ** 2 * ts * np.sinc(f[band] * ts) ** 2 / np.abs(1691.0 - 0.085 * w * w + 9.243j * w) ** 2
+    assert np.mean(psd[band] / expected) == pytest.approx(1.0, abs=0.25)
+    quiet, _ = twin.run_open_loop(0.0, duration=8.0, seed=4)
+    assert np.mean(scipy.signal.welch(quiet.measured_m, fs=1 / ts, nperseg=1000)[1][band] / expected) < 1e-3
