@@ -1,21 +1,46 @@
 """The closed loop at reduced duration, and the CLI's runs and errors."""
 import json
+import math
 
 import numpy as np
 import pytest
 
-from conftest import run_cli
+from conftest import LSB_V, run_cli, static_reference_m
+from controllers.errors import ConfigError
 from twin import RunDiverged, Sine, Staircase
+from twin.sim.loop import Trace, metrics
+
+
+def _hand_metrics(t_s, error_m, start_s):
+    e = np.asarray(error_m)[np.asarray(t_s) >= start_s - 1e-12]
+    return math.sqrt(float(np.sum(e * e)) / e.size), float(np.max(np.abs(e)))
+
+
+def test_metrics_are_rms_and_peak_of_the_error_in_the_window():
+    """A hand example: e = (10, 3, -4, 0, 0) um at 0..4 ms, window from 1 ms: RMSE sqrt(25/4) = 2.5 um
+    (the mean absolute error would be 1.75), MAXE 4 um; the start-up sample of 10 um is outside."""
+    tr = Trace.empty(5)
+    tr.t_s[:] = np.arange(5) * 1e-3
+    tr.error_m[:] = np.array([10.0, 3.0, -4.0, 0.0, 0.0]) * 1e-6
+    m = metrics(tr, 1e-3)
+    assert (m.rmse_m, m.maxe_m) == (pytest.approx(2.5e-6, rel=1e-12), pytest.approx(4e-6, rel=1e-12))
+    assert (m.window_start_s, m.window_end_s) == (pytest.approx(1e-3), pytest.approx(4e-3))
+    assert metrics(tr, 0.0).maxe_m == pytest.approx(10e-6)
+    with pytest.raises(ConfigError, match="after the run's end"):
+        metrics(tr, 5e-3)
 
 
 @pytest.mark.parametrize("ecoil", [False, True])
-def test_half_millimetre_1hz_sine_tracked_below_1um(twin, ecoil):
+def test_half_millimetre_1hz_sine_tracked_within_the_papers_error(twin, ecoil):
+    """Table 1, 0.5 mm at 1 Hz: the stage measured RMSE 0.119 um and MAXE 0.394 um with the coil only. The
+    default twin has no environmental disturbance (d5 calibrated to 0), so it must do no worse."""
     result = twin.run(Sine(amplitude=0.5e-3, frequency=1.0), duration=2.0, ecoil=ecoil, transient_s=1.0)
-    assert result.rmse < 1e-6
-    assert result.metrics.window_start_s == pytest.approx(1.0)
     tr = result.trace
     assert len(tr) == 2000 and tr.t_s[1] == pytest.approx(1e-3)
-    np.testing.assert_allclose(tr.error_m, tr.measured_m - tr.reference_m)
+    np.testing.assert_allclose(tr.error_m, tr.measured_m - tr.reference_m)  # e = y - r, the paper's sign
+    assert (result.rmse, result.maxe) == pytest.approx(_hand_metrics(tr.t_s, tr.error_m, 1.0), rel=1e-12)
+    assert result.metrics.window_start_s == pytest.approx(1.0)
+    assert result.rmse < 0.119e-6 and result.maxe < 0.394e-6
     # the encoder reads the head to within its +-5 nm quantization (plus the tilt's Abbe error, nil here)
     assert np.max(np.abs(tr.measured_m - tr.true_position_m)) <= 5e-9 + 1e-12
 
@@ -36,8 +61,12 @@ def test_cli_open_loop_json():
     out = run_cli("run", "open-loop", "--current", "0.1A", "--duration", "1s", "--json", "--quiet")
     assert out.returncode == 0, out.stderr
     payload = json.loads(out.stdout)
-    assert payload["final_position_m"] == pytest.approx(payload["static_position_expected_m"], rel=2e-3)
-    assert isinstance(payload["events"], list)
+    assert payload["static_position_expected_m"] == pytest.approx(static_reference_m(0.1), rel=1e-9)
+    # the current the DAC can give: 0.1 A + 5 mA offset over 0.4217 A/V is 815.9 LSB, written as code -816
+    code = round((0.1 + 0.005) / 0.4217 / LSB_V)
+    assert code == 816
+    current = 0.4217 * code * LSB_V - 0.005
+    assert payload["final_position_m"] == pytest.approx(static_reference_m(current), rel=1e-6)
 
 
 def test_cli_sine_json_and_trace(tmp_path):
@@ -46,9 +75,12 @@ def test_cli_sine_json_and_trace(tmp_path):
                   "--kp", "15", "--seed", "1", "--json", "--save-trace", str(npz), "--quiet")
     assert out.returncode == 0, out.stderr
     payload = json.loads(out.stdout)
-    assert payload["rmse_m"] < 1e-6 and payload["maxe_m"] >= payload["rmse_m"] and payload["ecoil"] is False
+    assert payload["rmse_m"] < 1e-6 and payload["ecoil"] is False and payload["seed"] == 1
     with np.load(npz) as data:
         assert data["error_m"].shape == (1500,)
+        # runs shorter than 2 s measure from t = 0
+        hand = _hand_metrics(data["t_s"], data["error_m"], 0.0)
+    assert (payload["rmse_m"], payload["maxe_m"]) == pytest.approx(hand, rel=1e-12)
 
 
 @pytest.mark.parametrize("args, message", [

@@ -106,22 +106,70 @@ def test_current_to_voltage_inverts_the_drive():
 def test_dac_scale_codes():
     dac = DacScale()
     assert dac.lsb_V == pytest.approx(20.0 / 65536)
-    assert dac.code(1.0) == round(1.0 / dac.lsb_V)
+    assert dac.code(1.0) == 3277  # 3276.8 LSB
+    assert dac.code(-1.0) == -3277 and dac.code(0.5 * 20.0 / 65536) == 1  # half an LSB rounds up
     assert dac.code(11.0) == 32767 and dac.code(-11.0) == -32768
 
 
-def test_electronic_coil_output_is_scaled_by_A():
+def _hand_controller(counts, refs, table, *, ecoil=True, gain_a=47.0):
+    """Fig. 7 written out sample by sample: FF + printed PID (15, 11500, 1, N = 100) on the main coil, PI (1, 19)
+    on F_cmd - G^-1(y) scaled by A on the e-coil, Kf by np.interp (push for F >= 0), the drive inverted with and
+    without its -5 mA offset, volts rounded to 305 uV codes. Returns [(code1, code2, F_ff, F_fb, F_meas, F_e)]."""
+    m, c, k, ts, kp, ki, kd, n = 0.085, 9.243, 1691.0, 1e-3, 15.0, 11500.0, 1.0, 100.0
+    lsb = 20.0 / 65536
+
+    def kf(y, f):
+        return np.interp(y, table.position_m, table.push_N_per_A if f >= 0 else table.pull_N_per_A)
+
+    def code(volts):
+        return int(min(max(math.floor(volts / lsb + 0.5), -32768), 32767))
+
+    out = []
+    r1 = r2 = y1 = y2 = e_prev = None
+    integ = deriv = pi_integ = 0.0
+    for count, r in zip(counts, refs):
+        y = count * 10e-9
+        if r1 is None:
+            r1 = r2 = r
+            y1 = y2 = y
+        f_ff = m * (r - 2 * r1 + r2) / ts ** 2 + c * (r - r1) / ts + k * r
+        e = r - y
+        deriv = (1 - n * ts) * deriv + kp * kd * n * (e - (e if e_prev is None else e_prev))
+        f_fb = kp * e + integ + deriv
+        integ += kp * ki * ts * e
+        e_prev = e
+        f_cmd = f_ff + f_fb
+        code1 = code(-((f_cmd / kf(y, f_cmd)) + 0.005) / 0.4217)
+        f_meas = m * (y - 2 * y1 + y2) / ts ** 2 + c * (y - y1) / ts + k * y
+        f_e = (f_cmd - f_meas) + pi_integ
+        pi_integ += 19.0 * ts * (f_cmd - f_meas)
+        code2 = code(-gain_a * (f_e / kf(y, f_e)) / 0.4217) if ecoil else 0
+        out.append((code1, code2, f_ff, f_fb, f_meas, f_e))
+        r2, r1, y2, y1 = r1, r, y1, y
+    return out
+
+
+@pytest.mark.parametrize("ecoil, gain_a", [(True, 47.0), (True, 10.0), (False, 47.0)])
+def test_stage_controller_equals_the_hand_written_signal_chain(ecoil, gain_a):
+    """Codes exactly and forces to 1e-12 over a 10 nm staircase with some encoder noise, push and pull."""
     table = shaped_table(average_N_per_A=13.5, half_gap_fraction=0.05)
-    cfg = StageControllerConfig(ecoil=True, gain_A=47.0)
-    ctl = StageController(cfg, table)
-    for count, r in [(0, 0.0), (0, 1e-6), (50, 2e-6), (150, 3e-6)]:
+    ctl = StageController(StageControllerConfig(ecoil=ecoil, gain_A=gain_a), table)
+    refs = [1e-3 + 10e-9 * (j // 4) - 2e-6 * (j >= 12) for j in range(20)]
+    counts = [100000 + (j // 5) + (-1) ** j - 200 * (j >= 13) for j in range(20)]
+    hand = _hand_controller(counts, refs, table, ecoil=ecoil, gain_a=gain_a)
+    got = []
+    for count, r in zip(counts, refs):
         code1, code2 = ctl.step(count, r)
-    s = ctl.last
-    y = 150 * 10e-9
-    i_e = s.force_ecoil_N / table.constant(y, s.force_ecoil_N)
-    assert s.current_ecoil_A == pytest.approx(i_e)
-    assert code2 == cfg.dac.code(-47.0 * i_e / 0.4217)
-    assert code1 == cfg.dac.code(-(s.current_main_A + 0.005) / 0.4217)
-    assert s.force_command_N == pytest.approx(s.force_feedforward_N + s.force_feedback_N)
-    off = StageController(StageControllerConfig(ecoil=False), table)
-    assert off.step(0, 1e-6)[1] == 0
+        s = ctl.last
+        assert (s.dac1_code, s.dac2_code) == (code1, code2)
+        assert s.force_command_N == pytest.approx(s.force_feedforward_N + s.force_feedback_N, rel=1e-12)
+        got.append((code1, code2, s.force_feedforward_N, s.force_feedback_N, s.force_measured_N, s.force_ecoil_N))
+    assert [g[:2] for g in got] == [h[:2] for h in hand]
+    forces = np.array([g[2:] for g in got])
+    expected = np.array([h[2:] for h in hand])
+    if not ecoil:
+        expected[:, 2:] = 0.0
+    np.testing.assert_allclose(forces, expected, rtol=1e-12, atol=1e-12)
+    assert len({np.sign(f) for f in forces[:, 3]}) > 1 or not ecoil  # the e-coil force takes both signs
+    ctl.reset()
+    assert ctl.step(counts[0], refs[0]) == got[0][:2]
