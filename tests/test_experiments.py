@@ -24,8 +24,9 @@ def test_identification_recovers_the_model_within_2_percent(report):
     assert ident["m_kg"] == pytest.approx(0.085, rel=0.02)
     assert ident["c_N_s_per_m"] == pytest.approx(9.243, rel=0.02)
     assert ident["k_N_per_m"] == pytest.approx(1691.0, rel=0.02)
-    assert ident["natural_frequency_hz"] == pytest.approx(np.sqrt(ident["k_N_per_m"] / ident["m_kg"]) / 2 / np.pi)
-    assert 0 < ident["fit_percent"] <= 100
+    assert ident["natural_frequency_hz"] == pytest.approx(22.45, rel=0.02)  # Sec. 4.1
+    # Sec. 4.1 reports a 93.4 % fit on the stage; the quick sweep starts at 1 Hz instead of 0.1 Hz
+    assert ident["fit_percent"] == pytest.approx(93.4, abs=2.0)
 
 
 def test_design_reproduces_the_paper():
@@ -34,10 +35,13 @@ def test_design_reproduces_the_paper():
     assert v["flexure_stiffness_three_N_per_m"] == pytest.approx(1836, abs=1)
     assert 0.39e-3 <= v["flexure_thickness_required_m"] <= 0.40e-3
     assert v["eq2_min_open_loop_step_m"] == pytest.approx(864e-9, abs=0.5e-9)
-    assert v["micro_coil_force_constant_N_per_A"] == pytest.approx(0.29, abs=0.005)
-    assert v["amplification_A_eq3"] == pytest.approx(43.4, abs=0.05)
-    # Eq. 1 scales with h^3
-    assert flexure_stiffness(0.8e-3) == pytest.approx(8 * flexure_stiffness(0.4e-3))
+    # Eq. 2 solved for Kf at 20 nm per LSB with K = 1781 N/m, T = 0.4 A/V (Sec. 2.3): 0.2918, printed as 0.29
+    assert v["micro_coil_force_constant_N_per_A"] == pytest.approx(20e-9 * 1781 * 2 ** 15 / (10.0 * 0.4), rel=1e-12)
+    # Eq. 3: A = 12.6 / Kf_micro; 43.18 with the unrounded 0.2918, 43.4 as printed from 0.29
+    assert v["amplification_A_eq3"] == pytest.approx(43.4, abs=0.3)
+    # Eq. 1 by hand for h = 0.8 mm: 2 E b h^3 / (5 l^3 + l1^3)
+    assert flexure_stiffness(0.8e-3) == pytest.approx(2 * 70.6e9 * 4e-3 * 0.8e-3 ** 3 / (5 * 22e-3 ** 3 + 18e-3 ** 3),
+                                                      rel=1e-12)
 
 
 def test_cli_design_json():
