@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv demo test bench calibrate assets clean
+.PHONY: venv demo test bench calibrate assets mutate clean
 
 venv: $(STAMP)
 
@@ -29,5 +29,12 @@ calibrate: venv
 assets: venv
 	$(BIN)/twin assets build
 
+# mutation testing of controllers/, twin/hardware/, twin/plant/ and the loop's metrics ([tool.mutmut] in
+# pyproject.toml); about 25 minutes on 2 cores; `$(BIN)/mutmut results` lists the survivors afterwards
+mutate: venv
+	$(BIN)/python -m pip install --quiet -e '.[test,mutate]'
+	rm -rf mutants
+	$(BIN)/mutmut run --max-children 2
+
 clean:
-	rm -rf $(VENV) out .pytest_cache
+	rm -rf $(VENV) out .pytest_cache mutants

@@ -6,8 +6,8 @@ import sys
 import numpy as np
 import pytest
 
-from controllers import (PID, CurrentToVoltage, DacScale, ForceToCurrent, MassSpringDamper, PIDGains, PlantInverse,
-                         StageController, StageControllerConfig, shaped_table)
+from controllers import (PID, CurrentToVoltage, DacScale, ForceConstantTable, ForceToCurrent, MassSpringDamper, PIDGains,
+                         PlantInverse, StageController, StageControllerConfig, shaped_table)
 from controllers.errors import ConfigError
 
 TS = 1e-3
@@ -173,3 +173,46 @@ def test_stage_controller_equals_the_hand_written_signal_chain(ecoil, gain_a):
     assert len({np.sign(f) for f in forces[:, 3]}) > 1 or not ecoil  # the e-coil force takes both signs
     ctl.reset()
     assert ctl.step(counts[0], refs[0]) == got[0][:2]
+
+
+def test_force_constant_table_csv_round_trip_average_and_scale(tmp_path):
+    """The shaped table averages its nominal constant over the stroke (mean of u^2 on [-1, 1] is 1/3, the gap's
+    slope averages out); written to CSV and read back it gives the same constants; scaling multiplies both."""
+    table = shaped_table(average_N_per_A=13.5, half_gap_fraction=0.05)
+    u = table.position_m / 5e-3
+    np.testing.assert_allclose(table.pull_N_per_A - table.push_N_per_A, 2 * 0.05 * 13.5 * (1 + 0.4 * u), rtol=1e-12)
+    assert table.average() == pytest.approx(13.5, rel=1e-4)  # the 0.25 mm grid's chords of u^2: 1e-5
+    path = tmp_path / "kf.csv"
+    table.to_csv(path, header_comment="made by a test\nsecond line")
+    text = path.read_text().splitlines()
+    assert text[:3] == ["# made by a test", "# second line", "position_m,push_N_per_A,pull_N_per_A"]
+    back = ForceConstantTable.from_csv(path)
+    assert back.source == str(path)
+    np.testing.assert_allclose(back.position_m, table.position_m, rtol=1e-6)
+    np.testing.assert_allclose(back.push_N_per_A, table.push_N_per_A, atol=1e-6)
+    np.testing.assert_allclose(back.pull_N_per_A, table.pull_N_per_A, atol=1e-6)
+    assert not list(tmp_path.glob("*.tmp"))
+    x = 1.3e-3
+    scaled = table.scaled(1.05)
+    assert scaled.constant(x, 1.0) == pytest.approx(1.05 * np.interp(x, table.position_m, table.push_N_per_A), rel=1e-12)
+    assert scaled.constant(x, -1.0) == pytest.approx(1.05 * np.interp(x, table.position_m, table.pull_N_per_A), rel=1e-12)
+    # held beyond the ends, interpolated between the grid points
+    assert table.constant(-7e-3, 1.0) == table.push_N_per_A[0] and table.constant(7e-3, -1.0) == table.pull_N_per_A[-1]
+    assert table.constant(table.position_m[3], 1.0) == pytest.approx(table.push_N_per_A[3], rel=1e-15)
+
+
+def test_force_constant_table_rejects_bad_files(tmp_path):
+    bad_header = tmp_path / "h.csv"
+    bad_header.write_text("x,push\n0,1\n")
+    with pytest.raises(ConfigError, match="header must contain"):
+        ForceConstantTable.from_csv(bad_header)
+    bad_row = tmp_path / "r.csv"
+    bad_row.write_text("position_m,push_N_per_A,pull_N_per_A\n-0.006,13,14\n0.006,abc,14\n")
+    with pytest.raises(ConfigError, match="line 3"):
+        ForceConstantTable.from_csv(bad_row)
+    with pytest.raises(ConfigError, match="push_N_per_A must be positive"):
+        ForceConstantTable(np.array([-6e-3, 6e-3]), np.array([13.0, -1.0]), np.array([14.0, 14.0]))
+    with pytest.raises(ConfigError, match="NaN"):
+        ForceConstantTable(np.array([-6e-3, 6e-3]), np.array([13.0, np.nan]), np.array([14.0, 14.0]))
+    with pytest.raises(ConfigError, match="1-D of equal length"):
+        ForceConstantTable(np.array([-6e-3, 6e-3]), np.array([13.0]), np.array([14.0, 14.0]))

@@ -262,3 +262,13 @@ def test_mujoco_batch_accepts_the_compiled_callback_and_refuses_the_python_one(t
     with lorentz_gain_installed(compiled=False):
         with pytest.raises(ValueError, match="mjcb_act_gain"):
             Batch(twin.model, nsim=1).step()
+
+
+def test_derivation_printout_lists_the_chain_and_its_modes(capsys):
+    from twin.plant.mechanics import main
+    main()
+    out = capsys.readouterr().out
+    assert "m = 0.085 kg, c = 9.243 N s/m, k = 1691 N/m, alpha = 0.50, f2 = 117.47 Hz" in out
+    assert "modes (Hz): [ 22.431 117.47  122.14  203.5   203.5  ]" in out
+    h = _hand_chain()
+    assert f"intermediate_mass_kg {h['m_i']:.6g}".replace(" ", "") in out.replace(" ", "")
