@@ -17,7 +17,13 @@ LSB_V = 20.0 / 2 ** 16  # 16-bit DAC over +-10 V, Sec. 2.2
 TRANSCONDUCTANCE_A_PER_V, DRIVE_OFFSET_A = 0.4217, -0.005  # Sec. 3.1
 
 
-@pytest.fixture(scope="session")
+def _twin_scope(fixture_name: str, config) -> str:
+    """One Twin per session; one per test under mutmut, which maps each function to the tests that called it
+    while it collected its statistics: a shared Twin would tie the model's derivation to the first test alone."""
+    return "function" if "mutmut" in sys.modules else "session"
+
+
+@pytest.fixture(scope=_twin_scope)
 def twin():
     from twin import Twin
     return Twin()

@@ -117,3 +117,45 @@ def test_cli_reference_from_file(tmp_path):
     out = run_cli("run", "file", str(ref), "--duration", "1.5s", "--json", "--quiet")
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout)["rmse_m"] < 1e-6
+
+
+def test_trace_saves_every_signal(tmp_path):
+    from dataclasses import fields
+    tr = Trace.empty(3)
+    tr.t_s[:] = [0.0, 1e-3, 2e-3]
+    tr.dac2_code[:] = [1, -2, 3]
+    tr.save(str(tmp_path / "t.npz"))
+    with np.load(tmp_path / "t.npz") as data:
+        assert sorted(data.files) == sorted(f.name for f in fields(Trace))
+        assert data["dac2_code"].dtype == np.int32 and list(data["dac2_code"]) == [1, -2, 3]
+        assert list(data["t_s"]) == [0.0, 1e-3, 2e-3]
+    assert len(tr.truncated(2)) == 2 and list(tr.truncated(2).dac2_code) == [1, -2]
+
+
+def test_observers_get_the_trace_once_per_simulated_second_and_at_the_end(twin):
+    seen, progress = [], []
+
+    class Recorder:
+        def on_samples(self, trace, start, stop, events):
+            e = trace.error_m[start:stop]
+            seen.append((start, stop, bool(np.all(e == trace.measured_m[start:stop] - trace.reference_m[start:stop]))))
+
+    twin.run(Sine(amplitude=0.1e-3, frequency=1.0), duration=2.5, observers=(Recorder(),), progress=progress.append)
+    assert seen == [(0, 1000, True), (1000, 2000, True), (2000, 2500, True)]
+    assert progress == pytest.approx([0.4, 0.8, 1.0])
+
+
+def test_a_diverged_run_keeps_its_samples_and_shows_them_to_the_observers(twin):
+    seen = []
+
+    class Recorder:
+        def on_samples(self, trace, start, stop, events):
+            seen.append((start, stop, len(trace)))
+
+    with pytest.raises(RunDiverged) as info:
+        twin.run(Sine(amplitude=0.5e-3, frequency=1.0), duration=2.0, kp=3000.0, observers=(Recorder(),))
+    partial = info.value.trace
+    n = len(partial)
+    assert 0 < n < 2000 and seen[-1] == (seen[-1][0], n, n)
+    np.testing.assert_array_equal(partial.error_m, partial.measured_m - partial.reference_m)
+    assert np.any(partial.error_m != 0.0)

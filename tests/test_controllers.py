@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from controllers import (PID, CurrentToVoltage, DacScale, ForceConstantTable, ForceToCurrent, MassSpringDamper, PIDGains,
-                         PlantInverse, StageController, StageControllerConfig, shaped_table)
+                         PlantInverse, StageController, StageControllerConfig, paper_kp, shaped_table)
 from controllers.errors import ConfigError
 
 TS = 1e-3
@@ -216,3 +216,44 @@ def test_force_constant_table_rejects_bad_files(tmp_path):
         ForceConstantTable(np.array([-6e-3, 6e-3]), np.array([13.0, np.nan]), np.array([14.0, 14.0]))
     with pytest.raises(ConfigError, match="1-D of equal length"):
         ForceConstantTable(np.array([-6e-3, 6e-3]), np.array([13.0]), np.array([14.0, 14.0]))
+
+
+def test_central_feedforward_of_a_parabola_is_exact():
+    """x = a t^2: central differences give x' = 2 a t and x'' = 2 a exactly; the controller passes r_{k+1} on."""
+    a = 3.0
+    t = np.arange(6) * TS
+    r = a * t * t
+    ff = PlantInverse(MassSpringDamper(), TS, "central")
+    ctl = StageController(StageControllerConfig(feedforward_scheme="central", ecoil=False),
+                          shaped_table(average_N_per_A=13.5, half_gap_fraction=0.05))
+    for k in range(1, 5):
+        expected = 0.085 * 2 * a + 9.243 * 2 * a * t[k] + 1691.0 * r[k]
+        if k == 1:
+            ff.step(r[0], r[1])
+            ctl.step(0, r[0], r[1])
+        assert ff.step(r[k], r[k + 1]) == pytest.approx(expected, rel=1e-9)
+        ctl.step(0, r[k], r[k + 1])
+        assert ctl.last.force_feedforward_N == pytest.approx(expected, rel=1e-9)
+
+
+def test_open_loop_player_writes_each_current_through_the_drive_inverse_then_holds_the_last():
+    from controllers.open_loop import OpenLoopCurrent
+    cfg = StageControllerConfig(ecoil=False)
+    player = OpenLoopCurrent(cfg, np.array([0.1, -0.2]))
+    lsb = 20.0 / 65536
+    codes = [player.step(0, 0.0) for _ in range(4)]
+    hand = [math.floor(-(i + 0.005) / 0.4217 / lsb + 0.5) for i in (0.1, -0.2, -0.2, -0.2)]
+    assert codes == [(c, 0) for c in hand] and hand[0] == -816
+    assert player.last.current_main_A == -0.2 and player.last.dac1_code == hand[-1] and player.last.dac2_code == 0
+    player.reset()
+    assert player.last is None and player.step(0, 0.0) == (hand[0], 0)
+
+
+def test_paper_kp_by_sine_frequency():
+    """Sec. 4.2: Kp 15 at 1 Hz, 125 at 5 Hz, 175 at 10 Hz; the next listed frequency's value in between."""
+    assert [paper_kp(f) for f in (0.5, 1.0, 1.5, 5.0, 7.0, 10.0, 20.0)] == [15.0, 15.0, 125.0, 125.0, 175.0, 175.0, 175.0]
+
+
+def test_table_arrays_are_stored_as_floats():
+    table = ForceConstantTable([-6e-3, 6e-3], [13, 13], [14, 14])
+    assert {table.position_m.dtype, table.push_N_per_A.dtype, table.pull_N_per_A.dtype} == {np.dtype(float)}

@@ -259,3 +259,13 @@ def test_environmental_force_d5_sets_the_standstill_spectrum(twin):
     assert np.mean(psd[band] / expected) == pytest.approx(1.0, abs=0.25)
     quiet, _ = twin.run_open_loop(0.0, duration=8.0, seed=4)
     assert np.mean(scipy.signal.welch(quiet.measured_m, fs=1 / ts, nperseg=1000)[1][band] / expected) < 1e-3
+
+
+def test_events_open_extend_close_and_serialize():
+    from twin.hardware.stage_hardware import EventLog
+    log = EventLog()
+    for k, active in enumerate([False, True, True, False, True]):
+        log.mark("drive_limit", active, k * 1e-3)
+    assert [e.to_json() for e in log.events] == [{"kind": "drive_limit", "start_s": 0.001, "samples": 2},
+                                                 {"kind": "drive_limit", "start_s": 0.004, "samples": 1}]
+    assert log.events[0].to_json()["start_s"] == round(0.001, 6)

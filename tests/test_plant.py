@@ -272,3 +272,13 @@ def test_derivation_printout_lists_the_chain_and_its_modes(capsys):
     assert "modes (Hz): [ 22.431 117.47  122.14  203.5   203.5  ]" in out
     h = _hand_chain()
     assert f"intermediate_mass_kg {h['m_i']:.6g}".replace(" ", "") in out.replace(" ", "")
+
+
+def test_compiled_callback_cache_follows_xdg(monkeypatch, tmp_path):
+    from pathlib import Path
+    from twin.plant.actuator import _cache_dir
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert _cache_dir() == tmp_path / "stage-twin"
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert _cache_dir() == Path(tmp_path / "home" / ".cache" / "stage-twin")
