@@ -1,5 +1,6 @@
 """Controller blocks against hand-computed difference equations (no MuJoCo)."""
 import math
+import re
 import subprocess
 import sys
 
@@ -179,8 +180,13 @@ def test_force_constant_table_csv_round_trip_average_and_scale(tmp_path):
     """The shaped table averages its nominal constant over the stroke (mean of u^2 on [-1, 1] is 1/3, the gap's
     slope averages out); written to CSV and read back it gives the same constants; scaling multiplies both."""
     table = shaped_table(average_N_per_A=13.5, half_gap_fraction=0.05)
+    assert table.source == "shaped_table" and table.position_m.size == 49  # -6..6 mm every 0.25 mm
+    np.testing.assert_allclose(np.diff(table.position_m), 0.25e-3, rtol=1e-9)
     u = table.position_m / 5e-3
     np.testing.assert_allclose(table.pull_N_per_A - table.push_N_per_A, 2 * 0.05 * 13.5 * (1 + 0.4 * u), rtol=1e-12)
+    # the common curve droops by 3 % (of u^2 - 1/3) toward the ends: 2 % below the average at +-5 mm
+    np.testing.assert_allclose(0.5 * (table.pull_N_per_A + table.push_N_per_A), 13.5 * (1 - 0.03 * (u * u - 1 / 3)),
+                               rtol=1e-12)
     assert table.average() == pytest.approx(13.5, rel=1e-4)  # the 0.25 mm grid's chords of u^2: 1e-5
     path = tmp_path / "kf.csv"
     table.to_csv(path, header_comment="made by a test\nsecond line")
@@ -194,6 +200,7 @@ def test_force_constant_table_csv_round_trip_average_and_scale(tmp_path):
     assert not list(tmp_path.glob("*.tmp"))
     x = 1.3e-3
     scaled = table.scaled(1.05)
+    assert scaled.source == "shaped_table x 1.05"
     assert scaled.constant(x, 1.0) == pytest.approx(1.05 * np.interp(x, table.position_m, table.push_N_per_A), rel=1e-12)
     assert scaled.constant(x, -1.0) == pytest.approx(1.05 * np.interp(x, table.position_m, table.pull_N_per_A), rel=1e-12)
     # held beyond the ends, interpolated between the grid points
@@ -212,6 +219,10 @@ def test_force_constant_table_rejects_bad_files(tmp_path):
         ForceConstantTable.from_csv(bad_row)
     with pytest.raises(ConfigError, match="push_N_per_A must be positive"):
         ForceConstantTable(np.array([-6e-3, 6e-3]), np.array([13.0, -1.0]), np.array([14.0, 14.0]))
+    with pytest.raises(ConfigError, match="pull_N_per_A must be positive"):
+        ForceConstantTable(np.array([-6e-3, 6e-3]), np.array([13.0, 13.0]), np.array([0.0, 14.0]))
+    with pytest.raises(ConfigError, match="row 3 .* does not exceed row 2"):  # a repeated position
+        ForceConstantTable(np.array([-6e-3, 0.0, 0.0, 6e-3]), np.ones(4), np.ones(4))
     with pytest.raises(ConfigError, match="NaN"):
         ForceConstantTable(np.array([-6e-3, 6e-3]), np.array([13.0, np.nan]), np.array([14.0, 14.0]))
     with pytest.raises(ConfigError, match="1-D of equal length"):
@@ -257,3 +268,30 @@ def test_paper_kp_by_sine_frequency():
 def test_table_arrays_are_stored_as_floats():
     table = ForceConstantTable([-6e-3, 6e-3], [13, 13], [14, 14])
     assert {table.position_m.dtype, table.push_N_per_A.dtype, table.pull_N_per_A.dtype} == {np.dtype(float)}
+
+
+@pytest.mark.parametrize("build, message", [
+    (lambda: DacScale(bits=30), "dac bits must be in [2, 24], got 30; a real DAC has 8 to 20 bits"),
+    (lambda: DacScale(half_range_V=0.0), "dac half_range_V must be in [0.001, 100] V, got 0 V"),
+    (lambda: ForceToCurrent(shaped_table(average_N_per_A=13.5, half_gap_fraction=0.05), average_N_per_A=0.0),
+     "average_N_per_A must be positive and finite, got 0 N/A"),
+    (lambda: CurrentToVoltage(transconductance_A_per_V=-1.0), "transconductance_A_per_V must be positive and finite, "
+                                                              "got -1 A/V"),
+    (lambda: MassSpringDamper(mass_kg=0.0), "mass_kg must be positive and finite, got 0 kg"),
+    (lambda: MassSpringDamper(damping_N_s_per_m=-1.0), "damping_N_s_per_m must be >= 0, got -1"),
+    (lambda: MassSpringDamper(stiffness_N_per_m=float("inf")), "stiffness_N_per_m must be positive and finite, got inf N/m"),
+    (lambda: PlantInverse(MassSpringDamper(), 0.0), "sample_time_s must be positive and finite, got 0 s"),
+    (lambda: PlantInverse(MassSpringDamper(), TS, "forward"), "derivative scheme must be one of ('backward', 'central'), "
+                                                              "got 'forward'"),
+    (lambda: StageControllerConfig(sample_time_s=-1e-3), "sample_time_s must be positive and finite, got -0.001 s"),
+    (lambda: StageControllerConfig(gain_A=0.0), "gain_A must be positive and finite, got 0; A is the e-coil's "
+                                                "amplification, 1 to 100 in Sec. 4.4"),
+    (lambda: StageControllerConfig(encoder_resolution_m=0.0), "encoder_resolution_m must be positive and finite, got 0 m"),
+    (lambda: PIDGains(1.0, 0.0, form="ideal"), "PID form must be one of ('printed', 'parallel'), got 'ideal'"),
+    (lambda: PIDGains(1.0, float("nan")), "PID gain ki must be finite and >= 0"),
+    (lambda: PID(PIDGains(1.0, 0.0, 1.0, derivative_filter_per_s=2000.0), TS), "derivative filter N*Ts must be < 2 "
+                                                                                "for a stable filter, got N=2000 1/s with Ts=0.001 s"),
+])
+def test_bad_controller_settings_name_the_parameter_value_and_range(build, message):
+    with pytest.raises(ConfigError, match="^" + re.escape(message)):
+        build()
