@@ -269,3 +269,39 @@ def test_events_open_extend_close_and_serialize():
     assert [e.to_json() for e in log.events] == [{"kind": "drive_limit", "start_s": 0.001, "samples": 2},
                                                  {"kind": "drive_limit", "start_s": 0.004, "samples": 1}]
     assert log.events[0].to_json()["start_s"] == round(0.001, 6)
+
+
+def test_disturbance_offsets_enter_where_sec_3_3_puts_them(twin):
+    """One sample with every offset on: d1 on DAC1 and d2 on both buffers pass the summer's RF/R1 = 1,
+    d6 on DAC2 and d2 on its buffer are divided by A = 47, d7 adds at the summer's output, d3 at the drive's."""
+    from twin.plant.actuator import lorentz_gain_installed
+    offsets = {"d1": 0.01, "d2": 0.47, "d3": 0.002, "d6": 0.094, "d7": -0.03}
+    hw = _hardware(twin, **{f"disturbances.{d}.offset": v for d, v in offsets.items()})
+    with lorentz_gain_installed():
+        hw.write_dacs(-1000, 470)
+        hw.advance()
+    v1, v2 = -1000 * LSB + 0.01 + 0.47, 470 * LSB + 0.094 + 0.47
+    vd = -(v1 + v2 / 47.0) - 0.03
+    assert hw.drive_voltage_V == pytest.approx(vd, rel=1e-12)
+    assert hw.commanded_current_A == pytest.approx(0.4217 * vd - 0.005 + 0.002, rel=1e-12)
+    off = _hardware(twin, **{"disturbances.d7.offset": -0.03, "disturbances.d7.enabled": False})
+    with lorentz_gain_installed():
+        off.write_dacs(-1000, 0)
+        off.advance()
+    assert off.drive_voltage_V == pytest.approx(1000 * LSB, rel=1e-12)  # a disabled disturbance is absent
+
+
+def test_noise_is_drawn_from_the_runs_generator_in_chunks_without_seams(twin):
+    """d7 white noise (1 mV rms) at the summer's output, with both DACs at 0: V_drive is the noise itself, the
+    7th column of standard normals drawn 4096 rows at a time from numpy's generator of the run's seed."""
+    from twin.plant.actuator import lorentz_gain_installed
+    hw = _hardware(twin, **{"disturbances.d7.level": 1e-3})
+    volts = []
+    with lorentz_gain_installed():
+        for _ in range(4100):
+            hw.write_dacs(0, 0)
+            hw.advance()
+            volts.append(hw.drive_voltage_V)
+    rng = np.random.default_rng(0)
+    expected = np.concatenate([1e-3 * rng.standard_normal((4096, 7))[:, 6] for _ in range(2)])[:4100]
+    np.testing.assert_allclose(volts, expected, rtol=1e-12, atol=1e-18)
