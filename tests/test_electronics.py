@@ -305,3 +305,12 @@ def test_noise_is_drawn_from_the_runs_generator_in_chunks_without_seams(twin):
     rng = np.random.default_rng(0)
     expected = np.concatenate([1e-3 * rng.standard_normal((4096, 7))[:, 6] for _ in range(2)])[:4100]
     np.testing.assert_allclose(volts, expected, rtol=1e-12, atol=1e-18)
+
+
+def test_physics_step_must_divide_the_controller_period(twin):
+    from controllers.errors import ConfigError
+    one = _hardware(twin, **{"mechanics.physics_timestep_s": 1e-3})  # one MuJoCo step per sample is allowed
+    assert one.substeps == 1
+    assert _hardware(twin).substeps == 10
+    with pytest.raises(ConfigError, match=r"physics_timestep_s \(0.0003 s\) must divide the controller period 0.001 s"):
+        _hardware(twin, **{"mechanics.physics_timestep_s": 3e-4})
