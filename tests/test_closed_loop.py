@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from conftest import LSB_V, run_cli, static_reference_m
+from conftest import LSB_V, kf_reference, run_cli, static_reference_m
 from controllers.errors import ConfigError
 from twin import RunDiverged, Sine, Staircase
 from twin.sim.loop import Trace, metrics
@@ -159,3 +159,27 @@ def test_a_diverged_run_keeps_its_samples_and_shows_them_to_the_observers(twin):
     assert 0 < n < 2000 and seen[-1] == (seen[-1][0], n, n)
     np.testing.assert_array_equal(partial.error_m, partial.measured_m - partial.reference_m)
     assert np.any(partial.error_m != 0.0)
+
+
+def test_trace_signals_are_what_the_controller_and_the_plant_produced(twin):
+    """A central-feedforward run replayed through a fresh controller gives the recorded forces and codes; the
+    drive's current is T V - 5 mA; the Lorentz force is Kf(x, sign i) i (np.interp); the intermediate stage
+    travels half the head's stroke at 1 Hz (equal beams, modes far above)."""
+    from controllers import StageController
+    tw = twin.with_overrides(**{"control.feedforward_scheme": "central"})
+    result = tw.run(Sine(amplitude=0.5e-3, frequency=1.0), duration=0.5, transient_s=0.0)
+    tr = result.trace
+    ctl = StageController(result.controller, tw.controller_table)
+    ref = list(tr.reference_m) + [tr.reference_m[-1]]
+    for k in range(len(tr)):
+        codes = ctl.step(int(round(tr.measured_m[k] / 10e-9)), ref[k], ref[k + 1])
+        s = ctl.last
+        assert codes == (tr.dac1_code[k], tr.dac2_code[k])
+        assert (tr.force_command_N[k], tr.force_measured_N[k], tr.force_ecoil_N[k]) == (
+            s.force_command_N, s.force_measured_N, s.force_ecoil_N)
+    np.testing.assert_allclose(tr.current_command_A, 0.4217 * tr.drive_voltage_V - 0.005, rtol=1e-12, atol=1e-15)
+    moving = np.abs(tr.current_A) > 1e-3
+    kf = np.array([kf_reference(x, i) for x, i in zip(tr.true_position_m[moving], tr.current_A[moving])])
+    np.testing.assert_allclose(tr.lorentz_force_N[moving] / tr.current_A[moving], kf, rtol=1e-3)
+    settled = tr.t_s >= 0.3  # the start-up kick rings the 117 Hz mode (zeta ~1.5 %) for a few 0.1 s
+    assert np.max(np.abs(tr.intermediate_position_m - tr.true_position_m / 2)[settled]) < 1e-6

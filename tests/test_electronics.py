@@ -16,7 +16,7 @@ from twin.params import CurrentDrive, Dacs, Encoder, SummingAmplifier
 LSB = 20.0 / 65536
 
 
-def test_dac_lsb_and_clipping_at_the_end_codes():
+def test_dac_lsb_and_saturation_at_the_end_codes():
     """Codes -32768..32767 pass unclipped; one code beyond either end clips to it and raises the flag."""
     dac = Dac(Dacs())
     assert dac.scale.lsb_V == pytest.approx(305.176e-6, rel=1e-5)
@@ -314,3 +314,53 @@ def test_physics_step_must_divide_the_controller_period(twin):
     assert _hardware(twin).substeps == 10
     with pytest.raises(ConfigError, match=r"physics_timestep_s \(0.0003 s\) must divide the controller period 0.001 s"):
         _hardware(twin, **{"mechanics.physics_timestep_s": 3e-4})
+
+
+def test_saturation_events_name_the_stage_that_saturated(twin):
+    """R2 = RF (A = 1) lets the summer reach its +-15 V rail; 4 A beyond the drive's 15 V x 0.4217 = 6.3 A."""
+    from twin.plant.actuator import lorentz_gain_installed
+    hw = _hardware(twin, **{"summing.r2_ohm": 10e3})
+    with lorentz_gain_installed():
+        hw.advance()  # before any write the codes are (0, 0): only the drive's offset
+        assert hw.drive_voltage_V == 0.0 and hw.commanded_current_A == pytest.approx(-0.005, rel=1e-12)
+        for codes in ((40000, 0), (-32768, -32768), (0, 0)):
+            hw.write_dacs(*codes)
+            hw.advance()
+    # the 4 A kick also takes the head past the encoder's 0.065 m/s within the sample after it
+    assert [(e.kind, round(e.start_s, 6), e.samples) for e in hw.events.events] == [
+        ("dac1_clip", 0.001, 1), ("drive_limit", 0.001, 2), ("encoder_overspeed", 0.002, 1), ("summer_rail", 0.002, 1)]
+
+
+def test_hardware_draws_dnl_resistors_and_d4_from_the_runs_generator_in_order(twin):
+    """Seed 0: d4's factor first, then DAC1's and DAC2's DNL, then R1, RF, R2 within their tolerance."""
+    from twin.hardware.stage_hardware import StageHardware
+    tw = twin.with_overrides(**{"disturbances.d4.level": 0.05, "dac.dnl_lsb": 0.5,
+                                "summing.resistor_tolerance": 0.01, "summing.r1_ohm": 20e3})
+    hw = StageHardware(tw.params, tw.model, seed=0)
+    rng = np.random.default_rng(0)
+    factor = 1.0 + 0.05 * rng.standard_normal()
+    dnl1, dnl2 = 0.5 * rng.standard_normal(65536), 0.5 * rng.standard_normal(65536)
+    r1, rf, r2 = (r * (1.0 + rng.uniform(-0.01, 0.01)) for r in (20e3, 10e3, 470e3))
+    np.testing.assert_allclose(hw.dac1.error_V / LSB, dnl1, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(hw.dac2.error_V / LSB, dnl2, rtol=1e-12, atol=1e-12)
+    assert (hw.summer.r1_ohm, hw.summer.rf_ohm, hw.summer.r2_ohm) == pytest.approx((r1, rf, r2), rel=1e-12)
+    # the summer with these resistors: V = -(V1 RF/R1 + V2 RF/R2)
+    assert hw.summer.drive_voltage(1.0, 2.0, 0.0, 0.0, 0.0) == (pytest.approx(-(rf / r1 + 2.0 * rf / r2), rel=1e-12), False)
+    from twin.plant.actuator import model_table
+    base, scaled = model_table(tw.model), model_table(hw.physics.model)
+    n = int(base[0])
+    np.testing.assert_allclose(scaled[2 + n:], factor * base[2 + n:], rtol=1e-12)
+    np.testing.assert_array_equal(scaled[:2 + n], base[:2 + n])
+    assert abs(np.mean(dnl1)) < 0.01  # the DNL draws are zero-mean
+
+
+def test_a_disabled_disturbance_is_absent_whatever_its_level(twin):
+    from twin.plant.actuator import lorentz_gain_installed
+    hw = _hardware(twin, **{"disturbances.d7.level": 1e-3, "disturbances.d7.enabled": False})
+    with lorentz_gain_installed():
+        hw.advance()
+    assert hw.drive_voltage_V == 0.0
+
+
+def test_dac_half_range_sets_the_lsb():
+    assert Dac(Dacs(half_range_V=5.0)).volts(1)[0] == pytest.approx(10.0 / 65536, rel=1e-12)

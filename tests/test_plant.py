@@ -282,3 +282,25 @@ def test_compiled_callback_cache_follows_xdg(monkeypatch, tmp_path):
     monkeypatch.delenv("XDG_CACHE_HOME")
     monkeypatch.setenv("HOME", str(tmp_path / "home"))
     assert _cache_dir() == Path(tmp_path / "home" / ".cache" / "stage-twin")
+
+
+def test_flexure_damping_ratio_reaches_the_compiled_model(twin):
+    """The XML carries the 1 % values; a 2 % ratio must come from the derivation, not from the file."""
+    global ZETA
+    tw = twin.with_overrides(**{"mechanics.flexure_damping_ratio": 0.02, "drive.bandwidth_hz": 1000.0})
+    saved, ZETA = ZETA, 0.02
+    try:
+        hand = _damped_modes(*_hand_system())
+    finally:
+        ZETA = saved
+    np.testing.assert_allclose(_damped_modes(*_compiled_system(tw.model)), hand, rtol=1e-5)
+    assert tw.model.actuator_dynprm[0, 0] == pytest.approx(1 / (2 * math.pi * 1000.0), rel=1e-12)
+
+
+def test_impossible_chains_are_refused():
+    from twin.plant.mechanics import derive_chain
+    from twin.params import Mechanics
+    with pytest.raises(ConfigError, match="no flexure chain .* second mode at 10 Hz"):
+        derive_chain(Mechanics(mode2_hz=10.0))  # far below sqrt(k/m)/2pi = 22.45 Hz
+    with pytest.raises(ConfigError, match="below the flexures' own share"):
+        derive_chain(Mechanics(damping_N_s_per_m=0.01, flexure_damping_ratio=0.2))
