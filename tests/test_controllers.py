@@ -249,13 +249,14 @@ def test_central_feedforward_of_a_parabola_is_exact():
 
 def test_open_loop_player_writes_each_current_through_the_drive_inverse_then_holds_the_last():
     from controllers.open_loop import OpenLoopCurrent
+    from controllers.stage_controller import ControllerSignals
     cfg = StageControllerConfig(ecoil=False)
-    player = OpenLoopCurrent(cfg, np.array([0.1, -0.2]))
+    player = OpenLoopCurrent(cfg, np.array([0.1, -0.2, 0.3]))
     lsb = 20.0 / 65536
-    codes = [player.step(0, 0.0) for _ in range(4)]
-    hand = [math.floor(-(i + 0.005) / 0.4217 / lsb + 0.5) for i in (0.1, -0.2, -0.2, -0.2)]
+    codes = [player.step(0, 0.0) for _ in range(5)]
+    hand = [math.floor(-(i + 0.005) / 0.4217 / lsb + 0.5) for i in (0.1, -0.2, 0.3, 0.3, 0.3)]
     assert codes == [(c, 0) for c in hand] and hand[0] == -816
-    assert player.last.current_main_A == -0.2 and player.last.dac1_code == hand[-1] and player.last.dac2_code == 0
+    assert player.last == ControllerSignals(0.0, 0.0, 0.0, 0.0, 0.0, 0.3, 0.0, hand[-1], 0)
     player.reset()
     assert player.last is None and player.step(0, 0.0) == (hand[0], 0)
 
