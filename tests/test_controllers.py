@@ -165,6 +165,10 @@ def test_stage_controller_equals_the_hand_written_signal_chain(ecoil, gain_a):
         assert (s.dac1_code, s.dac2_code) == (code1, code2)
         assert s.force_command_N == pytest.approx(s.force_feedforward_N + s.force_feedback_N, rel=1e-12)
         got.append((code1, code2, s.force_feedforward_N, s.force_feedback_N, s.force_measured_N, s.force_ecoil_N))
+        f_cmd, kf = s.force_command_N, (lambda f: np.interp(count * 10e-9, table.position_m,
+                                                            table.push_N_per_A if f >= 0 else table.pull_N_per_A))
+        assert s.current_main_A == pytest.approx(f_cmd / kf(f_cmd), rel=1e-12)
+        assert s.current_ecoil_A == (pytest.approx(s.force_ecoil_N / kf(s.force_ecoil_N), rel=1e-12) if ecoil else 0.0)
     assert [g[:2] for g in got] == [h[:2] for h in hand]
     forces = np.array([g[2:] for g in got])
     expected = np.array([h[2:] for h in hand])
@@ -289,10 +293,23 @@ def test_table_arrays_are_stored_as_floats():
                                                 "amplification, 1 to 100 in Sec. 4.4"),
     (lambda: StageControllerConfig(encoder_resolution_m=0.0), "encoder_resolution_m must be positive and finite, got 0 m"),
     (lambda: PIDGains(1.0, 0.0, form="ideal"), "PID form must be one of ('printed', 'parallel'), got 'ideal'"),
-    (lambda: PIDGains(1.0, float("nan")), "PID gain ki must be finite and >= 0"),
+    (lambda: PIDGains(1.0, float("nan")), "PID gain ki must be finite and >= 0 (the sign convention keeps gains "
+                                           "positive), got nan"),
+    (lambda: PIDGains(float("inf"), 0.0), "PID gain kp must be finite and >= 0 (the sign convention keeps gains "
+                                          "positive), got inf"),
     (lambda: PID(PIDGains(1.0, 0.0, 1.0, derivative_filter_per_s=2000.0), TS), "derivative filter N*Ts must be < 2 "
                                                                                 "for a stable filter, got N=2000 1/s with Ts=0.001 s"),
 ])
 def test_bad_controller_settings_name_the_parameter_value_and_range(build, message):
-    with pytest.raises(ConfigError, match="^" + re.escape(message)):
+    with pytest.raises(ConfigError, match="^" + re.escape(message) + "$"):
         build()
+
+
+def test_limits_are_inclusive_where_the_physics_allows():
+    """No damping is a valid model; a PI (kd = 0) has no derivative filter to destabilize."""
+    assert MassSpringDamper(damping_N_s_per_m=0.0).damping_N_s_per_m == 0.0
+    assert MassSpringDamper(damping_N_s_per_m=0.5).damping_N_s_per_m == 0.5
+    assert PID(PIDGains(1.0, 19.0, 0.0, derivative_filter_per_s=3000.0), TS).step(1.0) == 1.0
+    with pytest.raises(ConfigError, match="cover the stroke"):  # the negative end alone missing
+        ForceConstantTable(np.array([-4e-3, 6e-3]), np.array([13.0, 13.0]), np.array([14.0, 14.0]))
+    assert ForceConstantTable(np.array([-6e-3, 6e-3]), np.array([0.5, 0.5]), np.array([0.6, 0.6])).constant(0, 1) == 0.5
