@@ -1,13 +1,14 @@
 """Controller blocks against hand-computed difference equations (no MuJoCo)."""
 import math
+import re
 import subprocess
 import sys
 
 import numpy as np
 import pytest
 
-from controllers import (PID, CurrentToVoltage, DacScale, ForceToCurrent, MassSpringDamper, PIDGains, PlantInverse,
-                         StageController, StageControllerConfig, shaped_table)
+from controllers import (PID, CurrentToVoltage, DacScale, ForceConstantTable, ForceToCurrent, MassSpringDamper, PIDGains,
+                         PlantInverse, StageController, StageControllerConfig, shaped_table)
 from controllers.errors import ConfigError
 
 TS = 1e-3
@@ -117,22 +118,209 @@ def test_current_to_voltage_inverts_the_drive():
 def test_dac_scale_codes():
     dac = DacScale(16, 10.0)
     assert dac.lsb_V == pytest.approx(20.0 / 65536)
-    assert dac.code(1.0) == round(1.0 / dac.lsb_V)
+    assert dac.code(1.0) == 3277  # 3276.8 LSB
+    assert dac.code(-1.0) == -3277 and dac.code(0.5 * 20.0 / 65536) == 1  # half an LSB rounds up
     assert dac.code(11.0) == 32767 and dac.code(-11.0) == -32768
 
 
-def test_electronic_coil_output_is_scaled_by_A():
+def _hand_controller(counts, refs, table, *, ecoil=True, gain_a=47.0):
+    """Fig. 7 written out sample by sample: FF + printed PID (15, 11500, 1, N = 100) on the main coil, PI (1, 19)
+    on F_cmd - G^-1(y) scaled by A on the e-coil, Kf by np.interp (push for F >= 0), the drive inverted with and
+    without its -5 mA offset, volts rounded to 305 uV codes. Returns [(code1, code2, F_ff, F_fb, F_meas, F_e)]."""
+    m, c, k, ts, kp, ki, kd, n = 0.085, 9.243, 1691.0, 1e-3, 15.0, 11500.0, 1.0, 100.0
+    lsb = 20.0 / 65536
+
+    def kf(y, f):
+        return np.interp(y, table.position_m, table.push_N_per_A if f >= 0 else table.pull_N_per_A)
+
+    def code(volts):
+        return int(min(max(math.floor(volts / lsb + 0.5), -32768), 32767))
+
+    out = []
+    r1 = r2 = y1 = y2 = e_prev = None
+    integ = deriv = pi_integ = 0.0
+    for count, r in zip(counts, refs):
+        y = count * 10e-9
+        if r1 is None:
+            r1 = r2 = r
+            y1 = y2 = y
+        f_ff = m * (r - 2 * r1 + r2) / ts ** 2 + c * (r - r1) / ts + k * r
+        e = r - y
+        deriv = (1 - n * ts) * deriv + kp * kd * n * (e - (e if e_prev is None else e_prev))
+        f_fb = kp * e + integ + deriv
+        integ += kp * ki * ts * e
+        e_prev = e
+        f_cmd = f_ff + f_fb
+        code1 = code(-((f_cmd / kf(y, f_cmd)) + 0.005) / 0.4217)
+        f_meas = m * (y - 2 * y1 + y2) / ts ** 2 + c * (y - y1) / ts + k * y
+        f_e = (f_cmd - f_meas) + pi_integ
+        pi_integ += 19.0 * ts * (f_cmd - f_meas)
+        code2 = code(-gain_a * (f_e / kf(y, f_e)) / 0.4217) if ecoil else 0
+        out.append((code1, code2, f_ff, f_fb, f_meas, f_e))
+        r2, r1, y2, y1 = r1, r, y1, y
+    return out
+
+
+@pytest.mark.parametrize("ecoil, gain_a", [(True, 47.0), (True, 10.0), (False, 47.0)])
+def test_stage_controller_equals_the_hand_written_signal_chain(ecoil, gain_a):
+    """Codes exactly and forces to 1e-12 over a 10 nm staircase with some encoder noise, push and pull."""
     table = shaped_table(average_N_per_A=13.5, half_gap_fraction=0.05, stroke_m=STROKE)
-    cfg = paper_config()
-    ctl = StageController(cfg, table)
-    for count, r in [(0, 0.0), (0, 1e-6), (50, 2e-6), (150, 3e-6)]:
+    ctl = StageController(paper_config(ecoil=ecoil, gain_A=gain_a), table)
+    refs = [1e-3 + 10e-9 * (j // 4) - 2e-6 * (j >= 12) for j in range(20)]
+    counts = [100000 + (j // 5) + (-1) ** j - 200 * (j >= 13) for j in range(20)]
+    hand = _hand_controller(counts, refs, table, ecoil=ecoil, gain_a=gain_a)
+    got = []
+    for count, r in zip(counts, refs):
         code1, code2 = ctl.step(count, r)
-    s = ctl.last
-    y = 150 * 10e-9
-    i_e = s.force_ecoil_N / table.constant(y, s.force_ecoil_N)
-    assert s.current_ecoil_A == pytest.approx(i_e)
-    assert code2 == cfg.dac.code(-47.0 * i_e / 0.4217)
-    assert code1 == cfg.dac.code(-(s.current_main_A + 0.005) / 0.4217)
-    assert s.force_command_N == pytest.approx(s.force_feedforward_N + s.force_feedback_N)
-    off = StageController(paper_config(ecoil=False), table)
-    assert off.step(0, 1e-6)[1] == 0
+        s = ctl.last
+        assert (s.dac1_code, s.dac2_code) == (code1, code2)
+        assert s.force_command_N == pytest.approx(s.force_feedforward_N + s.force_feedback_N, rel=1e-12)
+        got.append((code1, code2, s.force_feedforward_N, s.force_feedback_N, s.force_measured_N, s.force_ecoil_N))
+        f_cmd, kf = s.force_command_N, (lambda f: np.interp(count * 10e-9, table.position_m,
+                                                            table.push_N_per_A if f >= 0 else table.pull_N_per_A))
+        assert s.current_main_A == pytest.approx(f_cmd / kf(f_cmd), rel=1e-12)
+        assert s.current_ecoil_A == (pytest.approx(s.force_ecoil_N / kf(s.force_ecoil_N), rel=1e-12) if ecoil else 0.0)
+    assert [g[:2] for g in got] == [h[:2] for h in hand]
+    forces = np.array([g[2:] for g in got])
+    expected = np.array([h[2:] for h in hand])
+    if not ecoil:
+        expected[:, 2:] = 0.0
+    np.testing.assert_allclose(forces, expected, rtol=1e-12, atol=1e-12)
+    assert len({np.sign(f) for f in forces[:, 3]}) > 1 or not ecoil  # the e-coil force takes both signs
+    ctl.reset()
+    assert ctl.step(counts[0], refs[0]) == got[0][:2]
+
+
+def test_force_constant_table_csv_round_trip_average_and_scale(tmp_path):
+    """The shaped table averages its nominal constant over the stroke (mean of u^2 on [-1, 1] is 1/3, the gap's
+    slope averages out); written to CSV and read back it gives the same constants; scaling multiplies both."""
+    table = shaped_table(average_N_per_A=13.5, half_gap_fraction=0.05, stroke_m=STROKE)
+    assert table.source == "shaped_table" and table.position_m.size == 49  # -6..6 mm every 0.25 mm
+    np.testing.assert_allclose(np.diff(table.position_m), 0.25e-3, rtol=1e-9)
+    u = table.position_m / 5e-3
+    np.testing.assert_allclose(table.pull_N_per_A - table.push_N_per_A, 2 * 0.05 * 13.5 * (1 + 0.4 * u), rtol=1e-12)
+    # the common curve droops by 3 % (of u^2 - 1/3) toward the ends: 2 % below the average at +-5 mm
+    np.testing.assert_allclose(0.5 * (table.pull_N_per_A + table.push_N_per_A), 13.5 * (1 - 0.03 * (u * u - 1 / 3)),
+                               rtol=1e-12)
+    path = tmp_path / "kf.csv"
+    table.to_csv(path, header_comment="made by a test\nsecond line")
+    text = path.read_text().splitlines()
+    assert text[:3] == ["# made by a test", "# second line", "position_m,push_N_per_A,pull_N_per_A"]
+    back = ForceConstantTable.from_csv(path)
+    assert back.source == str(path)
+    np.testing.assert_allclose(back.position_m, table.position_m, rtol=1e-6)
+    np.testing.assert_allclose(back.push_N_per_A, table.push_N_per_A, atol=1e-6)
+    np.testing.assert_allclose(back.pull_N_per_A, table.pull_N_per_A, atol=1e-6)
+    assert not list(tmp_path.glob("*.tmp"))
+    x = 1.3e-3
+    scaled = table.scaled(1.05)
+    assert scaled.source == "shaped_table x 1.05"
+    assert scaled.constant(x, 1.0) == pytest.approx(1.05 * np.interp(x, table.position_m, table.push_N_per_A), rel=1e-12)
+    assert scaled.constant(x, -1.0) == pytest.approx(1.05 * np.interp(x, table.position_m, table.pull_N_per_A), rel=1e-12)
+    # held beyond the ends, interpolated between the grid points
+    assert table.constant(-7e-3, 1.0) == table.push_N_per_A[0] and table.constant(7e-3, -1.0) == table.pull_N_per_A[-1]
+    assert table.constant(table.position_m[3], 1.0) == pytest.approx(table.push_N_per_A[3], rel=1e-15)
+
+
+def test_force_constant_table_rejects_bad_files(tmp_path):
+    bad_header = tmp_path / "h.csv"
+    bad_header.write_text("x,push\n0,1\n")
+    with pytest.raises(ConfigError, match="header must contain"):
+        ForceConstantTable.from_csv(bad_header)
+    bad_row = tmp_path / "r.csv"
+    bad_row.write_text("position_m,push_N_per_A,pull_N_per_A\n-0.006,13,14\n0.006,abc,14\n")
+    with pytest.raises(ConfigError, match="line 3"):
+        ForceConstantTable.from_csv(bad_row)
+    with pytest.raises(ConfigError, match="push_N_per_A must be positive"):
+        ForceConstantTable(np.array([-6e-3, 6e-3]), np.array([13.0, -1.0]), np.array([14.0, 14.0]))
+    with pytest.raises(ConfigError, match="pull_N_per_A must be positive"):
+        ForceConstantTable(np.array([-6e-3, 6e-3]), np.array([13.0, 13.0]), np.array([0.0, 14.0]))
+    with pytest.raises(ConfigError, match="row 3 .* does not exceed row 2"):  # a repeated position
+        ForceConstantTable(np.array([-6e-3, 0.0, 0.0, 6e-3]), np.ones(4), np.ones(4))
+    with pytest.raises(ConfigError, match="NaN"):
+        ForceConstantTable(np.array([-6e-3, 6e-3]), np.array([13.0, np.nan]), np.array([14.0, 14.0]))
+    with pytest.raises(ConfigError, match="1-D of equal length"):
+        ForceConstantTable(np.array([-6e-3, 6e-3]), np.array([13.0]), np.array([14.0, 14.0]))
+
+
+def test_central_feedforward_of_a_parabola_is_exact():
+    """x = a t^2: central differences give x' = 2 a t and x'' = 2 a exactly; the controller passes r_{k+1} on."""
+    a = 3.0
+    t = np.arange(6) * TS
+    r = a * t * t
+    ff = PlantInverse(PAPER_MODEL, TS, "central")
+    ctl = StageController(paper_config(feedforward_scheme="central", ecoil=False),
+                          shaped_table(average_N_per_A=13.5, half_gap_fraction=0.05, stroke_m=STROKE))
+    for k in range(1, 5):
+        expected = 0.085 * 2 * a + 9.243 * 2 * a * t[k] + 1691.0 * r[k]
+        if k == 1:
+            ff.step(r[0], r[1])
+            ctl.step(0, r[0], r[1])
+        assert ff.step(r[k], r[k + 1]) == pytest.approx(expected, rel=1e-9)
+        ctl.step(0, r[k], r[k + 1])
+        assert ctl.last.force_feedforward_N == pytest.approx(expected, rel=1e-9)
+
+
+def test_open_loop_player_writes_each_current_through_the_drive_inverse_then_holds_the_last():
+    from controllers.open_loop import OpenLoopCurrent
+    from controllers.stage_controller import ControllerSignals
+    cfg = paper_config(ecoil=False)
+    player = OpenLoopCurrent(cfg, np.array([0.1, -0.2, 0.3]))
+    lsb = 20.0 / 65536
+    codes = [player.step(0, 0.0) for _ in range(5)]
+    hand = [math.floor(-(i + 0.005) / 0.4217 / lsb + 0.5) for i in (0.1, -0.2, 0.3, 0.3, 0.3)]
+    assert codes == [(c, 0) for c in hand] and hand[0] == -816
+    assert player.last == ControllerSignals(0.0, 0.0, 0.0, 0.0, 0.0, 0.3, 0.0, hand[-1], 0)
+    player.reset()
+    assert player.last is None and player.step(0, 0.0) == (hand[0], 0)
+
+
+def test_paper_kp_by_sine_frequency():
+    from twin.studies.experiments import paper_kp
+    """Sec. 4.2: Kp 15 at 1 Hz, 125 at 5 Hz, 175 at 10 Hz; the next listed frequency's value in between."""
+    assert [paper_kp(f) for f in (0.5, 1.0, 1.5, 5.0, 7.0, 10.0, 20.0)] == [15.0, 15.0, 125.0, 125.0, 175.0, 175.0, 175.0]
+
+
+def test_table_arrays_are_stored_as_floats():
+    table = ForceConstantTable([-6e-3, 6e-3], [13, 13], [14, 14])
+    assert {table.position_m.dtype, table.push_N_per_A.dtype, table.pull_N_per_A.dtype} == {np.dtype(float)}
+
+
+@pytest.mark.parametrize("build, message", [
+    (lambda: DacScale(30, 10.0), "dac bits must be in [2, 24], got 30; a real DAC has 8 to 20 bits"),
+    (lambda: DacScale(16, 0.0), "dac half_range_V must be in [0.001, 100] V, got 0 V"),
+    (lambda: ForceToCurrent(shaped_table(average_N_per_A=13.5, half_gap_fraction=0.05, stroke_m=STROKE), True, 0.0),
+     "average_N_per_A must be positive and finite, got 0 N/A"),
+    (lambda: CurrentToVoltage(-1.0, -0.005), "transconductance_A_per_V must be positive and finite, "
+                                                              "got -1 A/V"),
+    (lambda: MassSpringDamper(0.0, 9.243, 1691.0), "mass_kg must be positive and finite, got 0 kg"),
+    (lambda: MassSpringDamper(0.085, -1.0, 1691.0), "damping_N_s_per_m must be >= 0, got -1"),
+    (lambda: MassSpringDamper(0.085, 9.243, float("inf")), "stiffness_N_per_m must be positive and finite, got inf N/m"),
+    (lambda: PlantInverse(PAPER_MODEL, 0.0), "sample_time_s must be positive and finite, got 0 s"),
+    (lambda: PlantInverse(PAPER_MODEL, TS, "forward"), "derivative scheme must be one of ('backward', 'central'), "
+                                                              "got 'forward'"),
+    (lambda: paper_config(sample_time_s=-1e-3), "sample_time_s must be positive and finite, got -0.001 s"),
+    (lambda: paper_config(gain_A=0.0), "gain_A must be positive and finite, got 0; A is the e-coil's "
+                                                "amplification, 1 to 100 in Sec. 4.4"),
+    (lambda: paper_config(encoder_resolution_m=0.0), "encoder_resolution_m must be positive and finite, got 0 m"),
+    (lambda: PIDGains(1.0, 0.0, 0.0, 100.0, "ideal"), "PID form must be one of ('printed', 'parallel'), got 'ideal'"),
+    (lambda: PIDGains(1.0, float("nan"), 0.0, 100.0, "printed"), "PID gain ki must be finite and >= 0 (the sign convention keeps gains "
+                                           "positive), got nan"),
+    (lambda: PIDGains(float("inf"), 0.0, 0.0, 100.0, "printed"), "PID gain kp must be finite and >= 0 (the sign convention keeps gains "
+                                          "positive), got inf"),
+    (lambda: PID(PIDGains(1.0, 0.0, 1.0, 2000.0, "printed"), TS), "derivative filter N*Ts must be < 2 "
+                                                                                "for a stable filter, got N=2000 1/s with Ts=0.001 s"),
+])
+def test_bad_controller_settings_name_the_parameter_value_and_range(build, message):
+    with pytest.raises(ConfigError, match="^" + re.escape(message) + "$"):
+        build()
+
+
+def test_limits_are_inclusive_where_the_physics_allows():
+    """No damping is a valid model; a PI (kd = 0) has no derivative filter to destabilize."""
+    assert MassSpringDamper(0.085, 0.0, 1691.0).damping_N_s_per_m == 0.0
+    assert MassSpringDamper(0.085, 0.5, 1691.0).damping_N_s_per_m == 0.5
+    assert PID(PIDGains(1.0, 19.0, 0.0, 3000.0, "printed"), TS).step(1.0) == 1.0
+    with pytest.raises(ConfigError, match="cover the stroke"):  # the negative end alone missing
+        ForceConstantTable(np.array([-4e-3, 6e-3]), np.array([13.0, 13.0]), np.array([14.0, 14.0])).check_covers(5e-3)
+    assert ForceConstantTable(np.array([-6e-3, 6e-3]), np.array([0.5, 0.5]), np.array([0.6, 0.6])).constant(0, 1) == 0.5

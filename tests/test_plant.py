@@ -238,3 +238,36 @@ def test_a_failed_compile_is_a_visible_warning_with_the_compilers_message(tmp_pa
     monkeypatch.setenv("CC", str(broken))
     with pytest.warns(RuntimeWarning, match="this compiler is broken"):
         assert compiled_lorentz_gain.__wrapped__() is None
+
+
+def _hand_system(mech):
+    """M, C, K of the axial chain in the joints (q_outer, q_inner), built by hand from the parameters: the head
+    rides on both slides; flexure damping stiffness-proportional, 2 zeta / w2 (w2 = 117.47 Hz); the air damper
+    and the wires on head_x = q_outer + q_inner."""
+    m_i, _, _, _ = _hand_chain(mech)
+    k_o = k_i = 2.0 * mech.stiffness_N_per_m
+    beta = 2 * mech.flexure_damping_ratio / (2 * np.pi * 117.47)
+    air = mech.damping_N_s_per_m - beta * mech.stiffness_N_per_m
+    jj = np.ones((2, 2))
+    mass = np.array([[m_i + mech.head_mass_kg, mech.head_mass_kg], [mech.head_mass_kg, mech.head_mass_kg]])
+    return mass, beta * np.diag([k_o, k_i]) + air * jj, np.diag([k_o, k_i]) + mech.wire_stiffness_N_per_m * jj
+
+
+def _damped_modes(mass, damp, stiff) -> np.ndarray:
+    """(natural frequency Hz, damping ratio) of each mode, by frequency: eigenvalues of the state matrix."""
+    n = len(mass)
+    a = np.block([[np.zeros((n, n)), np.eye(n)], [-np.linalg.solve(mass, stiff), -np.linalg.solve(mass, damp)]])
+    lam = np.linalg.eigvals(a)
+    lam = lam[lam.imag > 0]
+    modes = np.column_stack([np.abs(lam) / (2 * np.pi), -lam.real / np.abs(lam)])
+    return modes[np.argsort(modes[:, 0])]
+
+
+@pytest.mark.parametrize("zeta", [0.01, 0.02])
+def test_axial_damped_modes_equal_the_hand_built_system(twin, zeta):
+    """Both axial modes' frequencies and damping ratios; a 2 % flexure damping must reach the model by MjSpec."""
+    from twin.plant.model import _matrices
+    tw = twin.with_overrides(**{"mechanics.flexure_damping_ratio": zeta})
+    mass, stiff, damp = _matrices(tw.model)
+    compiled = _damped_modes(mass[:2, :2], damp[:2, :2], stiff[:2, :2])
+    np.testing.assert_allclose(compiled, _damped_modes(*_hand_system(tw.params.mechanics)), rtol=1e-6)

@@ -91,7 +91,8 @@ class StageHardware:
         if d4.enabled and (d4.level or d4.offset):
             table = model_table(model)  # a view: scaling it changes this run's model only (a copy)
             n = int(table[0])
-            table[2 + n:] *= 1.0 + d4.offset + d4.level * self.rng.standard_normal()
+            spread = d4.level * self.rng.standard_normal() if d4.level else 0.0  # no draw without a spread
+            table[2 + n:] *= 1.0 + d4.offset + spread
         self.physics = StagePhysics(model)
         mech = params.mechanics
         self.wire = DahlHysteresis(mech.wire_hysteresis_N, mech.wire_hysteresis_length_m) \
