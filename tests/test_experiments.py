@@ -93,7 +93,7 @@ def test_report_is_written_and_its_tables_parse(report):
     for line in t1:
         cells = [c.strip() for c in line.strip("|").split("|")]
         assert float(cells[3]) / float(cells[4]) == pytest.approx(float(cells[5]), abs=0.01)
-        assert cells[10] == "withheld"
+        assert cells[9] in ("fitted", "validated") and cells[11] == "withheld" and cells[14] == "predicted (withheld)"
 
 
 def test_experiment_cli_json():

@@ -43,7 +43,7 @@ def design_values(params: TwinParams | None = None) -> dict:
     """
     p = params if params is not None else TwinParams()
     bits, v_dac, turns = p.dac.bits, p.dac.half_range_V, p.coil.turns
-    identified_k, measured_kf = p.mechanics.stiffness_N_per_m, p.control.average_N_per_A
+    identified_k, measured_kf = p.control.model_stiffness_N_per_m, p.control.average_N_per_A
     transconductance = p.drive.transconductance_A_per_V
     needed_total = PEAK_FORCE_PER_AMP_N / p.mechanics.stroke_m
     h_needed = (needed_total / FLEXURES * (5 * L ** 3 + L1 ** 3) / (2 * E_PA * B)) ** (1 / 3)

@@ -18,6 +18,8 @@ from concurrent.futures import Executor
 from typing import Any, Callable
 
 
+from twin import resources
+from twin.studies.calibration import FIT_ROWS
 from twin.version import provenance
 from twin.studies.experiments import EXPERIMENTS, ExperimentResult, design
 from twin.studies.figures import write_figures
@@ -59,6 +61,37 @@ def _config(row: dict) -> str:
     return "coil + e-coil" if row["ecoil"] else "coil"
 
 
+FITTED, VALIDATED, PREDICTED = "fitted", "validated", "predicted (withheld)"
+
+
+def _table1_status(row: dict) -> str:
+    """Which set a Table 1 number belongs to (docs/design.md, Calibration protocol): the 1 Hz coil-only rows are
+    fitted, the 5 and 10 Hz coil-only rows validate, the e-coil column is the paper's withheld result."""
+    if row["ecoil"]:
+        return PREDICTED
+    return FITTED if (row["amplitude_m"], row["frequency_hz"]) in FIT_ROWS else VALIDATED
+
+
+def _calibration_summary() -> list[str]:
+    """The calibration's two scores and its per-target ratios, from ``calibration.json``."""
+    path = resources.assets_dir() / "calibration.json"
+    if not path.is_file():
+        return ["no calibration.json: run `twin calibrate`", ""]
+    cal = json.loads(path.read_text())
+    out = [f"Fit set: mean squared log-ratio twin/paper {cal['fit_cost_mean_sq_log_ratio']:.4f} over "
+           f"{len(cal['fit_targets'])} targets; validation set (never fitted): "
+           f"{cal['validation_cost_mean_sq_log_ratio']:.4f} over {len(cal['validation_targets'])} targets "
+           "(0 is a perfect match; 0.05 is a typical factor of 1.25). Calibrated values: "
+           + ", ".join(f"`{k}` = {v:.4g}" for k, v in cal["values"].items()) + ".", ""]
+    if cal.get("at_bounds"):
+        out += ["On their bounds: " + ", ".join(f"`{k}`" for k in cal["at_bounds"]) + ".", ""]
+    rows = [[t["target"], FITTED, f"{t['twin']:.4g}", f"{t['paper']:.4g}", f"{t['ratio']:.2f}"]
+            for t in cal["fit_targets"]]
+    rows += [[t["target"], VALIDATED, f"{t['twin']:.4g}", f"{t['paper']:.4g}", f"{t['ratio']:.2f}"]
+             for t in cal["validation_targets"]]
+    return out + _table(["target (full-length runs at calibration)", "set", "twin", "paper", "ratio"], rows)
+
+
 def _design(d: dict) -> list[str]:
     return _table(["quantity", "twin", "paper", "ratio", "note"],
                   [[k, f"{v['twin']:.4g}", "—" if v["paper"] is None else f"{v['paper']:g}",
@@ -69,8 +102,10 @@ def _identify(d: dict) -> list[str]:
     p, tf = d["paper"], d["transfer_function"]
     keys = [("m_kg", "m (kg)"), ("c_N_s_per_m", "c (N s/m)"), ("k_N_per_m", "k (N/m)"),
             ("natural_frequency_hz", "natural frequency (Hz)"), ("fit_percent", "fit (%)")]
-    return _table(["quantity", "twin", "paper", "ratio"],
-                  [[label, f"{d[k]:.4g}", f"{p[k]:g}", f"{d[k] / p[k]:.3f}"] for k, label in keys]) + [
+    return _table(["quantity", "twin", "paper", "ratio", "set"],
+                  [[label, f"{d[k]:.4g}", f"{p[k]:g}", f"{d[k] / p[k]:.3f}", FITTED] for k, label in keys]) + [
+        "The plant is not the identified model (head 0.089 kg on the flexures' measured 1652.5 N/m, with wires and "
+        "a force-constant error; docs/design.md, D11): this is the paper's identification run on it.", "",
         f"Twin TF = {tf['b0']:.2f} / (s^2 + {tf['a1']:.1f} s + {tf['a0']:.0f}); paper Eq. 5 = 11.76 / "
         f"(s^2 + 108.7 s + 18720). {d['eq5_note']}.", "",
         "The twin's points are the sampled response (encoder over commanded force), so they carry the zero-order "
@@ -84,24 +119,27 @@ def _table1(d: dict) -> list[str]:
         rows.append([f"{coil['amplitude_m'] * 1e3:g}", f"{coil['frequency_hz']:g}", f"{coil['kp']:g}",
                      _um(coil["rmse_m"]), _um(coil["paper_rmse_m"]), _ratio(coil["rmse_m"], coil["paper_rmse_m"]),
                      _um(coil["maxe_m"]), _um(coil["paper_maxe_m"]), _ratio(coil["maxe_m"], coil["paper_maxe_m"]),
-                     _um(both["rmse_m"]), "withheld", _um(both["maxe_m"]), "withheld"])
+                     _table1_status(coil), _um(both["rmse_m"]), "withheld", _um(both["maxe_m"]), "withheld",
+                     _table1_status(both)])
     header = ["stroke (mm)", "f (Hz)", "Kp", "RMSE coil (um) twin", "paper", "ratio", "MAXE coil (um) twin", "paper",
-              "ratio", "RMSE coil+e-coil (um) twin", "paper", "MAXE coil+e-coil (um) twin", "paper"]
+              "ratio", "coil set", "RMSE coil+e-coil (um) twin", "paper", "MAXE coil+e-coil (um) twin", "paper",
+              "e-coil set"]
     return _table(header, rows) + [f"RMSE/MAXE over [{d['window_start_s']:g}, {d['duration_s']:g}] s.", "",
                                    "![Table 1 errors](fig9_10_table1.png)", ""]
 
 
 def _step(d: dict) -> list[str]:
-    return _table(["configuration", "twin error band (nm)", "paper", "ratio"],
+    return _table(["configuration", "twin error band (nm)", "paper", "ratio", "set"],
                   [[_config(r), f"+-{_nm(r['error_band_m'])}", f"+-{_nm(r['paper_error_band_m'])}",
-                    _ratio(r["error_band_m"], r["paper_error_band_m"])] for r in d["rows"]]) + [
+                    _ratio(r["error_band_m"], r["paper_error_band_m"]), VALIDATED] for r in d["rows"]]) + [
         f"Band: 99 % of |e| from {d['settled_from_s']:g} s on.", "", "![step](fig11_step.png)", ""]
 
 
 def _resolution(d: dict) -> list[str]:
-    return _table(["configuration", "twin resolution (nm)", "paper", "ratio", "twin 10 nm staircase RMSE (nm)"],
+    return _table(["configuration", "twin resolution (nm)", "paper", "ratio", "set", "twin 10 nm staircase RMSE (nm)"],
                   [[_config(r), _nm(r["resolution_m"]), _nm(r["paper_resolution_m"]),
-                    _ratio(r["resolution_m"], r["paper_resolution_m"]), _nm(r["rmse_m"])] for r in d["rows"]]) + [
+                    _ratio(r["resolution_m"], r["paper_resolution_m"]), FITTED, _nm(r["rmse_m"])]
+                   for r in d["rows"]]) + [
         "![resolution](fig12_resolution.png)", ""]
 
 
@@ -118,10 +156,10 @@ def _random_path(d: dict) -> list[str]:
 
 
 def _ablation(d: dict) -> list[str]:
-    return _table(["force-to-current", "RMSE twin (um)", "paper", "ratio", "MAXE twin (um)", "paper", "ratio"],
+    return _table(["force-to-current", "RMSE twin (um)", "paper", "ratio", "MAXE twin (um)", "paper", "ratio", "set"],
                   [["on" if r["force_to_current"] else "off", _um(r["rmse_m"]), _um(r["paper_rmse_m"]),
                     _ratio(r["rmse_m"], r["paper_rmse_m"]), _um(r["maxe_m"]), _um(r["paper_maxe_m"]),
-                    _ratio(r["maxe_m"], r["paper_maxe_m"])] for r in d["rows"]]) + ["![ablation](fig6b_ablation.png)", ""]
+                    _ratio(r["maxe_m"], r["paper_maxe_m"]), FITTED] for r in d["rows"]]) + ["![ablation](fig6b_ablation.png)", ""]
 
 
 # Table 3's "improvement by this work" over Yang et al. (2022), coil column (%): with Table 1's coil-only values
@@ -215,6 +253,9 @@ def render_markdown(results: dict[str, dict], *, quick: bool, elapsed_s: float) 
            "start as the paper's do (the sines at full speed from rest, the step's ramp at 0.0625 m/s, the random "
            "path with its own 0.5 s fade-in); each metrics window excludes the start-up, and each figure shows the "
            "start-up apart from the window.", ""]
+    out += ["## Calibration: fit set, validation set, predictions", "",
+            "Each compared number is marked: **fitted** (the calibration saw it), **validated** (it never did) or "
+            "**predicted** (the paper withholds it; the twin's number is its prediction).", ""] + _calibration_summary()
     for key, title, render in SECTIONS:
         out += [f"## {title}", ""] + (render(results[key]) if results.get(key) else ["not run", ""])
     out += ["## Table 2: comparison with previous works (this work's row)", ""]
