@@ -49,6 +49,7 @@ from twin.viz.blueprint import (RUN_COLORS, SERIES_STYLES, TIMELINE, Camera, Vie
                                 settings_markdown, view_scales)
 
 TRANSFORM_EVERY = 10  # samples per 3D pose: 100 Hz is smooth to the eye and 10x cheaper
+LABEL_EVERY = 100  # samples per force label: 10 Hz, as fast as a number reads
 
 
 def add_rerun_args(parser: argparse.ArgumentParser) -> None:
@@ -107,15 +108,11 @@ class RerunStream:
             rec.log(f"{pre}run/parameters", rr.TextDocument("\n".join(table), media_type=rr.MediaType.MARKDOWN),
                     static=True)
         if model is not None:
-            meshes = stage_meshes(model)
             rec.log("stage", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
             rec.log("stage/head/force", rr.Arrows3D.from_fields(origins=[ARROW_ORIGIN_MM], radii=[1.2],
                                                                 colors=[ARROW_RGB]), static=True)
-            for path, vertices, faces, color in meshes:
-                positions, normals = crease_normals(vertices, faces)
-                rec.log(path, rr.Mesh3D(vertex_positions=positions, vertex_normals=normals,
-                                        triangle_indices=np.arange(len(positions)).reshape(-1, 3),
-                                        albedo_factor=color), static=True)
+            for path, mesh in shaded_meshes(model):
+                rec.log(path, mesh, static=True)
         for path, style in SERIES_STYLES.items():
             if run_style is not None:
                 style = run_series_style(path, *run_style)
@@ -167,8 +164,13 @@ class RerunStream:
                               columns=rr.Transform3D.columns(translation=np.column_stack([xi, zeros, zeros])))
         force = trace.lorentz_force_N[pose]
         self.rec.send_columns("stage/head/force", indexes=pidx, columns=rr.Arrows3D.columns(
-            vectors=np.column_stack([force * self.scales.arrow_mm_per_N, zeros, zeros]),
-            labels=[f"F = {1e3 * f:.3g} mN" for f in force]))
+            vectors=np.column_stack([force * self.scales.arrow_mm_per_N, zeros, zeros])))
+        # the label at a tenth of the poses' rate: latest-at keeps it in view between, and a number that
+        # changes 100 times a second cannot be read anyway
+        every = LABEL_EVERY // TRANSFORM_EVERY
+        lidx = [rr.TimeColumn(TIMELINE, duration=trace.t_s[pose[::every]]), rr.TimeColumn("tick", sequence=pose[::every])]
+        self.rec.send_columns("stage/head/force", indexes=lidx, columns=rr.Arrows3D.columns(
+            labels=[f"F = {1e3 * f:.3g} mN" for f in force[::every]]))
 
     def data_ranges(self) -> dict[str, tuple[float, float]]:
         """The plots' y ranges fitted to the samples streamed so far (``blueprint.data_ranges``)."""
@@ -191,6 +193,24 @@ def _plot_signals(trace: Trace, stop: int, scales: ViewScales) -> tuple[np.ndarr
         "dac2": [trace.dac2_code[sl]],
         "ecoil": [trace.force_ecoil_N[sl] * 1e3],
     }
+
+
+_SHADED: dict[int, tuple[mujoco.MjModel, list[tuple[str, rr.Mesh3D]]]] = {}
+
+
+def shaded_meshes(model: mujoco.MjModel) -> list[tuple[str, rr.Mesh3D]]:
+    """(entity path, ``rr.Mesh3D`` with crease normals) of every mesh of ``model``, built once per model: the
+    normals of 28k triangles cost more than a second of streamed signals, and every run of a twin has the same."""
+    cached = _SHADED.get(id(model))
+    if cached is None or cached[0] is not model:  # the model is kept, so its id cannot be reused meanwhile
+        meshes = []
+        for path, vertices, faces, color in stage_meshes(model):
+            positions, normals = crease_normals(vertices, faces)
+            meshes.append((path, rr.Mesh3D(vertex_positions=positions, vertex_normals=normals,
+                                           triangle_indices=np.arange(len(positions)).reshape(-1, 3),
+                                           albedo_factor=color)))
+        cached = _SHADED[id(model)] = (model, meshes)
+    return cached[1]
 
 
 def stage_meshes(model: mujoco.MjModel) -> list[tuple[str, np.ndarray, np.ndarray, tuple[int, int, int]]]:
