@@ -85,3 +85,12 @@ def test_negative_quantities_with_units_and_the_greek_mu(tmp_path):
     out = run_cli("run", "open-loop", "--current", "-0.1A", "--duration", "0.05s", "--quiet", "--json")
     assert out.returncode == 0, out.stderr
     assert parse_quantity("500μm", "length") == pytest.approx(5e-4)
+
+
+def test_staircase_steps_and_open_loop_samples_must_be_whole(twin):
+    import numpy as np
+    from twin import Staircase
+    with pytest.raises(ConfigError, match="whole number of stairs"):
+        Staircase(steps=2.5)
+    with pytest.raises(ConfigError, match="holds 500"):
+        twin.run_open_loop(np.zeros(300), duration=0.5)

@@ -483,7 +483,9 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("path", help="TOML file with [trajectory], [run], [controller], [parameters] tables")
             continue
         p.add_argument("--duration", type=_q("time", "--duration"), default=3.0, help="run length (default 3s)")
-        p.add_argument("--seed", type=_whole("--seed", 0), default=0, help="seed of the run's noise (default 0)")
+        p.add_argument("--seed", type=_whole("--seed", 0), default=0,
+                       help="seed of the run's noise (default 0); the calibrated noise levels d3 and d5 are 0, so it "
+                            "changes a run only once a disturbance level is set (--set disturbances.d5.level=1e-4)")
         if name == "open-loop":
             p.add_argument("--current", type=_q("current", "--current"), required=True, help="coil current, e.g. 0.1A")
             continue

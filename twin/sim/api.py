@@ -285,6 +285,9 @@ class Twin:
         config = self.controller_config(ecoil=False)
         currents = np.broadcast_to(np.asarray(current_A, dtype=float), (n,)) if np.ndim(current_A) == 0 \
             else np.asarray(current_A, dtype=float)
+        if currents.shape != (n,):
+            raise ConfigError(f"the current has {currents.size} samples but the duration {duration:g} s holds {n}; "
+                              "give one current per sample of the run (or a single value)")
         limit = self.params.drive.current_limit_A
         peak = float(np.max(np.abs(currents)))
         if not np.isfinite(peak) or peak > limit:

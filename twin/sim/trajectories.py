@@ -122,6 +122,8 @@ class Staircase(Trajectory):
     def __post_init__(self) -> None:
         check_range("step_height", self.step_height, 1e-10, 1.0, unit="m")
         check_positive("dwell", self.dwell, unit="s")
+        if isinstance(self.steps, bool) or not float(self.steps).is_integer():
+            raise ConfigError(f"steps must be a whole number of stairs, got {self.steps!r}")
         check_range("steps", self.steps, 1, 10000)
         check_range("start", self.start, 0.0, 1e6, unit="s")
 
