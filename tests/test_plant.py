@@ -134,7 +134,7 @@ def test_callback_context_restores_the_previous_callback():
 
 
 def test_compiled_callback_equals_the_python_one(twin):
-    """The numba-compiled C callback is the same function: the same forces to the last bit."""
+    """The compiled C callback is the same function: the same forces to the last bit."""
     if shutil.which("cc") is None and shutil.which("gcc") is None:
         pytest.skip("no C compiler: the twin runs the Python callback")
     assert compiled_lorentz_gain() is not None

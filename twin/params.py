@@ -276,13 +276,13 @@ class TwinParams:
         base = cls()
         path = resources.calibrated_path()
         if path.is_file():
-            base = base.with_overrides(_read_toml(path))
+            base = base.with_overrides(read_toml(path))
         return base
 
     @classmethod
     def from_toml(cls, path: str | Path) -> "TwinParams":
         """Defaults overridden by the TOML file at ``path`` (tables named like the sections)."""
-        return cls.default().with_overrides(_read_toml(Path(path)))
+        return cls.default().with_overrides(read_toml(path))
 
     def with_overrides(self, overrides: dict[str, Any] | None = None, **dotted: Any) -> "TwinParams":
         """A copy with values replaced; keys are nested tables or dotted ('control.kp', 'disturbances.d3.level')."""
@@ -304,7 +304,7 @@ class TwinParams:
 
 def toml_overrides(path: str | Path) -> dict[str, Any]:
     """The overrides of a TOML parameter file as dotted keys."""
-    return flatten_overrides(_read_toml(Path(path)))
+    return flatten_overrides(read_toml(path))
 
 
 def flatten_overrides(overrides: dict[str, Any]) -> dict[str, Any]:
@@ -330,9 +330,11 @@ def parse_bool(value: Any, name: str) -> bool:
     raise ConfigError(f"{name} must be true or false, got {value!r}")
 
 
-def _read_toml(path: Path) -> dict[str, Any]:
+def read_toml(path: str | Path, kind: str = "parameter") -> dict[str, Any]:
+    """A TOML file's tables; a missing, non-UTF-8 or malformed ``kind`` file is a ``ConfigError`` naming it."""
+    path = Path(path)
     if not path.is_file():
-        raise ConfigError(f"parameter file not found: {path}")
+        raise ConfigError(f"{kind} file not found: {path}")
     try:
         return tomllib.loads(path.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:

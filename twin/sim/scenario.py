@@ -29,14 +29,13 @@ TOML form (numbers in SI units, or strings with a unit suffix as on the command 
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
 from controllers.errors import ConfigError, check_range
 from twin.hardware.faults import Fault, faults_from
-from twin.params import flatten_overrides, parse_bool
+from twin.params import flatten_overrides, parse_bool, read_toml
 from twin.sim.trajectories import FileReference, RandomPath, Sine, Staircase, Step, Trajectory
 from twin.units import parse_quantity
 
@@ -98,12 +97,7 @@ class Scenario:
     def from_toml(cls, path: str | Path) -> "Scenario":
         """A scenario from a TOML file (see the module docstring); errors name the file and the key."""
         path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise ConfigError(f"scenario file not found: {path}") from None
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            raise ConfigError(f"{path}: not a valid UTF-8 TOML file: {exc}") from None
+        data = read_toml(path, "scenario")
         unknown = set(data) - {"trajectory", "run", "controller", "parameters"}
         if unknown:
             raise ConfigError(f"{path}: unknown table(s) {sorted(unknown)}; use [trajectory], [run], "

@@ -11,7 +11,6 @@ where every stage ships with the same controller.
 from __future__ import annotations
 
 import math
-import tomllib
 import warnings
 from dataclasses import dataclass, fields, is_dataclass
 from pathlib import Path
@@ -22,7 +21,7 @@ from scipy.stats import qmc
 
 from controllers.errors import ConfigError
 from twin import resources
-from twin.params import TwinParams
+from twin.params import TwinParams, read_toml
 
 DEFAULT_TOLERANCES = "tolerances.toml"  # in assets/
 SAMPLERS = ("sobol", "lhs")
@@ -77,12 +76,7 @@ def nominal_values(params: TwinParams) -> dict[str, float]:
 def load_tolerances(params: TwinParams, path: str | Path | None = None) -> list[Tolerance]:
     """The tolerances of ``path`` (default ``assets/tolerances.toml``) about ``params``' nominal values."""
     path = Path(path) if path is not None else resources.assets_dir() / DEFAULT_TOLERANCES
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"tolerance file not found: {path}") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: not a valid UTF-8 TOML file: {exc}") from None
+    data = read_toml(path, "tolerance")
     entries = dict(_leaves(data))
     if not entries:
         raise ConfigError(f"{path}: no tolerances; give tables like [\"summing.r1_ohm\"] with relative = 0.01")
