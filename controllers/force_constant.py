@@ -12,6 +12,7 @@ into the MJCF model) and the controller's own copy in its force-to-current block
 from __future__ import annotations
 
 import csv
+from bisect import bisect_right
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -115,24 +116,16 @@ def table_vector(position_m: np.ndarray, push: np.ndarray, pull: np.ndarray, gap
 def kf_from_table(table: np.ndarray, position_m: float, current_A: float) -> float:
     """Kf (N/A) from a flat table (``table_vector``) at a position (m) and a current or force (its sign).
 
-    Linear interpolation, held beyond the ends. ``twin/lorentz_gain.c`` is the same function in C, line for
-    line (the plant's compiled callback); this one serves the controller and the reference callback.
-    ``lorentz_gain.c`` is the same function in C, line for line.
+    Linear interpolation, held beyond the ends. ``twin/plant/lorentz_gain.c`` is the same function in C (the
+    plant's compiled callback); this one serves the controller and the reference callback.
     """
     n = int(table[0])
-    lo, hi = 0, n - 1
     if position_m <= table[2]:
         j, frac = 0, 0.0
     elif position_m >= table[1 + n]:
         j, frac = n - 2, 1.0
-    else:
-        while hi - lo > 1:
-            mid = (lo + hi) // 2
-            if table[2 + mid] <= position_m:
-                lo = mid
-            else:
-                hi = mid
-        j = lo
+    else:  # the C file's binary search; bisect runs it in C, a third of the Python loop's cost per sample
+        j = bisect_right(table, position_m, 2, 2 + n) - 3
         frac = (position_m - table[2 + j]) / (table[3 + j] - table[2 + j])
     push = table[2 + n + j] + frac * (table[3 + n + j] - table[2 + n + j])
     pull = table[2 + 2 * n + j] + frac * (table[3 + 2 * n + j] - table[2 + 2 * n + j])
