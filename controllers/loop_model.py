@@ -26,7 +26,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import cont2discrete, lfilter
 
 from controllers.pid import PIDGains
 from controllers.stage_controller import StageControllerConfig
@@ -102,6 +101,8 @@ def plant_inverse_tf(config: StageControllerConfig, scheme: str) -> Rational:
 
 def plant_tf(config: StageControllerConfig) -> Rational:
     """ZOH discretization of the controller's model 1/(m s^2 + c s + k) (m/N)."""
+    from scipy.signal import cont2discrete  # here, not at the top: scipy.signal is 70 MB in every run's process
+
     m = config.model
     num, den, _ = cont2discrete(([1.0], [m.mass_kg, m.damping_N_s_per_m, m.stiffness_N_per_m]),
                                 config.sample_time_s, method="zoh")
@@ -112,6 +113,8 @@ def apply(tf: Rational, x: np.ndarray) -> np.ndarray:
     """Filter ``x`` (samples from rest at 0) through a causal ``tf`` (relative degree >= 0)."""
     if tf.relative_degree < 0:
         raise ValueError("a non-causal transfer function cannot be applied sample by sample")
+    from scipy.signal import lfilter  # see plant_tf
+
     b = np.concatenate([np.zeros(tf.relative_degree), tf.num])
     return lfilter(b, tf.den, x)
 

@@ -44,7 +44,7 @@ CONTROLLERS: dict[str, Callable[[StageControllerConfig, ForceConstantTable], Con
     "pid": StageController, "zpetc": ZpetcController, "ilc": IterativeLearningController}
 DEFAULT_TRIALS = 10  # a learning controller's trials unless told: the "after <= 10 trials"
 MAX_TRIALS = 1000
-MAX_VARIANTS = 16  # compiled variants a twin keeps (about 1 MB each)
+MAX_VARIANTS = 4  # compiled variants a twin keeps (about 1 MB each; a study draws new ones per run)
 ControllerChoice = str | Callable[[StageControllerConfig, ForceConstantTable], Controller] | Controller | None
 
 
