@@ -168,5 +168,6 @@ def test_faults_and_the_trip_are_streamed_to_rerun_as_events(twin, tmp_path):
         batch = c.to_record_batch()
         if c.entity_path.endswith("/events") and "TextLog:text" in batch.schema.names:
             texts += [str(t) for t in batch.column("TextLog:text").to_pylist()]
+            assert {n for n in batch.schema.names if ":" not in n and not n.startswith("rerun.")} == {"sim_time"}
     assert any("fault_encoder-dropout at 0.500 s" in t for t in texts), texts
     assert any("safety_trip at 0.500 s: encoder alarm" in t for t in texts), texts

@@ -6,6 +6,7 @@ import time
 from collections import Counter
 
 import numpy as np
+import pyarrow as pa
 import pytest
 import rerun as rr
 from rerun.chunk import RrdReader
@@ -16,8 +17,7 @@ from twin.viz.blueprint import ViewScales
 from twin.viz.streaming import RerunStream, rerun_binary, start_loopback_server
 
 SIGNALS = {"/signals/position": 2, "/signals/error_nm": 1, "/signals/true_error_nm": 1, "/signals/current_mA": 2,
-           "/signals/dac1": 1, "/signals/dac2": 1, "/signals/ecoil_force_mN": 1, "/signals/force": 2,
-           "/signals/drive_voltage": 1}  # entity: series per row
+           "/signals/dac1": 1, "/signals/dac2": 1, "/signals/ecoil_force_mN": 1}  # entity: series per row
 
 
 def _read(path):
@@ -28,6 +28,8 @@ def _read(path):
             rows["static " + c.entity_path] += c.num_rows
             continue
         batch = c.to_record_batch()
+        # one timeline, the view's: a second one (tick, log_time) is one the viewer could open on
+        assert {n for n in batch.schema.names if ":" not in n and not n.startswith("rerun.")} == {"sim_time"}
         if "Scalars:scalars" not in batch.schema.names:
             rows[c.entity_path] += c.num_rows
             continue
@@ -35,13 +37,13 @@ def _read(path):
         rows[c.entity_path] += c.num_rows
         widths[c.entity_path] = {len(v) for v in values}
         if c.entity_path in ("/signals/position", "/signals/true_error_nm"):
-            ticks = batch.column("tick").to_pylist()
-            i = int(np.argmax(ticks))
-            if ticks[i] >= last.get(c.entity_path, (-1,))[0]:
-                last[c.entity_path] = (ticks[i], values[i])
+            t_ns = batch.column("sim_time").cast(pa.int64()).to_numpy()
+            i = int(np.argmax(t_ns))
+            if t_ns[i] >= last.get(c.entity_path, (-1,))[0]:
+                last[c.entity_path] = (t_ns[i], values[i])
     if last:  # the true position x = r + (x - r): reference (mm, series 0) plus the true error (nm)
-        (tick, position), (_, true_error) = last["/signals/position"], last["/signals/true_error_nm"]
-        last = {"tick": tick, "value": position[0] + true_error[0] * 1e-6}
+        (t_ns, position), (_, true_error) = last["/signals/position"], last["/signals/true_error_nm"]
+        last = {"t_s": t_ns * 1e-9, "value": position[0] + true_error[0] * 1e-6}
     return rows, widths, last
 
 
@@ -57,11 +59,11 @@ def test_saved_recording_holds_every_signal_and_the_final_position(twin, tmp_pat
     for entity, series in SIGNALS.items():
         assert rows[entity] == len(result.trace) == 600, entity
         assert widths[entity] == {series}, entity
-    assert rows["/stage/head"] == 60  # one pose every 10 samples
+    assert rows["/stage/head"] == 30  # one pose every 20 samples (50 Hz)
     assert rows["static /stage/head/coil"] == 1 and rows["static /run/description"] == 1
     assert rows["static /run/parameters"] == 1
     assert rows["static /stage/magnet_1"] == 1 and rows["static /stage/flexure_stage/flexure_1"] == 1
-    assert last["tick"] == 599
+    assert last["t_s"] == pytest.approx(0.599, abs=1e-9)  # the last sample, on the sim_time timeline (ns)
     assert last["value"] == pytest.approx(result.trace.true_position_m[-1] * 1e3, rel=1e-9)
 
 
@@ -88,7 +90,7 @@ def test_cli_streams_to_a_real_loopback_server(tmp_path):
         download.wait(10)
         rows, _, last = _read(target)
         assert rows["/signals/position"] == 500
-        assert last["tick"] == 499
+        assert last["t_s"] == pytest.approx(0.499, abs=1e-9)
         import json
         assert last["value"] == pytest.approx(json.loads(out.stdout)["final_position_m"] * 1e3, rel=1e-9)
     finally:
@@ -129,3 +131,35 @@ def test_reproduce_saves_every_experiment_into_one_recording(tmp_path, monkeypat
     rows, _, _ = _read(path)
     assert rows["/runs/ablation/force-to-current_on/signals/error_nm"] == 2000
     assert rows["/runs/step/step_coil/signals/error_nm"] == 1500  # the quick step: 1.5 s
+
+
+@pytest.mark.parametrize("period_s, sends", [(0.0, 3), (3600.0, 1)])
+def test_stream_sends_at_most_once_a_period_and_the_rest_at_the_end(twin, tmp_path, monkeypatch, period_s, sends):
+    """The loop hands the stream 1000 samples at a time; it sends them when SEND_PERIOD_S has passed since its
+    last send (a period of 0: every batch) and whatever is left at the run's end (an hour: one send)."""
+    from twin.viz import streaming
+    monkeypatch.setattr(streaming, "SEND_PERIOD_S", period_s)
+    path = tmp_path / "run.rrd"
+    rec = rr.RecordingStream("test_twin")
+    rec.save(str(path))
+    twin.run(Sine(amplitude=0.5e-3, frequency=1.0), duration=3.0, observers=(RerunStream(rec, name="test"),))
+    rec.flush()
+    rec.disconnect()
+    chunks = [c for c in RrdReader(str(path)).stream().to_chunks()
+              if c.entity_path == "/signals/position" and not c.is_static]
+    assert len(chunks) == sends and sum(c.num_rows for c in chunks) == 3000
+
+
+def test_shaded_meshes_share_vertices_and_keep_every_corner(twin):
+    """The recorded meshes index shared vertices; each face corner still has crease_normals' position and normal."""
+    from twin.viz.streaming import crease_normals, shaded_meshes, stage_meshes
+    corners = shared = 0
+    for (path, mesh), (_, vertices, faces, _) in zip(shaded_meshes(twin.model), stage_meshes(twin.model)):
+        positions, normals = crease_normals(vertices, faces)
+        v = np.asarray(mesh.vertex_positions.as_arrow_array().flatten()).reshape(-1, 3)
+        n = np.asarray(mesh.vertex_normals.as_arrow_array().flatten()).reshape(-1, 3)
+        tri = np.asarray(mesh.triangle_indices.as_arrow_array().flatten()).ravel()
+        np.testing.assert_allclose(v[tri], positions, atol=1e-5 * np.abs(positions).max(), err_msg=path)  # float32
+        np.testing.assert_allclose(n[tri], normals, atol=1e-6, err_msg=path)
+        corners, shared = corners + len(positions), shared + len(v)
+    assert shared < 0.5 * corners  # smooth sides share their corners

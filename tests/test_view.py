@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from conftest import run_cli
-from twin.viz.blueprint import data_ranges, format_quantity, view_scales
+from twin.viz.blueprint import data_ranges, format_quantity, readable_range, view_scales
 
 
 @pytest.mark.parametrize("value, dimension, text", [
@@ -27,8 +27,28 @@ def test_steady_ranges_leave_out_the_start_up_transient():
     t = np.arange(3000) * 1e-3
     error = np.where(t < 0.1, 3000.0, 100.0 * np.sin(2 * np.pi * t))  # a 3 um start-up, then +-100 nm
     r = data_ranges(t, {"error": [error], "position": [error]})
-    assert r["error"] == pytest.approx((-120.0, 120.0), abs=0.01)  # +-100 nm + 10 % of the 200 nm span
-    assert r["position"][1] == pytest.approx(3000.0 + 0.1 * 3100.0, abs=0.01)  # whole run for the others
+    assert r["error"] == pytest.approx((-100.0, 100.0), abs=1e-9)  # t = 0.25 s and 0.75 s are samples
+    assert r["position"] == (-100.0, 3000.0)  # the whole run for the others
+
+
+def test_readable_range_of_the_coil_current():
+    # -58..67 mA: 5 % of 125 mA either side, -64.25..73.25; 10 mA steps would be 13.75 in the range (too close
+    # to be labelled), 100 mA ticks only 0 within: the nearer one, 100 (26.75 above, -100 is 35.75 below), is
+    # taken in, with 5 % of -64.25..100 above it
+    assert readable_range(-58.0, 67.0) == pytest.approx((-64.25, 100.0 + 0.05 * 164.25), rel=1e-12)
+    assert readable_range(-0.5, 0.5) == pytest.approx((-0.55, 0.55), rel=1e-12)  # labelled every 0.1
+
+
+@pytest.mark.parametrize("lo, hi", [(-0.5, 0.5), (-58.0, 67.0), (-597.0, 447.0), (-5.54, 5.77), (0.0, 1.3e-3),
+                                    (2.0e4, 3.4e4), (-166.0, 175.0), (-7.0e-9, 1.0e-9), (10.0, 19.0)])
+def test_readable_ranges_hold_the_data_and_two_labelled_ticks(lo, hi):
+    a, b = readable_range(lo, hi)
+    assert a < lo and b > hi and min(lo - a, b - hi) >= 0.05 * (hi - lo) * (1 - 1e-12)
+    assert b - a <= 2.5 * (hi - lo)  # widened by at most one labelled step
+    # egui_plot labels the smallest power of ten that fits at most 12 times in the range (the view's plots)
+    step = 10.0 ** np.ceil(np.log10((b - a) / 12))
+    ticks = np.floor(b / step) - np.ceil(a / step) + 1
+    assert ticks >= 2, (a, b, step)
 
 
 def test_view_of_a_missing_recording_is_a_user_error(tmp_path):

@@ -2,8 +2,9 @@
 Playwright), reading a saved run through ``twin view FILE.rrd --web`` and a live run streamed with --connect.
 
 Checks come from the pixels: the 3D view shows the stage's meshes, every plot draws its series across the run
-(each plot's series colour is unique in the view, ``twin.viz.blueprint``), the live plots grow, and no viewer
-panic. Screenshots go to pytest's tmp_path and, when TWIN_SCREENSHOT_DIR is set, there too.
+(each plot's series colour is unique among the plots, ``twin.viz.blueprint``), the live plots grow, and no viewer
+panic. Screenshots (``saved_NN.png``, ``live_NN.png``; the saved run's settled view also as ``saved_final.png``)
+go to pytest's tmp_path and, when TWIN_SCREENSHOT_DIR is set, there too.
 """
 import io
 import os
@@ -30,6 +31,7 @@ VIEWPORT = {"width": 1600, "height": 1000}
 SETTLE_TIMEOUT_S = 180.0  # the data appears 10-35 s after the page on 2 loaded cores
 PLOT_SERIES = {"position": bp.MEASURED, "error": bp.TRUE_ERROR, "current": bp.CURRENT, "dac1": bp.DAC1,
                "dac2": bp.DAC2, "ecoil": bp.ECOIL_FORCE}
+PLOTS_FROM_X = int(0.34 * VIEWPORT["width"])  # the two plot columns: right of the left third (run_blueprint)
 
 pytestmark = pytest.mark.slow
 
@@ -60,17 +62,21 @@ class Page:
 
     def shot(self) -> tuple[np.ndarray, bytes]:
         png = self.page.screenshot()
-        path = self.out / f"{self.name}_{self.count:02d}.png"
-        path.write_bytes(png)
-        if os.environ.get("TWIN_SCREENSHOT_DIR"):
-            target = Path(os.environ["TWIN_SCREENSHOT_DIR"])
-            target.mkdir(parents=True, exist_ok=True)
-            shutil.copy(path, target / path.name)
+        self.write(png, f"{self.name}_{self.count:02d}.png")
         self.count += 1
         return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int), png
 
+    def write(self, png: bytes, filename: str) -> None:
+        """``png`` to the test's tmp_path and, if TWIN_SCREENSHOT_DIR is set, there too."""
+        (self.out / filename).write_bytes(png)
+        if os.environ.get("TWIN_SCREENSHOT_DIR"):
+            target = Path(os.environ["TWIN_SCREENSHOT_DIR"])
+            target.mkdir(parents=True, exist_ok=True)
+            shutil.copy(self.out / filename, target / filename)
+
     def settle(self, every_s: float = 3.0) -> np.ndarray:
-        """Screenshots every few seconds until two consecutive ones are identical; the last one."""
+        """Screenshots every few seconds until two consecutive ones are identical; the last one, also written
+        as ``<name>_final.png``."""
         deadline = time.monotonic() + SETTLE_TIMEOUT_S
         previous = None
         while time.monotonic() < deadline:
@@ -78,6 +84,7 @@ class Page:
             pixels, png = self.shot()
             self.check_alive()
             if png == previous and _series_extent(pixels, bp.MEASURED[1]) > 0:
+                self.write(png, f"{self.name}_final.png")
                 return pixels
             previous = png
         raise AssertionError(f"the view did not settle within {SETTLE_TIMEOUT_S:g} s ({self.count} screenshots "
@@ -120,17 +127,20 @@ def _check_stage(pixels: np.ndarray) -> None:
 
 
 def _check_plots(pixels: np.ndarray) -> None:
-    """Each plot draws its series across the run: its colour spans most of a plot's width (a third of the
-    window in the two plot columns), not only the legend's dot."""
+    """Each plot draws its series across the run: its colour spans most of a plot's width (half of the two plot
+    columns, right of the 3D view, whose force arrow is the current's red), not only the legend's dot."""
+    columns = pixels[:, PLOTS_FROM_X:]
     for plot, (name, rgb, _) in PLOT_SERIES.items():
-        extent = _series_extent(pixels, rgb)
-        assert extent > 0.2, f"plot {plot}: series {name!r} spans {extent:.1%} of the window"
+        extent = _series_extent(columns, rgb)
+        assert extent > 0.3, f"plot {plot}: series {name!r} spans {extent:.1%} of the plot columns"
 
 
 def test_saved_run_in_the_web_viewer(browser, tmp_path):
+    """A 1 Hz sine run of 2.75 s: the view opens on its last sample, the sine's trough, where the 3D head is
+    displaced most and the force arrow is longest."""
     rrd = tmp_path / "sine.rrd"
     run = subprocess.run([sys.executable, "-m", "twin", "run", "sine", "--amplitude", "0.5mm", "--frequency", "1Hz",
-                          "--duration", "3s", "--save", str(rrd), "--quiet"], capture_output=True, text=True)
+                          "--duration", "2.75s", "--save", str(rrd), "--quiet"], capture_output=True, text=True)
     assert run.returncode == 0, run.stderr
     view = subprocess.Popen([sys.executable, "-m", "twin", "view", str(rrd), "--web"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
@@ -146,11 +156,6 @@ def test_saved_run_in_the_web_viewer(browser, tmp_path):
         view.terminate()  # twin view stops its rerun server on SIGTERM
         view.wait(20)
     assert view.returncode == 0
-
-
-def _stream(proxy: str, duration: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "twin", "run", "sine", "--duration", duration, "--connect",
-                             "--url", proxy, "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
 
 
 def test_live_run_grows_in_the_web_viewer(browser, tmp_path):
@@ -178,7 +183,7 @@ def test_live_run_grows_in_the_web_viewer(browser, tmp_path):
             previous = png
             time.sleep(1.0)
         assert run.wait(60) == 0, run.stderr.read()
-        plots = slice(int(0.34 * VIEWPORT["width"]), None)  # the two plot columns
+        plots = slice(PLOTS_FROM_X, None)
         assert len(drawn) >= 2 and not np.array_equal(drawn[0][:, plots], drawn[-1][:, plots]), \
             f"the plots did not grow: {len(drawn)} of {page.count} screenshots show them, none differ"
         page.page.close()

@@ -5,8 +5,9 @@ scale in its title), the run's settings in user units and a compact events log o
 plots on the ``sim_time`` timeline (s) with linked time axes spanning the whole run: position, tracking error
 (nm: e = y - r as the controller sees it, x - r as the head moves), coil current (mA), DAC1 and DAC2 codes and the
 e-coil force (mN). An experiment (``comparison_blueprint``): the same plots with one line per run, to compare
-runs (e.g. coil vs coil + e-coil). ``data_ranges`` fits each plot's y range to the run; the error, DAC2 and
-e-coil plots to the samples after the start-up transient, which is otherwise tens of times larger.
+runs (e.g. coil vs coil + e-coil). ``data_ranges`` finds each plot's data extent over the run (the error, DAC2 and
+e-coil plots: over the samples after the start-up transient, which is otherwise tens of times larger) and
+``readable_range`` widens it until the viewer labels at least two of its y ticks.
 """
 from __future__ import annotations
 
@@ -27,6 +28,11 @@ STEADY_PLOTS = frozenset({"error", "dac2", "ecoil"})  # plots the start-up trans
 READS = 0.1                   # a value is shown in the largest unit in which it reads >= 0.1: 0.5 mm, 50 nm
 # Position plot units (a 10 nm staircase in mm would read 0.00001)
 POSITION_UNITS = (("mm", 1e3), ("um", 1e6), ("nm", 1e9))
+# The viewer's plots (egui_plot) tick the y axis at powers of ten only and label a step only where it is at least
+# 20 px apart (fully from 30 px). A plot of the run view is ~265 px tall in a 1000 px window (three rows): a range
+# of up to 12 steps is labelled at every step (22 px apart, light grey but readable in the browser test's view)
+LABELLED_STEPS = 12
+EDGE_PAD = 0.05               # of the span, either side: the data off the frame, a tick label at the edge whole
 
 # Series styles: (name, RGB, line width in points); colours unique across plots, so a test can find each plot.
 REFERENCE = ("reference r", (150, 150, 150), 4.0)
@@ -83,9 +89,8 @@ def head_camera(head_center_mm: np.ndarray, scene_radius_mm: float) -> Camera:
 
 
 def data_ranges(t_s: np.ndarray, signals: dict[str, list[np.ndarray]]) -> dict[str, tuple[float, float]]:
-    """Per plot, [min, max] + 10 % of its series, over the whole run or, for the ``STEADY_PLOTS``, over
-    t >= min(1 s, half the run); none for a flat signal. An explicit range also makes egui label the y axis
-    (a plot fitted tightly to +-0.5 shows only its "0" tick)."""
+    """Per plot, [min, max] of its series, over the whole run or, for the ``STEADY_PLOTS``, over
+    t >= min(1 s, half the run); none for a flat signal (the blueprint shows them as ``readable_range``)."""
     if t_s.size == 0:
         return {}
     settled = t_s >= min(SETTLE_S, 0.5 * float(t_s[-1]))
@@ -94,9 +99,29 @@ def data_ranges(t_s: np.ndarray, signals: dict[str, list[np.ndarray]]) -> dict[s
         values = np.concatenate([np.asarray(s)[settled] if key in STEADY_PLOTS else np.asarray(s) for s in series])
         lo, hi = float(values.min()), float(values.max())
         if math.isfinite(lo) and math.isfinite(hi) and hi > lo:
-            pad = 0.1 * (hi - lo)
-            out[key] = (lo - pad, hi + pad)
+            out[key] = (lo, hi)
     return out
+
+
+def readable_range(lo: float, hi: float) -> tuple[float, float]:
+    """The y range a plot of data in [lo, hi] shows: 5 % of the span either side, widened, if the viewer would
+    label fewer than two of its ticks, to the next multiple of the labelled step on the nearer side.
+
+    With powers-of-ten ticks labelled up to ``LABELLED_STEPS`` per range, +-0.55 is labelled every 0.1, but
+    -64..73 mA (138 mA: 10 mA steps too close, 100 mA steps too far apart) would be labelled only "0": it is
+    shown as -64..108 mA, labelled 0 and 100.
+    """
+    pad = EDGE_PAD * (hi - lo)
+    lo, hi = lo - pad, hi + pad
+    step = 10.0 ** math.floor(math.log10(hi - lo))  # the largest power of ten within the span
+    if (hi - lo) / (step / 10) <= LABELLED_STEPS:
+        return lo, hi  # labelled every step / 10: at least ten labels
+    if math.floor(hi / step) - math.ceil(lo / step) >= 1:
+        return lo, hi  # two or more multiples of the step within
+    below, above = (math.ceil(lo / step) - 1) * step, (math.floor(hi / step) + 1) * step
+    if above - hi <= lo - below:
+        return lo, above + EDGE_PAD * (above - lo)
+    return below - EDGE_PAD * (hi - below), hi
 
 
 def merge_ranges(many: list[dict[str, tuple[float, float]]]) -> dict[str, tuple[float, float]]:
@@ -137,9 +162,10 @@ def plots(scales: ViewScales) -> tuple[Plot, ...]:
 def _time_series(plot: Plot, contents: list[str], scales: ViewScales,
                  ranges: dict[str, tuple[float, float]]) -> rrb.TimeSeriesView:
     steady = plot.steady and plot.key in ranges
-    y_range = ranges.get(plot.key)
-    if y_range is None and plot.key == "position" and scales.peak_m > 0:  # live, before the data: the reference's
-        y_range = (-1.1 * scales.peak_m * scales.position_scale, 1.1 * scales.peak_m * scales.position_scale)
+    extent = ranges.get(plot.key)
+    if extent is None and plot.key == "position" and scales.peak_m > 0:  # live, before the data: the reference's
+        extent = (-scales.peak_m * scales.position_scale, scales.peak_m * scales.position_scale)
+    y_range = readable_range(*extent) if extent else None
     return rrb.TimeSeriesView(
         origin="/", contents=contents,
         name=plot.title + (f", y range of t >= {SETTLE_S:g} s" if steady else ""),
@@ -271,8 +297,6 @@ SERIES_STYLES = {
     "signals/dac1": _style(DAC1),
     "signals/dac2": _style(DAC2),
     "signals/ecoil_force_mN": _style(ECOIL_FORCE),
-    "signals/force": _style(("command", (150, 150, 150), 4.0), ("lorentz", (214, 39, 40), 1.5)),
-    "signals/drive_voltage": _style(("V_drive", (127, 127, 127), 1.5)),
 }
 
 

@@ -1,18 +1,20 @@
 """Live visualization in the Rerun viewer: the 3D stage and every signal of the chain, streamed as it runs.
 
-The only module that logs to rerun (``blueprint`` lays the view out). ``RerunStream`` is a loop observer:
-every 1000 samples (one simulated second) it sends the new samples with ``rr.send_columns`` (one call per
-entity, not one ``rr.log`` per sample), on the ``sim_time`` (duration, s) and ``tick`` (sequence) timelines:
+The only module that logs to rerun (``blueprint`` lays the view out). ``RerunStream`` is a loop observer: the
+loop hands it every 1000 samples (one simulated second), and it sends what is new at most ten times a second of
+wall time (``SEND_PERIOD_S``) and at the run's end, with ``rr.send_columns`` (one call per entity, not one
+``rr.log`` per sample), on the ``sim_time`` timeline (duration, s). What the view shows is recorded:
 
 - ``signals/position`` [reference, measured] (in ``ViewScales.position_unit``: mm, um or nm),
   ``signals/error_nm`` e = y - r and ``signals/true_error_nm`` x - r (nm), ``signals/current_mA`` [command,
-  actual] (mA), ``signals/dac1``, ``signals/dac2`` (codes), ``signals/ecoil_force_mN`` (mN),
-  ``signals/force`` [command, lorentz] (N), ``signals/drive_voltage`` (V), ``events`` (text log);
-  an entity with several series carries one scalar per series in each row;
+  actual] (mA), ``signals/dac1``, ``signals/dac2`` (codes), ``signals/ecoil_force_mN`` (mN), ``events`` (text
+  log); an entity with several series carries one scalar per series in each row (every signal of the run is in
+  its trace file, ``Trace.save``);
 - ``stage/**``: the model's meshes (``assets/meshes``, as MuJoCo compiled them, with vertex normals split at
-  sharp edges, ``crease_normals``) logged once as static, under their body; ``stage/head`` and ``stage/flexure_stage`` follow the
-  simulated position, magnified by ``ViewScales.magnification`` (stated in the view's title and the run panel);
-  ``stage/head/force`` is the Lorentz force as an arrow, ``arrow_mm_per_N`` long per newton, labelled in mN;
+  sharp edges, ``crease_normals``) logged once as static, under their body; ``stage/head`` and
+  ``stage/flexure_stage`` follow the simulated position at 50 Hz, magnified by ``ViewScales.magnification``
+  (stated in the view's title and the run panel); ``stage/head/force`` is the Lorentz force as an arrow on the
+  head's axis in front of its face, ``arrow_mm_per_N`` long per newton, labelled in mN;
 - ``run/description`` (the run's settings in user units), ``run/parameters`` (every parameter, its source).
 
 ``RerunTarget`` says where a recording goes (the CLI builds it from Rerun's standard flags
@@ -45,11 +47,11 @@ from twin.hardware.stage_hardware import Event
 from twin.params import TwinParams
 from twin.sim.loop import Trace
 from twin.viz.blueprint import (RUN_COLORS, SERIES_STYLES, TIMELINE, Camera, ViewScales, comparison_blueprint,
-                                data_ranges, experiment_markdown, head_camera, merge_ranges, run_blueprint, run_series_style,
-                                settings_markdown, view_scales)
+                                data_ranges, experiment_markdown, head_camera, merge_ranges, plots, run_blueprint,
+                                run_series_style, settings_markdown, view_scales)
 
-TRANSFORM_EVERY = 10  # samples per 3D pose: 100 Hz is smooth to the eye and 10x cheaper
-LABEL_EVERY = 100  # samples per force label: 10 Hz, as fast as a number reads
+SEND_PERIOD_S = 0.1  # wall time between sends: ten updates a second look live, and a send costs 1-2 ms
+TRANSFORM_EVERY = 20  # samples per 3D pose: 50 Hz is smooth to the eye and 20x cheaper
 
 
 def add_rerun_args(parser: argparse.ArgumentParser) -> None:
@@ -77,7 +79,9 @@ class RerunTarget:
 
 
 class RerunStream:
-    """Streams a run to a ``rr.RecordingStream`` in batches (an ``Observer`` of ``run_closed_loop``)."""
+    """Streams a run to a ``rr.RecordingStream`` in batches (an ``Observer`` of ``run_closed_loop``): the samples
+    handed to it are sent once ``SEND_PERIOD_S`` has passed since the last send, and all of them at the end
+    (``stop == len(trace)``)."""
 
     def __init__(self, recording: rr.RecordingStream, *, name: str, model: mujoco.MjModel | None = None,
                  params: TwinParams | None = None, scales: ViewScales = ViewScales(), settings: dict | None = None,
@@ -92,8 +96,10 @@ class RerunStream:
         self.stage = model is not None
         self._events_sent = 0
         self._trace: Trace | None = None
-        self._stop = 0
+        self._stop = 0      # samples handed to the stream
+        self._sent = 0      # samples sent
         self._log_static(name, params, settings or {}, model, run_style)
+        self._sent_at = time.monotonic()
 
     def _log_static(self, name: str, params: TwinParams | None, settings: dict, model: mujoco.MjModel | None,
                     run_style: tuple[str, tuple[int, int, int]] | None) -> None:
@@ -109,8 +115,7 @@ class RerunStream:
                     static=True)
         if model is not None:
             rec.log("stage", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-            rec.log("stage/head/force", rr.Arrows3D.from_fields(origins=[ARROW_ORIGIN_MM], radii=[1.2],
-                                                                colors=[ARROW_RGB]), static=True)
+            rec.log("stage/head/force", rr.Arrows3D.from_fields(radii=[1.2], colors=[ARROW_RGB]), static=True)
             for path, mesh in shaded_meshes(model):
                 rec.log(path, mesh, static=True)
         for path, style in SERIES_STYLES.items():
@@ -122,92 +127,92 @@ class RerunStream:
         if stop <= start:
             return
         self._trace, self._stop = trace, stop
+        if stop < len(trace) and time.monotonic() - self._sent_at < SEND_PERIOD_S:
+            return  # a later call sends these samples with its own
+        self._send(trace, self._sent, stop, events)
+        self._sent, self._sent_at = stop, time.monotonic()
+
+    def _send(self, trace: Trace, start: int, stop: int, events: list[Event]) -> None:
         rec = self.rec
         sl = slice(start, stop)
-        idx = [rr.TimeColumn(TIMELINE, duration=trace.t_s[sl]),
-               rr.TimeColumn("tick", sequence=np.arange(start, stop))]
-        pos = self.scales.position_scale
-        columns = {
-            "signals/position": [trace.reference_m[sl] * pos, trace.measured_m[sl] * pos],
-            "signals/error_nm": [trace.error_m[sl] * 1e9],
-            "signals/true_error_nm": [(trace.true_position_m[sl] - trace.reference_m[sl]) * 1e9],
-            "signals/current_mA": [trace.current_command_A[sl] * 1e3, trace.current_A[sl] * 1e3],
-            "signals/dac1": [trace.dac1_code[sl]],
-            "signals/dac2": [trace.dac2_code[sl]],
-            "signals/ecoil_force_mN": [trace.force_ecoil_N[sl] * 1e3],
-            "signals/force": [trace.force_command_N[sl], trace.lorentz_force_N[sl]],
-            "signals/drive_voltage": [trace.drive_voltage_V[sl]],
-        }
-        for path, values in columns.items():  # one row per sample, one scalar per series of the entity
-            scalars = values[0].astype(float) if len(values) == 1 else np.column_stack(values).astype(float)
-            rec.send_columns(self.prefix + path, indexes=idx, columns=rr.Scalars.columns(
-                scalars=scalars).partition([len(values)] * (stop - start)))
+        idx = [rr.TimeColumn(TIMELINE, duration=trace.t_s[sl])]
+        for path, series in entity_signals(trace, sl, self.scales).items():
+            # one row per sample: an (n, series) array is partitioned by rows (rr.Scalars.columns infers it)
+            scalars = (series[0] if len(series) == 1 else np.column_stack(series)).astype(float)
+            rec.send_columns(self.prefix + path, indexes=idx, columns=rr.Scalars.columns(scalars=scalars))
         pose = np.arange(start + (-start) % TRANSFORM_EVERY, stop, TRANSFORM_EVERY)
         if self.stage and pose.size:
             self._send_poses(trace, pose)
-        for ev in events[self._events_sent:]:
-            rec.set_time(TIMELINE, duration=ev.start_s)
-            detail = f": {ev.detail}" if ev.detail else ""  # faults (fault_<kind>) and a safety trip come this way too
-            rec.log(f"{self.prefix}events", rr.TextLog(f"{ev.kind} at {ev.start_s:.3f} s{detail}",
-                                                       level=rr.TextLogLevel.WARN))
+        new = events[self._events_sent:]
+        if new:  # faults (fault_<kind>) and a safety trip come this way too; rr.log would add log_time timelines
+            text = [f"{ev.kind} at {ev.start_s:.3f} s" + (f": {ev.detail}" if ev.detail else "") for ev in new]
+            rec.send_columns(f"{self.prefix}events",
+                             indexes=[rr.TimeColumn(TIMELINE, duration=np.array([ev.start_s for ev in new]))],
+                             columns=rr.TextLog.columns(text=text, level=[rr.TextLogLevel.WARN] * len(new)))
         self._events_sent = len(events)
 
     def _send_poses(self, trace: Trace, pose: np.ndarray) -> None:
         mag = self.scales.magnification
         x = trace.true_position_m[pose] * 1e3 * mag
         xi = trace.intermediate_position_m[pose] * 1e3 * mag
-        pidx = [rr.TimeColumn(TIMELINE, duration=trace.t_s[pose]), rr.TimeColumn("tick", sequence=pose)]
+        pidx = [rr.TimeColumn(TIMELINE, duration=trace.t_s[pose])]
         zeros = np.zeros_like(x)
         self.rec.send_columns("stage/head", indexes=pidx,
                               columns=rr.Transform3D.columns(translation=np.column_stack([x, zeros, zeros])))
         self.rec.send_columns("stage/flexure_stage", indexes=pidx,
                               columns=rr.Transform3D.columns(translation=np.column_stack([xi, zeros, zeros])))
         force = trace.lorentz_force_N[pose]
+        arrow = force * self.scales.arrow_mm_per_N
+        # a pull (+x) starts at the face, a push (-x) ends there: the arrow stays in front of the head plate,
+        # which would hide a push drawn from the face
         self.rec.send_columns("stage/head/force", indexes=pidx, columns=rr.Arrows3D.columns(
-            vectors=np.column_stack([force * self.scales.arrow_mm_per_N, zeros, zeros])))
-        # the label at a tenth of the poses' rate: latest-at keeps it in view between, and a number that
-        # changes 100 times a second cannot be read anyway
-        every = LABEL_EVERY // TRANSFORM_EVERY
-        lidx = [rr.TimeColumn(TIMELINE, duration=trace.t_s[pose[::every]]), rr.TimeColumn("tick", sequence=pose[::every])]
-        self.rec.send_columns("stage/head/force", indexes=lidx, columns=rr.Arrows3D.columns(
-            labels=[f"F = {1e3 * f:.3g} mN" for f in force[::every]]))
+            origins=np.column_stack([ARROW_FACE_MM + np.maximum(-arrow, 0.0), zeros, zeros]),
+            vectors=np.column_stack([arrow, zeros, zeros]), labels=[f"F = {1e3 * f:.3g} mN" for f in force]))
 
     def data_ranges(self) -> dict[str, tuple[float, float]]:
-        """The plots' y ranges fitted to the samples streamed so far (``blueprint.data_ranges``)."""
+        """The plots' data extents over the samples handed to the stream so far (``blueprint.data_ranges``)."""
         return data_ranges(*_plot_signals(self._trace, self._stop, self.scales)) if self._trace is not None else {}
 
 
-ARROW_ORIGIN_MM = (8.0, 0.0, 0.0)  # head frame: 3 mm in front of the head plate's face (x = 5 mm), on the axis
+ARROW_FACE_MM = 8.0  # head frame, on its axis: the force arrow meets the head 3 mm in front of its face (x = 5 mm)
 ARROW_RGB = (214, 39, 40)
 
 
-def _plot_signals(trace: Trace, stop: int, scales: ViewScales) -> tuple[np.ndarray, dict[str, list[np.ndarray]]]:
-    """What each plot of ``blueprint.plots`` draws, in its units."""
-    sl = slice(0, stop)
+def entity_signals(trace: Trace, sl: slice, scales: ViewScales) -> dict[str, list[np.ndarray]]:
+    """Each streamed entity's series over the samples ``sl``, in its plot's units."""
     pos = scales.position_scale
-    return trace.t_s[sl], {
-        "position": [trace.reference_m[sl] * pos, trace.measured_m[sl] * pos],
-        "current": [trace.current_command_A[sl] * 1e3, trace.current_A[sl] * 1e3],
-        "dac1": [trace.dac1_code[sl]],
-        "error": [trace.error_m[sl] * 1e9, (trace.true_position_m[sl] - trace.reference_m[sl]) * 1e9],
-        "dac2": [trace.dac2_code[sl]],
-        "ecoil": [trace.force_ecoil_N[sl] * 1e3],
+    return {
+        "signals/position": [trace.reference_m[sl] * pos, trace.measured_m[sl] * pos],
+        "signals/error_nm": [trace.error_m[sl] * 1e9],
+        "signals/true_error_nm": [(trace.true_position_m[sl] - trace.reference_m[sl]) * 1e9],
+        "signals/current_mA": [trace.current_command_A[sl] * 1e3, trace.current_A[sl] * 1e3],
+        "signals/dac1": [trace.dac1_code[sl]],
+        "signals/dac2": [trace.dac2_code[sl]],
+        "signals/ecoil_force_mN": [trace.force_ecoil_N[sl] * 1e3],
     }
+
+
+def _plot_signals(trace: Trace, stop: int, scales: ViewScales) -> tuple[np.ndarray, dict[str, list[np.ndarray]]]:
+    """What each plot of ``blueprint.plots`` draws, in its units, over the first ``stop`` samples."""
+    signals = entity_signals(trace, slice(0, stop), scales)
+    return trace.t_s[:stop], {p.key: [s for e in p.entities for s in signals[e]] for p in plots(scales)}
 
 
 _SHADED: dict[int, tuple[mujoco.MjModel, list[tuple[str, rr.Mesh3D]]]] = {}
 
 
 def shaded_meshes(model: mujoco.MjModel) -> list[tuple[str, rr.Mesh3D]]:
-    """(entity path, ``rr.Mesh3D`` with crease normals) of every mesh of ``model``, built once per model: the
-    normals of 28k triangles cost more than a second of streamed signals, and every run of a twin has the same."""
+    """(entity path, ``rr.Mesh3D`` with crease normals) of every mesh of ``model``, built once per model (every
+    run of a twin has the same). Face corners with the same position and normal share one vertex: a smooth side
+    needs one per vertex, a sharp edge one per face, and the recording carries about a third of the corners."""
     cached = _SHADED.get(id(model))
     if cached is None or cached[0] is not model:  # the model is kept, so its id cannot be reused meanwhile
         meshes = []
         for path, vertices, faces, color in stage_meshes(model):
             positions, normals = crease_normals(vertices, faces)
-            meshes.append((path, rr.Mesh3D(vertex_positions=positions, vertex_normals=normals,
-                                           triangle_indices=np.arange(len(positions)).reshape(-1, 3),
+            shared, corner_vertex = np.unique(np.column_stack([positions, normals]), axis=0, return_inverse=True)
+            meshes.append((path, rr.Mesh3D(vertex_positions=shared[:, :3], vertex_normals=shared[:, 3:],
+                                           triangle_indices=corner_vertex.reshape(-1, 3).astype(np.uint32),
                                            albedo_factor=color)))
         cached = _SHADED[id(model)] = (model, meshes)
     return cached[1]
@@ -364,8 +369,9 @@ def run_stream(target: RerunTarget, name: str, params: TwinParams, model: mujoco
                peak_m: float = 5e-3, settings: dict | None = None) -> Iterator[tuple[RerunStream, ...]]:
     """The observers a run is given: one ``RerunStream`` to ``target`` if it is active, else none.
 
-    The view opens with automatic y ranges (the run is live); when the run ends, the same view is sent again
-    with y ranges fitted to the run (``blueprint.data_ranges``).
+    The view opens with automatic y ranges (the run is live; position: the reference's peak); when the run
+    ends, the same view is sent again with y ranges fitted to the run (``blueprint.readable_range`` of
+    ``blueprint.data_ranges``).
     """
     if not target.active:
         yield ()
