@@ -184,7 +184,7 @@ def main() -> None:
             ("(c) closed loop + Rerun to .rrd", f"{result['rerun_us_per_sim_ms']:.1f} us per simulated ms"),
             ("(b) / (a)", f"{result['loop_over_raw']:.2f}   (target <= 1.5, never above 2.0)"),
             ("lean / full model stepping", f"{result['lean_over_full_step']:.2f}   (target <= 0.8)"),
-            ("(c) / (b)", f"{result['rerun_over_loop']:.2f}   (target <= 1.2)"),
+            ("(c) / (b)", f"{result['rerun_over_loop']:.2f}   (target <= 1.1)"),
             ("(d) sweep of 8 runs, 1 / 2 workers", f"{sweep1:.2f} s / {sweep2:.2f} s, speedup "
                                                     f"{result['sweep_speedup_2_workers']:.2f} (target >= 1.8)"),
             ("(e) peak memory, 60 s run + trace", f"{memory:.0f} MB   (target <= 100)"),

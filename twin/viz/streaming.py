@@ -1,8 +1,8 @@
 """Live visualization in the Rerun viewer: the 3D stage and every signal of the chain, streamed as it runs.
 
 The only module that logs to rerun (``blueprint`` lays the view out). ``RerunStream`` is a loop observer: the
-loop hands it every 1000 samples (one simulated second), and it sends what is new at most ten times a second of
-wall time (``SEND_PERIOD_S``) and at the run's end, with ``rr.send_columns`` (one call per entity, not one
+loop hands it every 1000 samples (one simulated second), and it sends what is new at most five times a second
+of wall time (``SEND_PERIOD_S``) and at the run's end, with ``rr.send_columns`` (one call per entity, not one
 ``rr.log`` per sample), on the ``sim_time`` timeline (duration, s). What the view shows is recorded:
 
 - ``signals/position`` [reference, measured] (in ``ViewScales.position_unit``: mm, um or nm),
@@ -50,7 +50,9 @@ from twin.viz.blueprint import (RUN_COLORS, SERIES_STYLES, TIMELINE, Camera, Vie
                                 data_ranges, experiment_markdown, head_camera, merge_ranges, plots, run_blueprint,
                                 run_series_style, settings_markdown, view_scales)
 
-SEND_PERIOD_S = 0.1  # wall time between sends: ten updates a second look live, and a send costs 1-2 ms
+# wall time between sends: five updates a second keep a live view growing; a send costs 3-4 ms in the loop (ten
+# entities at 0.1-0.3 ms each, the first after the loop's work up to 1 ms), 2 % of the time between sends
+SEND_PERIOD_S = 0.2
 TRANSFORM_EVERY = 20  # samples per 3D pose: 50 Hz is smooth to the eye and 20x cheaper
 
 
