@@ -1,9 +1,11 @@
-"""The error raised for a bad configuration or input, shared by the controllers and the twin.
+"""The error raised for a bad configuration or input, shared by the controllers and the twin, its range
+checks, and the one reader of the text files a user gives (UTF-8).
 
 A ``ConfigError`` is a user's mistake (a value out of range, a malformed file): the CLI prints its
 message and exits non-zero without a traceback. Its message names the parameter, the value given
 and the allowed range.
 """
+from pathlib import Path
 
 
 class ConfigError(ValueError):
@@ -34,3 +36,16 @@ def check_positive(name: str, value: float, *, unit: str = "", hint: str = "") -
         msg = f"{name} must be positive and finite, got {v:g}{u}"
         raise ConfigError(msg + (f"; {hint}" if hint else ""))
     return v
+
+
+def read_text(path: str | Path, kind: str, *, hint: str = "") -> str:
+    """A user's text file (a CSV table, a TOML file) as a string: UTF-8, a leading byte-order mark dropped
+    (spreadsheets write one); a missing file or other bytes are a ``ConfigError`` naming the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{kind} file not found: {path}" + (f"; {hint}" if hint else ""))
+    try:
+        return path.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {exc.object[exc.start]:#04x} at offset {exc.start}); "
+                          "save the file as UTF-8") from None

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controllers.errors import ConfigError
+from controllers.errors import ConfigError, read_text
 
 
 @dataclass(frozen=True, eq=False)
@@ -59,20 +59,18 @@ class ForceConstantTable:
     def from_csv(cls, path: str | Path) -> "ForceConstantTable":
         """Read ``position_m,push_N_per_A,pull_N_per_A`` rows from ``path``."""
         path = Path(path)
-        if not path.is_file():
-            raise ConfigError(f"force-constant table file not found: {path}; "
-                              "give an existing CSV with columns position_m,push_N_per_A,pull_N_per_A")
+        text = read_text(path, "force-constant table",
+                         hint="give an existing CSV with columns position_m,push_N_per_A,pull_N_per_A")
         rows = []
-        with path.open(newline="") as fh:
-            reader = csv.DictReader(line for line in fh if not line.startswith("#"))
-            need = {"position_m", "push_N_per_A", "pull_N_per_A"}
-            if reader.fieldnames is None or not need <= set(reader.fieldnames):
-                raise ConfigError(f"{path}: header must contain {sorted(need)}, got {reader.fieldnames}")
-            for n, row in enumerate(reader, start=2):
-                try:
-                    rows.append([float(row[k]) for k in ("position_m", "push_N_per_A", "pull_N_per_A")])
-                except (TypeError, ValueError):
-                    raise ConfigError(f"{path}: line {n} is not three numbers: {row}") from None
+        reader = csv.DictReader(line for line in text.splitlines() if not line.startswith("#"))
+        need = {"position_m", "push_N_per_A", "pull_N_per_A"}
+        if reader.fieldnames is None or not need <= set(reader.fieldnames):
+            raise ConfigError(f"{path}: header must contain {sorted(need)}, got {reader.fieldnames}")
+        for n, row in enumerate(reader, start=2):
+            try:
+                rows.append([float(row[k]) for k in ("position_m", "push_N_per_A", "pull_N_per_A")])
+            except (TypeError, ValueError):
+                raise ConfigError(f"{path}: line {n} is not three numbers: {row}") from None
         a = np.array(rows, dtype=float).reshape(-1, 3)
         return cls(a[:, 0], a[:, 1], a[:, 2], source=str(path))
 

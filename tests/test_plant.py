@@ -191,7 +191,7 @@ def test_toml_overrides(tmp_path):
     assert low_frequency_plant(tw.model).stiffness_N_per_m == pytest.approx(1700.0, rel=1e-9)
     bad = tmp_path / "bad.toml"
     bad.write_text("[control\n")
-    with pytest.raises(ConfigError, match="not a valid UTF-8 TOML"):
+    with pytest.raises(ConfigError, match="not a valid TOML file"):
         Twin(toml=bad)
 
 

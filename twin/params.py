@@ -15,7 +15,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Iterator
 
-from controllers.errors import ConfigError, check_positive, check_range
+from controllers.errors import ConfigError, check_positive, check_range, read_text
 from twin import resources
 
 CALIBRATED = "calibrated: assets/calibrated.toml, written by `twin calibrate`"
@@ -71,13 +71,17 @@ class Mechanics:
         check_range("mechanics.wire_stiffness_N_per_m", self.wire_stiffness_N_per_m, 0.0, 1e4, unit="N/m")
         check_range("mechanics.wire_hysteresis_N", self.wire_hysteresis_N, 0.0, 1.0, unit="N")
         check_positive("mechanics.wire_hysteresis_length_m", self.wire_hysteresis_length_m, unit="m")
-        for name in ("mode2_hz", "mode3_hz", "mode4_hz", "mode5_hz", "head_inertia_x_kg_m2",
-                     "head_inertia_yz_kg_m2"):
-            check_positive(f"mechanics.{name}", getattr(self, name))
-        check_range("mechanics.flexure_damping_ratio", self.flexure_damping_ratio, 0.0, 0.2)
-        check_range("mechanics.intermediate_travel_ratio", self.intermediate_travel_ratio, 0.01, 0.99)
+        for name in ("head_inertia_x_kg_m2", "head_inertia_yz_kg_m2"):
+            check_positive(f"mechanics.{name}", getattr(self, name), unit="kg m^2")
         check_range("mechanics.physics_timestep_s", self.physics_timestep_s, 1e-6, 1e-3, unit="s",
                     hint="it must divide the 1 ms controller period")
+        stable_hz = 1.0 / (math.pi * self.physics_timestep_s)  # explicit stiffness: omega h < 2
+        for name in ("mode2_hz", "mode3_hz", "mode4_hz", "mode5_hz"):
+            check_range(f"mechanics.{name}", getattr(self, name), 1e-3, stable_hz, unit="Hz",
+                        hint=f"{stable_hz:.0f} Hz = 1 / (pi h) is where the {self.physics_timestep_s:g} s physics "
+                             "step turns unstable; lower mechanics.physics_timestep_s for a stiffer mode")
+        check_range("mechanics.flexure_damping_ratio", self.flexure_damping_ratio, 0.0, 0.2)
+        check_range("mechanics.intermediate_travel_ratio", self.intermediate_travel_ratio, 0.01, 0.99)
 
 
 @dataclass(frozen=True)
@@ -282,7 +286,7 @@ class TwinParams:
     @classmethod
     def from_toml(cls, path: str | Path) -> "TwinParams":
         """Defaults overridden by the TOML file at ``path`` (tables named like the sections)."""
-        return cls.default().with_overrides(read_toml(path))
+        return cls.default().with_overrides(toml_overrides(path))
 
     def with_overrides(self, overrides: dict[str, Any] | None = None, **dotted: Any) -> "TwinParams":
         """A copy with values replaced; keys are nested tables or dotted ('control.kp', 'disturbances.d3.level')."""
@@ -303,8 +307,24 @@ class TwinParams:
 
 
 def toml_overrides(path: str | Path) -> dict[str, Any]:
-    """The overrides of a TOML parameter file as dotted keys."""
-    return flatten_overrides(read_toml(path))
+    """The overrides of a TOML parameter file as dotted keys; relative file paths in it are from its folder."""
+    return anchor_paths(flatten_overrides(read_toml(path)), Path(path).parent)
+
+
+PATH_PARAMETERS = ("coil.force_table", "control.force_table")  # the parameters whose values name files
+
+
+def anchor_paths(overrides: dict[str, Any], folder: str | Path) -> dict[str, Any]:
+    """Dotted ``overrides`` with the relative file paths of ``PATH_PARAMETERS`` made absolute from ``folder``: a
+    TOML file's own folder, the current one for ``--set``; ``assets/NAME`` (packaged data) and none stay."""
+    def anchored(key: str, value: str) -> str:
+        if value.startswith(resources.ASSET_PREFIX) or value.strip().lower() in ("", "none"):
+            return value
+        try:
+            return str(Path(folder, Path(value).expanduser()).resolve())  # an absolute value replaces the folder
+        except (ValueError, RuntimeError, OSError) as exc:  # a NUL byte, an unknown ~user
+            raise ConfigError(f"parameter {key!r} must name a file, got {value!r} ({exc})") from None
+    return {k: anchored(k, v) if k in PATH_PARAMETERS and isinstance(v, str) else v for k, v in overrides.items()}
 
 
 def flatten_overrides(overrides: dict[str, Any]) -> dict[str, Any]:
@@ -332,13 +352,11 @@ def parse_bool(value: Any, name: str) -> bool:
 
 def read_toml(path: str | Path, kind: str = "parameter") -> dict[str, Any]:
     """A TOML file's tables; a missing, non-UTF-8 or malformed ``kind`` file is a ``ConfigError`` naming it."""
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{kind} file not found: {path}")
+    text = read_text(path, kind)
     try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: not a valid UTF-8 TOML file: {exc}") from None
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not a valid TOML file: {exc}") from None
 
 
 def _flatten(d: dict[str, Any], prefix: str = "") -> Iterator[tuple[str, Any]]:
@@ -385,16 +403,16 @@ def _coerce(value: Any, declared: Any, key: str) -> Any:
             if isinstance(value, bool):
                 raise ValueError
             number = float(value)
-            if not math.isfinite(number):
-                raise ConfigError(f"parameter {key!r} must be a finite number, got {value!r}")
-            if kind == "int":
-                if not math.isfinite(number) or number != int(number):
-                    raise ValueError
-                return int(number)
-            return number
         except (TypeError, ValueError):
             raise ConfigError(f"parameter {key!r} must be {'an integer' if kind == 'int' else 'a number'}, "
                               f"got {value!r}") from None
+        if not math.isfinite(number):
+            raise ConfigError(f"parameter {key!r} must be a finite number, got {value!r}")
+        if kind == "int":
+            if number != int(number):
+                raise ConfigError(f"parameter {key!r} must be an integer, got {value!r}")
+            return int(number)
+        return number
     if kind == "str":
         if not isinstance(value, str):
             raise ConfigError(f"parameter {key!r} must be a string, got {value!r}")

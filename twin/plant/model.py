@@ -18,6 +18,7 @@ force, encoder-scale position) instead of raw indices.
 """
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,6 +33,15 @@ from twin.plant.actuator import TABLE_NAME
 from twin.plant.mechanics import derive_chain
 from twin import resources
 from twin.params import TwinParams
+
+
+def _mujoco_warning(message: str) -> None:
+    """MuJoCo's warnings, kept from its default handler, which appends them to ./MUJOCO_LOG.TXT and prints them
+    on stdout (where JSON or a recording may go); runs read the warnings from ``mjData.warning`` instead."""
+    logging.getLogger("twin.mujoco").debug("MuJoCo: %s", message)
+
+
+mujoco.set_mju_user_warning(_mujoco_warning)
 
 
 def build_stepping_model(params: TwinParams, table: ForceConstantTable, *, path: Path | None = None
@@ -88,7 +98,8 @@ def build_model(params: TwinParams, table: ForceConstantTable, *, path: Path | N
     try:
         return spec.compile()
     except ValueError as exc:
-        raise ConfigError(f"{path}: MuJoCo could not compile the model: {exc}") from None
+        reason = "; ".join(line.strip() for line in str(exc).splitlines() if line.strip())  # the error: one line
+        raise ConfigError(f"{path}: MuJoCo could not compile the model: {reason}") from None
 
 
 def tendon_jacobian(model: mujoco.MjModel, tendon: int = 0) -> np.ndarray:

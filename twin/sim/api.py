@@ -209,7 +209,7 @@ class Twin:
         check_range("duration", sc.duration, ts, 3600.0, unit="s", hint="give a duration of at least one sample")
         trajectory = sc.trajectory
         trajectory.validate(sc.duration, stroke_m=self.params.mechanics.stroke_m,
-                            max_speed_m_per_s=self.params.encoder.max_speed_m_per_s)
+                            max_speed_m_per_s=self.params.encoder.max_speed_m_per_s, sample_time_s=ts)
         transient_s = sc.transient_s
         if transient_s is None:  # counted from the end of the ramp-in, if any
             ramp = trajectory.ramp_in_s

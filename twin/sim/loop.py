@@ -25,7 +25,7 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
-from controllers.errors import ConfigError
+from controllers.errors import ConfigError, read_text
 from controllers.protocol import Controller
 from controllers.safety import SafetyMonitor
 from twin.hardware.stage_hardware import Event, StageHardware
@@ -129,10 +129,10 @@ class Trace:
                     settings = json.loads(str(z["settings_json"])) if "settings_json" in z else {}
                     arrays = {n: z[n] for n in names}
             elif kind == ".csv":
-                with path.open() as fh:
-                    first = fh.readline()
+                lines = read_text(path, "trace").splitlines()
+                first = lines[0] if lines else ""
                 settings = json.loads(first.partition("# twin trace ")[2] or "{}")
-                table = np.genfromtxt(path, delimiter=",", names=True, skip_header=1 if first.startswith("#") else 0)
+                table = np.genfromtxt(lines, delimiter=",", names=True, skip_header=1 if first.startswith("#") else 0)
                 arrays = {n: table[n].astype(np.int32 if n.endswith("_code") else float) for n in names}
             else:
                 import pyarrow.parquet as pq
@@ -224,7 +224,8 @@ def run_closed_loop(hardware: StageHardware, controller: Controller, reference_m
             if closed and not tripped and k >= LIMIT_CYCLE_WINDOW:
                 window = slice(k - LIMIT_CYCLE_WINDOW, k)
                 cycle_hz = limit_cycle_hz(tr.dac1_code[window], saturated[window], ts)
-        if not (abs(x) <= end_stop) or lost or cycle_hz is not None or (k % 100 == 0 and ph.warnings()):
+        if not (abs(x) <= end_stop) or lost or cycle_hz is not None or ((k % 100 == 0 or k == n - 1)
+                                                                         and ph.warnings()):
             if ph.warnings():
                 what = f"MuJoCo warning {ph.warnings()}"
             elif lost:
@@ -238,8 +239,12 @@ def run_closed_loop(hardware: StageHardware, controller: Controller, reference_m
             partial = tr.truncated(k)
             for obs in observers:
                 obs.on_samples(partial, last_flush, k, hardware.events.events)
-            raise RunDiverged(f"the closed loop diverged at t = {k * ts:.4f} s: {what}; lower the gains "
-                              "or check the parameters", partial)
+            if closed:
+                raise RunDiverged(f"the closed loop diverged at t = {k * ts:.4f} s: {what}; lower the gains "
+                                  "or check the parameters", partial)
+            raise RunDiverged(f"the open-loop run stopped at t = {k * ts:.4f} s: {what}; with no feedback the "
+                              "current alone drives the head, which overshoots its static position: lower the current",
+                              partial)
         code1, code2 = controller.step(count, r, ref_next[k])
         if safety is not None:
             code1, code2 = safety.check(count, hardware.encoder_alarm, r, (code1, code2))

@@ -35,7 +35,7 @@ from typing import Any
 
 from controllers.errors import ConfigError, check_range
 from twin.hardware.faults import Fault, faults_from
-from twin.params import flatten_overrides, parse_bool, read_toml
+from twin.params import anchor_paths, flatten_overrides, parse_bool, read_toml
 from twin.sim.trajectories import FileReference, RandomPath, Sine, Staircase, Step, Trajectory
 from twin.units import parse_quantity
 
@@ -116,14 +116,14 @@ class Scenario:
         seed = run.get("seed", 0)
         if isinstance(seed, bool) or not isinstance(seed, int):
             raise ConfigError(f"{path}: seed must be a non-negative integer, got {seed!r}")
-        return cls(trajectory_from_table(dict(data.get("trajectory", {})), where=str(path)),
+        return cls(trajectory_from_table(dict(data.get("trajectory", {})), where=str(path), folder=path.parent),
                    parse_quantity(run["duration"], "time", name="duration"),
                    ecoil=bools.get("ecoil", True), seed=seed,
                    kp=_number(ctrl, "kp"), ki=_number(ctrl, "ki"), kd=_number(ctrl, "kd"),
                    gain_A=_number(ctrl, "gain_A"), force_to_current=bools.get("force_to_current"),
                    transient_s=(parse_quantity(run["transient"], "time", name="transient")
                                 if "transient" in run else None),
-                   overrides=data.get("parameters", {}), label=str(run.get("label", "")),
+                   overrides=anchor_paths(flatten_overrides(data.get("parameters", {})), path.parent), label=str(run.get("label", "")),
                    controller=ctrl.get("kind"), iterations=ctrl.get("iterations"),
                    faults=_fault_list(run.get("faults", []), path), safety=bools.get("safety"))
 
@@ -150,8 +150,9 @@ def _number(table: dict, key: str) -> float | None:
     return None if key not in table else parse_quantity(table[key], "number", name=key)
 
 
-def trajectory_from_table(table: dict[str, Any], *, where: str = "trajectory") -> Trajectory:
-    """A trajectory from ``{"kind": "sine", "amplitude": "0.5mm", ...}`` (numbers SI, or strings with units)."""
+def trajectory_from_table(table: dict[str, Any], *, where: str = "trajectory", folder: str | Path = ".") -> Trajectory:
+    """A trajectory from ``{"kind": "sine", "amplitude": "0.5mm", ...}`` (numbers SI, or strings with units); a
+    relative ``path`` (a CSV reference) is from ``folder``, the scenario file's."""
     kind = table.pop("kind", None)
     if kind not in TRAJECTORIES:
         raise ConfigError(f"{where}: [trajectory] kind must be one of {sorted(TRAJECTORIES)}, got {kind!r}")
@@ -163,7 +164,7 @@ def trajectory_from_table(table: dict[str, Any], *, where: str = "trajectory") -
     values = {}
     for key, value in table.items():
         if key == "path":
-            values[key] = str(value)
+            values[key] = str(Path(folder, str(value)).resolve())
         elif key in ("seed", "steps", "components"):
             if isinstance(value, bool) or not isinstance(value, int):
                 raise ConfigError(f"{where}: {key} must be an integer, got {value!r}")

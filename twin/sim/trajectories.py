@@ -3,8 +3,9 @@ and a CSV file. ``validate`` checks that it stays inside the stroke and below th
 both from the parameter set (``mechanics.stroke_m``, ``encoder.max_speed_m_per_s``).
 
 A trajectory is a frozen dataclass with ``position(t)`` (vectorized over a numpy array of times, s)
-and ``validate(duration_s, stroke_m=..., max_speed_m_per_s=...)``, which raises ``ConfigError`` naming the
-offending parameter.
+and ``validate(duration_s, stroke_m=..., max_speed_m_per_s=..., sample_time_s=...)``, which raises
+``ConfigError`` naming the offending parameter; it also refuses what the sampled loop cannot represent (a sine
+at or above Nyquist, a stair shorter than a sample).
 ``trajectory.with_ramp_in(seconds)`` gives any of them a smooth start from rest (``RampIn``), for
 references that start away from the stage's rest position r = 0 (a sine with an offset, a CSV at 3 mm).
 """
@@ -17,9 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from controllers.errors import ConfigError, check_positive, check_range
+from controllers.errors import ConfigError, check_positive, check_range, read_text
 
 _CHECK_DT = 1e-3  # s: the controller's grid; a sine's speed from differences on it is exact to (w Ts)^2 / 24
+LOOP_SAMPLE_S = 1e-3  # s: the paper's 1 kHz loop (Sec. 3.1), the default of validate's sample_time_s
 
 
 class Trajectory:
@@ -38,7 +40,8 @@ class Trajectory:
     def _speed_hint(self, duration_s: float, max_speed_m_per_s: float) -> str:
         return "reduce amplitude or frequency"
 
-    def validate(self, duration_s: float, *, stroke_m: float, max_speed_m_per_s: float) -> None:
+    def validate(self, duration_s: float, *, stroke_m: float, max_speed_m_per_s: float,
+                 sample_time_s: float = LOOP_SAMPLE_S) -> None:
         check_positive("duration", duration_s, unit="s", hint="give e.g. --duration 3s")
         t = np.arange(0.0, duration_s + _CHECK_DT, _CHECK_DT)
         r = self.position(t)
@@ -75,15 +78,19 @@ class Sine(Trajectory):
     def position(self, t: np.ndarray) -> np.ndarray:
         return self.offset + self.amplitude * np.sin(2.0 * math.pi * self.frequency * np.asarray(t, float))
 
-    def validate(self, duration_s: float, *, stroke_m: float, max_speed_m_per_s: float) -> None:
+    def validate(self, duration_s: float, *, stroke_m: float, max_speed_m_per_s: float,
+                 sample_time_s: float = LOOP_SAMPLE_S) -> None:
         speed = 2.0 * math.pi * self.frequency * self.amplitude  # the continuous peak: samples may alias it
         if speed > max_speed_m_per_s * (1 + 1e-6):
             raise ConfigError(f"{self.name}: the reference moves at up to {speed:.4g} m/s (2 pi f A), faster than "
                               f"the encoder's {max_speed_m_per_s:g} m/s; reduce amplitude or frequency")
-        if self.frequency >= 0.5 / _CHECK_DT:
-            raise ConfigError(f"{self.name}: {self.frequency:g} Hz is at or above the 1 kHz loop's Nyquist "
-                              f"frequency {0.5 / _CHECK_DT:g} Hz; the loop cannot represent it")
-        super().validate(duration_s, stroke_m=stroke_m, max_speed_m_per_s=max_speed_m_per_s)
+        nyquist = 0.5 / sample_time_s
+        if self.frequency >= nyquist:
+            raise ConfigError(f"{self.name}: {self.frequency:g} Hz is at or above the {_rate(sample_time_s)} loop's "
+                              f"Nyquist frequency {nyquist:g} Hz; the loop cannot represent it (give --frequency "
+                              f"below {nyquist:g}Hz)")
+        super().validate(duration_s, stroke_m=stroke_m, max_speed_m_per_s=max_speed_m_per_s,
+                         sample_time_s=sample_time_s)
 
 
 @dataclass(frozen=True)
@@ -135,6 +142,15 @@ class Staircase(Trajectory):
 
     def position(self, t: np.ndarray) -> np.ndarray:
         return self.step_height * self.level(t)
+
+    def validate(self, duration_s: float, *, stroke_m: float, max_speed_m_per_s: float,
+                 sample_time_s: float = LOOP_SAMPLE_S) -> None:
+        if self.dwell < sample_time_s * (1 - 1e-9):  # a stair between two samples is never commanded
+            raise ConfigError(f"{self.name}: a stair of {self.dwell:g} s is shorter than the {_rate(sample_time_s)} "
+                              f"loop's {sample_time_s * 1e3:g} ms sample, so the loop would skip stairs; give "
+                              f"--dwell of at least {sample_time_s * 1e3:g}ms")
+        super().validate(duration_s, stroke_m=stroke_m, max_speed_m_per_s=max_speed_m_per_s,
+                         sample_time_s=sample_time_s)
 
 
 @dataclass(frozen=True)
@@ -188,6 +204,11 @@ class FileReference(Trajectory):
         return {"name": self.name, "path": self.path}
 
 
+def _rate(sample_time_s: float) -> str:
+    """The loop's rate as a reader says it: '1 kHz' for 1 ms."""
+    return f"{1e-3 / sample_time_s:g} kHz"
+
+
 def quintic_blend(u: np.ndarray) -> np.ndarray:
     """s(u) = 10u^3 - 15u^4 + 6u^5 on [0, 1] (0 before, 1 after): slope and curvature vanish at both ends."""
     u = np.clip(np.asarray(u, float), 0.0, 1.0)
@@ -221,11 +242,14 @@ class RampIn(Trajectory):
         t = np.asarray(t, float)
         return quintic_blend(t / self.duration) * self.trajectory.position(t)
 
-    def validate(self, duration_s: float, *, stroke_m: float, max_speed_m_per_s: float) -> None:
-        self.trajectory.validate(duration_s, stroke_m=stroke_m, max_speed_m_per_s=max_speed_m_per_s)
+    def validate(self, duration_s: float, *, stroke_m: float, max_speed_m_per_s: float,
+                 sample_time_s: float = LOOP_SAMPLE_S) -> None:
+        self.trajectory.validate(duration_s, stroke_m=stroke_m, max_speed_m_per_s=max_speed_m_per_s,
+                                 sample_time_s=sample_time_s)
         if self.duration >= duration_s:
             raise ConfigError(f"the ramp-in ({self.duration:g} s) must be shorter than the run ({duration_s:g} s)")
-        super().validate(duration_s, stroke_m=stroke_m, max_speed_m_per_s=max_speed_m_per_s)
+        super().validate(duration_s, stroke_m=stroke_m, max_speed_m_per_s=max_speed_m_per_s,
+                         sample_time_s=sample_time_s)
 
     def _speed_hint(self, duration_s: float, max_speed_m_per_s: float) -> str:
         def fast(ramp: float) -> bool:
@@ -248,19 +272,17 @@ class RampIn(Trajectory):
 
 
 def _read_reference_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    if not path.is_file():
-        raise ConfigError(f"reference file not found: {path}; give a CSV with columns time_s,position_m")
+    text = read_text(path, "reference", hint="give a CSV with columns time_s,position_m")
     rows = []
-    with path.open(newline="") as fh:
-        reader = csv.reader(line for line in fh if line.strip() and not line.startswith("#"))
-        header = next(reader, None)
-        if header is None or [h.strip() for h in header[:2]] != ["time_s", "position_m"]:
-            raise ConfigError(f"{path}: the first line must be the header 'time_s,position_m', got {header}")
-        for n, row in enumerate(reader, start=2):
-            try:
-                rows.append((float(row[0]), float(row[1])))
-            except (IndexError, ValueError):
-                raise ConfigError(f"{path}: line {n} is not two numbers: {row}") from None
+    reader = csv.reader(line for line in text.splitlines() if line.strip() and not line.startswith("#"))
+    header = next(reader, None)
+    if header is None or [h.strip() for h in header[:2]] != ["time_s", "position_m"]:
+        raise ConfigError(f"{path}: the first line must be the header 'time_s,position_m', got {header}")
+    for n, row in enumerate(reader, start=2):
+        try:
+            rows.append((float(row[0]), float(row[1])))
+        except (IndexError, ValueError):
+            raise ConfigError(f"{path}: line {n} is not two numbers: {row}") from None
     if len(rows) < 2:
         raise ConfigError(f"{path}: needs at least two samples, got {len(rows)}")
     a = np.array(rows)
