@@ -1,7 +1,12 @@
-"""Rerun streaming: a saved recording read back, and a live run through a real loopback gRPC server."""
+"""Rerun streaming: a saved recording read back, a live run through a real loopback gRPC server, Rerun's flags
+together, a recording on stdout (and a pipe closed early), and a viewer that never answers."""
+import json
 import os
+import re
 import signal
+import socket
 import subprocess
+import sys
 import time
 from collections import Counter
 
@@ -71,8 +76,11 @@ def test_cli_streams_to_a_real_loopback_server(tmp_path):
     download = None
     try:
         assert "127.0.0.1" in url
-        out = run_cli("run", "sine", "--duration", "0.5s", "--connect", "--url", url, "--json", "--quiet")
+        saved = tmp_path / "also.rrd"  # two of Rerun's flags at once: both get the recording
+        out = run_cli("run", "sine", "--duration", "0.5s", "--connect", "--url", url, "--save", str(saved), "--json",
+                      "--quiet")
         assert out.returncode == 0, out.stderr
+        assert _read(saved)[0]["/signals/position"] == 500
         download = subprocess.Popen([rerun_binary(), "download", url, "-o", str(tmp_path)],
                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp_path)
         target = tmp_path / "output.rrd"
@@ -89,7 +97,6 @@ def test_cli_streams_to_a_real_loopback_server(tmp_path):
         rows, _, last = _read(target)
         assert rows["/signals/position"] == 500
         assert last["tick"] == 499
-        import json
         assert last["value"] == pytest.approx(json.loads(out.stdout)["final_position_m"] * 1e3, rel=1e-9)
     finally:
         if download and download.poll() is None:
@@ -97,6 +104,49 @@ def test_cli_streams_to_a_real_loopback_server(tmp_path):
         os.kill(server.pid, signal.SIGTERM)
         server.wait(10)
     assert server.poll() is not None
+
+
+def test_stdout_carries_the_recording_alone_and_save_gets_it_too(tmp_path):
+    saved, piped = tmp_path / "saved.rrd", tmp_path / "piped.rrd"
+    with piped.open("wb") as fh:
+        out = subprocess.run([sys.executable, "-m", "twin", "run", "sine", "--duration", "0.5s", "--stdout", "--save",
+                              str(saved), "--json", "--quiet"], stdout=fh, stderr=subprocess.PIPE, text=True,
+                             timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stderr)["rmse_m"] > 0  # the result goes to stderr when stdout carries the recording
+    (rows, widths, last), (saved_rows, saved_widths, saved_last) = _read(piped), _read(saved)
+    del rows["static /__properties"]  # the recording's properties, which the stream carries and the file does not
+    assert (rows, widths, last) == (saved_rows, saved_widths, saved_last) and rows["/signals/position"] == 500
+
+
+def test_a_pipe_closed_early_ends_the_program_cleanly(tmp_path):
+    run = subprocess.Popen([sys.executable, "-m", "twin", "run", "sine", "--duration", "3s", "--stdout"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=False, cwd=tmp_path)
+    assert len(run.stdout.read(100)) == 100  # `| head -c 100`
+    run.stdout.close()
+    _, err = run.communicate(timeout=60)
+    err = err.decode()
+    assert run.returncode == 0 and "Traceback" not in err, err
+    assert "sine: RMSE" in err and not list(tmp_path.iterdir())
+
+
+def test_a_viewer_that_accepts_but_never_answers_is_refused_before_the_run():
+    from twin.viz.streaming import check_viewer
+    from controllers.errors import ConfigError
+    with socket.create_server(("127.0.0.1", 0)) as server:  # listens, never speaks gRPC
+        url = f"rerun+http://127.0.0.1:{server.getsockname()[1]}/proxy"
+        start = time.monotonic()
+        with pytest.raises(ConfigError, match=re.escape(f"no Rerun viewer listens at {url} (it does not answer)")):
+            check_viewer(url)
+        assert time.monotonic() - start < 5
+
+
+def test_a_viewer_gone_at_the_end_costs_a_warning_not_the_result(twin, capsys):
+    from twin.viz.streaming import _recording, RerunTarget, free_loopback_port
+    url = f"rerun+http://127.0.0.1:{free_loopback_port()}/proxy"  # nobody there any more
+    with _recording(RerunTarget(connect=True, url=url), None) as rec:
+        rec.log("x", rr.Scalars([1.0]))
+    assert "twin: warning: the recording did not reach every sink" in capsys.readouterr().err
 
 
 def test_no_rerun_flag_streams_nothing(twin):

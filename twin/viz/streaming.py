@@ -17,23 +17,30 @@ entity, not one ``rr.log`` per sample), on the ``sim_time`` (duration, s) and ``
 
 ``RerunTarget`` says where a recording goes (the CLI builds it from Rerun's standard flags
 ``--headless --connect --serve --url --save --stdout``); ``run_stream`` and ``stream_results`` open it.
-With no target nothing is streamed and nothing costs. ``--serve`` starts the
-``rerun`` binary as a gRPC server bound to 127.0.0.1 (loopback) and leaves it running for viewers.
+With no target nothing is streamed and nothing costs. The flags combine: every one given is a sink of the one
+recording (``set_sinks``). ``--serve`` starts the ``rerun`` binary as a gRPC server bound to 127.0.0.1
+(loopback) and leaves it running for viewers. ``--connect`` is refused before the run when no viewer listens
+(``check_viewer``). ``--stdout`` goes through a ``BinaryStream`` that a thread copies to stdout, so that a
+closed pipe (``| head -c 100``) stops the copy, not the run. Rerun's problems never lose a run's result: the
+final flush waits at most ``FLUSH_TIMEOUT_S`` and a failure is a warning on stderr.
 """
 from __future__ import annotations
 
 import argparse
 import importlib.util
+import os
 import re
 import shutil
 import socket
 import subprocess
 import sys
+import threading
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
+from urllib.parse import urlsplit
 
 import mujoco
 import numpy as np
@@ -50,6 +57,8 @@ from twin.viz.blueprint import (RUN_COLORS, SERIES_STYLES, TIMELINE, Camera, Vie
 
 TRANSFORM_EVERY = 10  # samples per 3D pose: 100 Hz is smooth to the eye and 10x cheaper
 LABEL_EVERY = 100  # samples per force label: 10 Hz, as fast as a number reads
+DEFAULT_URL = "rerun+http://127.0.0.1:9876/proxy"  # where --connect goes without --url (Rerun's default)
+FLUSH_TIMEOUT_S = 5.0  # the longest a finished run waits for a viewer to take its recording
 
 
 def add_rerun_args(parser: argparse.ArgumentParser) -> None:
@@ -335,28 +344,117 @@ def recording(target: RerunTarget) -> Iterator[rr.RecordingStream | None]:
         yield rec
 
 
-@contextmanager
-def _recording(target: RerunTarget, bp: rrb.Blueprint | None) -> Iterator[rr.RecordingStream]:
-    """A recording sent where ``target`` says; flushed and closed at the end."""
-    rec = rr.RecordingStream("lorentz_stage_twin", recording_id=None)
-    if target.stdout:
-        rec.stdout(default_blueprint=bp)
-    elif target.serve:
+_H2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes.fromhex("000000040000000000")  # + empty SETTINGS frame
+
+
+def check_viewer(url: str | None) -> None:
+    """Refuse ``--connect`` (to ``url``, default ``DEFAULT_URL``) at once when no viewer answers there: Rerun
+    would hold the run waiting for it (and, on a peer that accepts but never answers, forever), then lose the
+    recording. A gRPC server answers HTTP/2's connection preface with its SETTINGS frame; over TLS
+    (``rerun+https``, ``rerun://``) only the TCP connection is checked."""
+    url = url or DEFAULT_URL
+    parts = urlsplit(url)
+    plain = parts.scheme == "rerun+http"
+    port = parts.port or (80 if plain else 443)
+    hint = "start one (.venv/bin/rerun), give its --url, or --save FILE.rrd and open it with 'twin view'"
+    try:
+        with socket.create_connection((parts.hostname or "127.0.0.1", port), timeout=2.0) as sock:
+            if plain:
+                sock.sendall(_H2_PREFACE)
+                frame = sock.recv(9)
+                if len(frame) < 9 or frame[3] != 0x4:
+                    raise ConfigError(f"--connect: {url} answers, but not as a Rerun viewer (no gRPC); {hint}")
+    except OSError as exc:
+        why = "it does not answer" if isinstance(exc, TimeoutError) else (exc.strerror or str(exc))
+        raise ConfigError(f"--connect: no Rerun viewer listens at {url} ({why}); {hint}") from None
+
+
+class _StdoutCopy:
+    """Copies a ``BinaryStream`` to stdout from a thread; a closed pipe ends the copy (one warning), not the run."""
+
+    def __init__(self, stream: rr.BinaryStream) -> None:
+        self.stream = stream
+        self.closed = False
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="rrd-to-stdout", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._done.wait(0.2):
+            self._copy(self.stream.read(flush=False))
+
+    def _copy(self, data: bytes | None) -> None:
+        if not data or self.closed:
+            return  # after the pipe closed the data is read and dropped, so that it does not pile up
+        try:
+            sys.stdout.buffer.write(data)
+            sys.stdout.buffer.flush()
+        except (BrokenPipeError, ValueError):
+            self.closed = True
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())  # the interpreter's own flush at exit must not fail either
+            os.close(devnull)
+            print("twin: warning: stdout closed; the recording stops there, the run goes on", file=sys.stderr)
+
+    def close(self) -> None:
+        """Stop the thread and copy what the recording still holds (flushed by the caller)."""
+        self._done.set()
+        self._thread.join()
+        self._copy(self.stream.read(flush=False))
+
+
+def _sinks(target: RerunTarget, rec: rr.RecordingStream) -> tuple[list, _StdoutCopy | None]:
+    """The sinks of every flag given, and the stdout copier of ``--stdout``."""
+    sinks: list = []
+    if target.serve:
         proc, url = start_loopback_server()
         print(f"rerun server on {url} (pid {proc.pid}); open it with `rerun {url}`, stop it with "
               f"`kill {proc.pid}`", file=sys.stderr)
-        rec.connect_grpc(url, default_blueprint=bp)
-    elif target.connect or target.url:
-        rec.connect_grpc(target.url, default_blueprint=bp)
-    elif target.save:
-        rec.save(target.save, default_blueprint=bp)
+        sinks.append(rr.GrpcSink(url))
+    if target.connect or target.url:
+        sinks.append(rr.GrpcSink(target.url or DEFAULT_URL))
+    if target.save:
+        sinks.append(rr.FileSink(target.save))
+    copier = None
+    if target.stdout:
+        stream = rec.binary_stream()
+        sinks.append(stream)
+        copier = _StdoutCopy(stream)
+    return sinks, copier
+
+
+@contextmanager
+def _recording(target: RerunTarget, bp: rrb.Blueprint | None) -> Iterator[rr.RecordingStream]:
+    """A recording sent to every sink ``target`` names; flushed (at most ``FLUSH_TIMEOUT_S``) and closed at the end."""
+    rec = rr.RecordingStream("lorentz_stage_twin", recording_id=None)
+    sinks, copier = _sinks(target, rec)
+    if sinks:
+        rec.set_sinks(*sinks, default_blueprint=bp)
     else:  # --headless alone: record in memory only (nothing leaves the process)
         rec.memory_recording()
     try:
         yield rec
     finally:
-        rec.flush()
-        rec.disconnect()
+        try:
+            rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
+            flushed = True
+        except RuntimeError as exc:  # a viewer gone or mute: the run's result matters more than its recording
+            print(f"twin: warning: the recording did not reach every sink: {exc}", file=sys.stderr)
+            flushed = False
+        if copier is not None:
+            copier.close()
+        _disconnect(rec, wait_s=None if flushed else 1.0)
+
+
+def _disconnect(rec: rr.RecordingStream, *, wait_s: float | None) -> None:
+    """Close the recording's sinks, waiting at most ``wait_s`` (None: as long as it takes). A gRPC sink whose
+    peer accepts but never answers blocks its close for good; then Rerun's own exit handler, which would wait
+    on it again, is dropped and the process ends without it."""
+    closer = threading.Thread(target=rec.disconnect, name="rerun-disconnect", daemon=True)
+    closer.start()
+    closer.join(wait_s)
+    if closer.is_alive():
+        rr.unregister_shutdown()
 
 
 @contextmanager
