@@ -96,33 +96,6 @@ def test_cli_sine_json_and_trace(tmp_path):
     assert (payload["rmse_m"], payload["maxe_m"]) == pytest.approx(hand, rel=1e-12)
 
 
-@pytest.mark.parametrize("args, message", [
-    (["sine", "--amplitude", "6mm"], "stroke"),
-    (["sine", "--frequency", "-1Hz"], "frequency"),
-    (["sine", "--duration", "0s"], "duration"),
-    (["sine", "--amplitude", "nanmm"], "not a number"),
-    (["sine", "--amplitude", "3mm", "--frequency", "5Hz"], "0.065 m/s"),
-    (["file", "/nonexistent.csv"], "not found"),
-    (["spiral"], "invalid choice"),
-    (["sine", "--set", "mechanics.stiffness_N_per_m=-5"], "stiffness"),
-    (["sine", "--set", "coil.force_table=/nonexistent/kf.csv"], "not found"),
-    (["open-loop", "--current", "4.5A"], "4 A"),
-    (["sine", "--kp", "-3"], "kp"),
-])
-def test_cli_bad_input_is_a_clear_error_without_traceback(args, message):
-    out = run_cli("run", *args)
-    assert out.returncode == 2
-    assert message in out.stderr
-    assert "Traceback" not in out.stderr
-
-
-def test_cli_malformed_csv(tmp_path):
-    bad = tmp_path / "bad.csv"
-    bad.write_text("time_s,position_m\n0,0\n0.1,abc\n")
-    out = run_cli("run", "file", str(bad))
-    assert out.returncode == 2 and "line 3" in out.stderr and "Traceback" not in out.stderr
-
-
 def test_cli_reference_from_file(tmp_path):
     ref = tmp_path / "ref.csv"
     t = np.arange(0, 1.5, 0.01)

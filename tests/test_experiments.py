@@ -103,21 +103,95 @@ def test_experiment_cli_json():
     assert [r["force_to_current"] for r in rows] == [True, False]
 
 
-def test_interrupted_reproduce_keeps_what_finished(tmp_path, monkeypatch):
+def _interrupted(**_):
+    raise KeyboardInterrupt
+
+
+def test_interrupted_reproduce_keeps_the_previous_report_and_what_finished(tmp_path, monkeypatch):
     from twin.studies import report
-
-    def interrupted(**_):
-        raise KeyboardInterrupt
-
+    out = tmp_path / "r"
+    monkeypatch.setattr(report, "ORDER", ["ablation"])
+    report.reproduce(out, quick=True, workers=1, progress_enabled=False)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert "Incomplete" not in before["report.md"].decode() and "fig6b_ablation.png" in before
     monkeypatch.setattr(report, "ORDER", ["ablation", "identify"])
-    monkeypatch.setitem(report.EXPERIMENTS, "identify", interrupted)
+    monkeypatch.setitem(report.EXPERIMENTS, "identify", _interrupted)
     with pytest.raises(KeyboardInterrupt):
-        report.reproduce(tmp_path, quick=True, workers=1, progress_enabled=False)
-    saved = json.loads((tmp_path / "results.json").read_text())
-    assert [r["force_to_current"] for r in saved["ablation"]["rows"]] == [True, False]
-    text = (tmp_path / "report.md").read_text()
-    assert "## System identification" in text and "not run" in text
-    assert not list(tmp_path.glob("*.tmp"))
+        report.reproduce(out, quick=True, workers=1, progress_enabled=False, overrides={"control.kd": 0.9})
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # the previous complete report, untouched
+    partial = tmp_path / "r.partial"
+    saved = json.loads((partial / "results.json").read_text())
+    assert [r["force_to_current"] for r in saved["ablation"]["rows"]] == [True, False] and "identify" not in saved
+    assert saved["overrides"] == {"control.kd": 0.9}
+    text = (partial / "report.md").read_text()
+    assert "**Incomplete**: 1 of 2 experiments finished" in text and "## System identification" in text
+    assert not list(partial.glob("*.tmp"))
+    monkeypatch.setattr(report, "ORDER", ["ablation"])  # the next complete reproduce replaces both
+    report.reproduce(out, quick=True, workers=1, progress_enabled=False, overrides={"control.kd": 0.9})
+    assert json.loads((out / "results.json").read_text())["overrides"] == {"control.kd": 0.9}
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".r.lock", "r"]
+
+
+def test_reproduce_interrupted_by_sigint_after_an_experiment_leaves_the_previous_report(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+    out = tmp_path / "r"
+    script = ("import sys, time\nfrom twin.studies import report\n"
+              "report.ORDER[:] = ['ablation'] + sys.argv[1:]\n"
+              "report.EXPERIMENTS['identify'] = lambda **_: time.sleep(120)\n"
+              "from twin.cli import main\n"
+              f"sys.exit(main(['reproduce', '--quick', '--workers', '1', '--quiet', '--out', {str(out)!r}]))\n")
+    first = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert first.returncode == 0, first.stderr
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    run = subprocess.Popen([sys.executable, "-c", script, "identify"], stderr=subprocess.PIPE, text=True)
+    partial = tmp_path / "r.partial" / "results.json"
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and not (partial.is_file() and "ablation" in json.loads(partial.read_text())):
+        time.sleep(0.2)
+    run.send_signal(signal.SIGINT)  # Ctrl-C, while the second experiment runs
+    _, err = run.communicate(timeout=60)
+    assert run.returncode == 130
+    assert err.strip() == (f"twin: interrupted: 1 finished experiment(s) kept in {tmp_path / 'r.partial'}; {out} "
+                           "keeps its previous report, if it had one")
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+def test_reproduce_records_overrides_seed_version_and_commit(tmp_path, monkeypatch, capsys):
+    from twin.cli import main
+    from twin.studies import report
+    from twin.version import __version__, git_commit
+    monkeypatch.setattr(report, "ORDER", ["ablation"])
+    noisy = ["--set", "disturbances.d5.level=1e-4"]
+    runs = {}
+    for seed, extra in (("0", []), ("3", []), ("3", ["--set", "control.force_to_current=false"])):
+        out = tmp_path / f"r{len(runs)}"
+        assert main(["reproduce", "--quick", "--workers", "1", "--quiet", "--out", str(out), "--seed", seed,
+                     *noisy, *extra]) == 0
+        runs[seed, tuple(extra)] = (json.loads((out / "results.json").read_text()), (out / "report.md").read_text(),
+                                    capsys.readouterr().err)
+    plain, text, _ = runs["0", ()]
+    assert plain["provenance"] == {"version": __version__, "commit": git_commit()}
+    assert plain["seed"] == 0 and plain["overrides"] == {"disturbances.d5.level": 1e-4}
+    assert f"stage twin {__version__}, commit {git_commit()}; seed 0" in text
+    assert "with the overrides `disturbances.d5.level` = 0.0001" in text and "one calibrated" not in text
+    seeded, text, _ = runs["3", ()]
+    assert seeded["seed"] == 3 and "; seed 3 " in text
+    assert seeded["ablation"]["rows"][0]["rmse_m"] != plain["ablation"]["rows"][0]["rmse_m"]  # the seed reached the runs
+    fixed, text, err = runs["3", ("--set", "control.force_to_current=false")]
+    assert fixed["overrides_not_applied"] == {"ablation": ["control.force_to_current"]}
+    assert fixed["ablation"]["rows"] == seeded["ablation"]["rows"]  # ablation sets the block itself
+    assert "not applied where an experiment sets the parameter itself or never uses it: " \
+           "`control.force_to_current` in ablation" in text
+    assert "twin: warning: control.force_to_current not applied in ablation: it runs the force-to-current block" in err
+
+
+def test_reproduce_without_overrides_says_the_one_calibrated_set():
+    from twin.studies.report import render_markdown
+    text = render_markdown({"overrides": {}, "seed": 0}, quick=True, elapsed_s=1.0)
+    assert "the one calibrated parameter set (`assets/calibrated.toml`), without overrides" in text
 
 
 def test_experiment_cli_applies_overrides_and_rejects_unknown_ones(tmp_path):

@@ -1,12 +1,18 @@
-"""Any user input gives a value or a clear ConfigError, never a traceback (issue 13): properties and the CLI."""
+"""Any user input gives a value or a clear ConfigError, never a traceback (issue 13): properties of the parsers,
+the CLI's bad-input cases end to end, and the inputs that must give a correct result instead."""
+import fcntl
+import json
 import math
+import subprocess
+import sys
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from conftest import run_cli
+from conftest import ROOT, run_cli
 from controllers.errors import ConfigError
-from twin.cli import parse_set
+from twin.cli import main, parse_set
 from twin.params import TwinParams
 from twin.units import UNITS, parse_quantity
 
@@ -33,8 +39,20 @@ def test_quantity_parser_gives_a_finite_value_or_a_clear_error(number, unit, dim
 
 
 @PROPERTY
+@given(item=st.one_of(st.text(max_size=30), st.tuples(st.text(max_size=12), texts).map("=".join)))
+def test_set_parsing_gives_overrides_or_a_clear_error(item):
+    try:
+        overrides = parse_set([item])
+    except ConfigError as exc:
+        assert "=" not in item and "\n" not in str(exc)
+    else:
+        key, _, value = item.partition("=")
+        assert list(overrides) == [key.strip()]
+
+
+@PROPERTY
 @given(key=st.one_of(st.sampled_from(KEYS), st.text(max_size=20)), value=texts)
-def test_set_parsing_and_parameter_validation_give_parameters_or_a_clear_error(key, value):
+def test_parameter_validation_gives_parameters_or_a_clear_error(key, value):
     try:
         params = TwinParams.default().with_overrides(parse_set([f"{key}={value}"]))
     except ConfigError as exc:
@@ -51,46 +69,230 @@ def test_booleans_parse_strictly(flag):
         TwinParams.default().with_overrides(parse_set([f"control.force_to_current={flag}"]))
 
 
+@pytest.fixture
+def inputs(tmp_path, monkeypatch):
+    """A scratch current folder holding the files the bad-input cases name (``{tmp}`` in their arguments)."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "afile").write_text("")
+    (tmp_path / "adir").mkdir()
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("mine")
+    (tmp_path / "ture.toml").write_text('[control]\nforce_to_current = "ture"\n')
+    (tmp_path / "latin.toml").write_bytes(b"[control]\nkd = 0.5 # caf\xe9\n")
+    (tmp_path / "latin.csv").write_bytes(b"time_s,position_m\n# caf\xe9\n0,0\n1,0.0001\n")
+    (tmp_path / "latin_kf.csv").write_bytes(b"# caf\xe9\nposition_m,push_N_per_A,pull_N_per_A\n0,13.5,13.5\n")
+    (tmp_path / "at3mm.csv").write_text("time_s,position_m\n0,0.003\n1,0.003\n")
+    (tmp_path / "bad.csv").write_text("time_s,position_m\n0,0\n0.1,abc\n")
+    (tmp_path / "b.toml").write_text("[control]\nkd = 0.5\n")
+    return tmp_path
+
+
+def _free_port() -> int:
+    from twin.viz.streaming import free_loopback_port
+    return free_loopback_port()
+
+
+# (arguments, what the one error line must say: the value given and the allowed range or the cause)
 BAD = [
-    ["model", "info", "--json", "--set", "coil.turns=-5"],
-    ["run", "sine", "--frequency", "0.999kHz"],
-    ["run", "sine", "--frequency", "500Hz"],
-    ["run", "sine", "--set", "control.force_to_current=ture"],
-    ["run", "open-loop", "--current", "0.1A", "--seed", "-1"],
-    ["run", "random", "--path-seed", "-1"],
-    ["run", "sine", "--set", "control.sample_time_s=0"],
-    ["run", "sine", "--set", "drive.offset_A=nan"],
-    ["run", "sine", "--set", "coil.inductance_H=-1"],
-    ["run", "sine", "--set", "coil.gap_field_T=nan"],
-    ["run", "sine", "--url", "notaurl", "--connect"],
-    ["run", "sine", "--save-trace", "/missing/dir/t.npz"],
-    ["run", "sine", "--save", "/missing/x.rrd"],
-    ["run", "sine", "--magnify", "0", "--headless"],
-    ["experiment", "table1", "--workers", "0"],
-    ["run", "sine", "--fault", "coil-open@1s=5V"],
-    ["run", "sine", "--fault", "wire-snag@9s=5mN"],
+    (["run", "sine", "--frequency", "0.999kHz"], ["3.138 m/s", "encoder's 0.065 m/s"]),
+    (["run", "sine", "--frequency", "0.999kHz", "--amplitude", "1nm"], ["999 Hz", "Nyquist frequency 500 Hz"]),
+    (["run", "sine", "--frequency", "500Hz", "--amplitude", "10nm"], ["500 Hz is at or above", "below 500Hz"]),
+    (["run", "sine", "--frequency", "1kHz", "--amplitude", "1nm"], ["1000 Hz", "Nyquist"]),
+    (["run", "staircase", "--dwell", "1e-9"], ["1e-09 s", "at least 1ms"]),
+    (["run", "staircase", "--dwell", "0.5ms"], ["0.0005 s", "1 ms sample"]),
+    (["run", "sine", "--set", "control.force_to_current=ture"], ["'ture'", "true or false"]),
+    (["run", "sine", "--set", "control.force_to_current=maybe"], ["'maybe'", "true or false"]),
+    (["run", "sine", "--params", "{tmp}/ture.toml"], ["'ture'", "true or false"]),
+    (["run", "sine", "--save-trace", "/missing/dir/t.npz"], ["/missing/dir does not exist"]),
+    (["run", "sine", "--save-trace", "t.txt"], ["t.txt must end in .npz, .csv or .parquet"]),
+    (["run", "sine", "--save", "/missing/x.rrd"], ["/missing does not exist"]),
+    (["run", "sine", "--save", "{tmp}/adir"], ["adir is a folder"]),
+    (["experiment", "ablation", "--quick", "--out", "{tmp}/afile"], ["afile is a file"]),
+    (["analyze", "loop", "--quick", "--out", "{tmp}/afile"], ["afile is a file"]),
+    (["compare", "default", "{tmp}/b.toml", "--out", "{tmp}/afile"], ["afile is a file"]),
+    (["calibrate", "--out", "{tmp}/afile"], ["afile is a file"]),
+    (["plot", "{tmp}/none.npz", "--out", "/missing/x.png"], ["/missing does not exist"]),
+    (["reproduce", "--quick", "--out", "{tmp}/afile"], ["afile is a file"]),
+    (["reproduce", "--quick", "--out", "/proc/x"], ["/proc/x: cannot write there"]),
+    (["reproduce", "--quick", "--out", "{tmp}/other"], ["holds notes.txt", "empty or new folder"]),
+    (["run", "sine", "--connect", "--url", "rerun+http://127.0.0.1:{port}/proxy"], ["no Rerun viewer listens at"]),
+    (["run", "sine", "--url", "notaurl", "--connect"], ["'notaurl' is not a Rerun URL"]),
+    (["model", "info", "--json", "--set", "coil.turns=-5"], ["coil.turns must be in [1, 100000], got -5"]),
+    (["run", "open-loop", "--current", "0.1A", "--seed", "-1"], ["--seed must be >= 0, got -1"]),
+    (["run", "random", "--path-seed", "-1"], ["--path-seed must be >= 0, got -1"]),
+    (["run", "sine", "--set", "control.sample_time_s=0"], ["control.sample_time_s must be in [1e-05, 0.1] s, got 0"]),
+    (["run", "sine", "--set", "drive.offset_A=nan"], ["'drive.offset_A' must be a finite number, got nan"]),
+    (["run", "sine", "--set", "coil.inductance_H=-1"], ["coil.inductance_H must be positive", "got -1"]),
+    (["run", "sine", "--set", "coil.gap_field_T=nan"], ["'coil.gap_field_T' must be a finite number"]),
+    (["run", "sine", "--set", "mechanics.stiffness_N_per_m=-5"], ["mechanics.stiffness_N_per_m", "-5"]),
+    (["run", "sine", "--set", "mechanics.mode4_hz=1e7"], ["mechanics.mode4_hz must be in [0.001, 3183.1] Hz"]),
+    (["run", "sine", "--set", "mechanics.head_inertia_x_kg_m2=1e-30"], ["could not compile", "mjMINVAL"]),
+    (["run", "sine", "--params", "{tmp}/latin.toml"], ["latin.toml: not UTF-8 text (byte 0xe9"]),
+    (["run", "file", "{tmp}/latin.csv"], ["latin.csv: not UTF-8 text (byte 0xe9"]),
+    (["run", "sine", "--set", "coil.force_table=latin_kf.csv"], ["latin_kf.csv: not UTF-8 text"]),
+    (["run", "sine", "--set", "coil.force_table=./my.csv"], ["file not found: {tmp}/my.csv"]),
+    (["run", "sine", "--set", "coil.force_table=/nonexistent/kf.csv"], ["/nonexistent/kf.csv"]),
+    (["run", "file", "{tmp}/bad.csv"], ["line 3 is not two numbers"]),
+    (["run", "file", "/nonexistent.csv"], ["reference file not found: /nonexistent.csv"]),
+    (["run", "sine", "--magnify", "0", "--headless"], ["--magnify must be a positive finite factor, got 0"]),
+    (["experiment", "table1", "--workers", "0"], ["--workers must be >= 1, got 0"]),
+    (["experiment", "table1", "--quick", "--set", "control.kp=5000"], ["control.kp would change nothing in table1",
+                                                                       "the paper's Kp per sine frequency"]),
+    (["experiment", "gain-sweep", "--quick", "--set", "control.gain_A=3"], ["control.gain_A", "sweeps A"]),
+    (["run", "open-loop", "--current", "1A"], ["open-loop run stopped", "lower the current"]),
+    (["run", "open-loop", "--current", "4.5A"], ["within +-4 A", "got 4.5 A"]),
+    (["run", "sine", "--offset", "4mm"], ["starts at 4 mm", "--ramp-in"]),
+    (["run", "file", "{tmp}/at3mm.csv"], ["starts at 3 mm", "--ramp-in"]),
+    (["run", "sine", "--amplitude", "6mm"], ["6 mm", "+-5 mm stroke"]),
+    (["run", "sine", "--frequency", "-1Hz"], ["frequency must be positive", "got -1"]),
+    (["run", "sine", "--duration", "0s"], ["duration must be in [1e-06, 3600] s, got 0 s"]),
+    (["run", "sine", "--amplitude", "nanmm"], ["not a number"]),
+    (["run", "sine", "--kp", "-3"], ["kp", "-3"]),
+    (["run", "spiral"], ["invalid choice: 'spiral'"]),
+    (["run", "sine", "--fault", "coil-open@1s=5V"], ["coil-open"]),
+    (["run", "sine", "--fault", "wire-snag@9s=5mN"], ["9 s"]),
 ]
 
 
-@pytest.mark.slow
-def test_cli_bad_input_is_one_line_and_exit_2():
-    for argv in BAD:
-        out = run_cli(*argv, "--quiet")
-        assert out.returncode == 2, (argv, out.stdout, out.stderr)
+def _run_main(argv: list[str], capfd) -> tuple[int, str, str]:
+    """``twin ARGV`` through the console script's entry point (``twin.cli:main``), in this process."""
+    try:
+        code = main(argv)
+    except SystemExit as exc:  # argparse's own errors
+        code = exc.code
+    out, err = capfd.readouterr()
+    return code, out, err
+
+
+@pytest.mark.parametrize("argv, says", BAD, ids=[" ".join(a) for a, _ in BAD])
+def test_cli_bad_input_is_one_line_and_exit_2(argv, says, inputs, capfd):
+    port = _free_port()
+    argv = [a.format(tmp=inputs, port=port) for a in argv]
+    code, out, err = _run_main(argv + ["--quiet"] * (argv[0] in ("run", "experiment", "reproduce", "model")), capfd)
+    lines = err.strip().splitlines()
+    assert code == 2 and out == "", (argv, out, err)
+    assert len(lines) == 1 and lines[0].startswith("twin: error: "), (argv, err)
+    for text in says:
+        assert text.format(tmp=inputs) in lines[0], (argv, lines[0])
+    assert "gains" not in lines[0] or argv[:2] != ["run", "open-loop"]
+    assert not list(inputs.glob("MUJOCO_LOG.TXT"))
+
+
+def test_cli_bad_input_through_the_installed_command(tmp_path):
+    """The same errors from a real process: exit status 2, one line, no traceback, no file left behind."""
+    for argv in (["run", "staircase", "--dwell", "1e-9"], ["run", "sine", "--seed", "-1"],
+                 ["experiment", "table1", "--set", "control.kp=5000"]):
+        out = subprocess.run([sys.executable, "-m", "twin", *argv], capture_output=True, text=True, timeout=120,
+                             cwd=tmp_path)
         lines = out.stderr.strip().splitlines()
-        assert len(lines) == 1 and lines[0].startswith("twin: error: "), (argv, out.stderr)
+        assert out.returncode == 2 and len(lines) == 1 and lines[0].startswith("twin: error: "), (argv, out.stderr)
+    assert not list(tmp_path.iterdir())
 
 
-def test_negative_quantities_with_units_and_the_greek_mu(tmp_path):
+def test_negative_quantities_with_units_and_the_greek_mu():
     out = run_cli("run", "open-loop", "--current", "-0.1A", "--duration", "0.05s", "--quiet", "--json")
     assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["current_A"] == -0.1
     assert parse_quantity("500μm", "length") == pytest.approx(5e-4)
+    assert parse_quantity("-4.9mm", "length") == pytest.approx(-4.9e-3)
 
 
 def test_staircase_steps_and_open_loop_samples_must_be_whole(twin):
-    import numpy as np
     from twin import Staircase
     with pytest.raises(ConfigError, match="whole number of stairs"):
         Staircase(steps=2.5)
     with pytest.raises(ConfigError, match="holds 500"):
         twin.run_open_loop(np.zeros(300), duration=0.5)
+
+
+def test_the_loop_represents_a_one_sample_stair_and_a_faster_loop_a_faster_sine(twin):
+    from twin import Sine, Staircase
+    stairs = Staircase(step_height=10e-9, dwell=1e-3, steps=3, start=0.005)
+    result = twin.run(stairs, duration=0.02, transient_s=0.0)
+    levels = np.round(result.trace.reference_m / 10e-9).astype(int)  # every stair is commanded, one sample each
+    assert list(levels[4:12]) == [0, 1, 2, 3, 2, 1, 0, 0]
+    fast = dict(stroke_m=5e-3, max_speed_m_per_s=0.065)
+    Sine(amplitude=1e-9, frequency=600.0).validate(0.1, sample_time_s=1e-4, **fast)  # below the 5 kHz Nyquist
+    with pytest.raises(ConfigError, match="600 Hz is at or above the 1 kHz loop's Nyquist"):
+        Sine(amplitude=1e-9, frequency=600.0).validate(0.1, **fast)
+
+
+def test_csv_with_a_byte_order_mark_reads_as_without(tmp_path):
+    from twin.sim.trajectories import FileReference
+    rows = "time_s,position_m\n0,0\n0.5,1e-4\n1,-2e-4\n"
+    (tmp_path / "plain.csv").write_text(rows)
+    (tmp_path / "bom.csv").write_bytes(b"\xef\xbb\xbf" + rows.encode())
+    t = np.linspace(0, 1.2, 25)
+    expected = np.interp(t, [0, 0.5, 1], [0, 1e-4, -2e-4])
+    assert np.array_equal(FileReference(str(tmp_path / "bom.csv")).position(t), expected)
+    assert np.array_equal(FileReference(str(tmp_path / "plain.csv")).position(t), expected)
+    (tmp_path / "bom.toml").write_bytes(b"\xef\xbb\xbf[control]\nkd = 0.5\n")
+    assert TwinParams.from_toml(tmp_path / "bom.toml").control.kd == 0.5
+
+
+def _scaled_table(path, factor: float) -> None:
+    """The package's force-constant table with every constant times ``factor``."""
+    lines = (ROOT / "assets" / "force_constant.csv").read_text().splitlines()
+    out = [line if line.startswith(("#", "position")) else
+           ",".join([line.split(",")[0]] + [repr(float(v) * factor) for v in line.split(",")[1:]]) for line in lines]
+    path.write_text("\n".join(out) + "\n")
+
+
+def test_a_force_table_path_is_from_the_current_folder_or_the_toml_s_folder(tmp_path, monkeypatch, capfd):
+    from twin import Twin
+    (tmp_path / "stage").mkdir()
+    _scaled_table(tmp_path / "stage" / "big.csv", 1.2)
+    (tmp_path / "stage" / "p.toml").write_text('[coil]\nforce_table = "big.csv"\n')
+    expected = Twin(**{"coil.force_table": str(tmp_path / "stage" / "big.csv")}).static_position_m(0.1)
+    assert expected == pytest.approx(1.2 * Twin().static_position_m(0.1), rel=0.01)  # Kf(x) varies slowly in x
+
+    def static(*argv: str) -> float:
+        code, out, err = _run_main(["run", "open-loop", "--current", "0.1A", "--duration", "2ms", "--quiet",
+                                    "--json", *argv], capfd)
+        assert code == 0, err
+        return json.loads(out)["static_position_expected_m"]
+
+    monkeypatch.chdir(tmp_path / "stage")
+    assert static("--set", "coil.force_table=./big.csv") == expected
+    monkeypatch.chdir(tmp_path)  # the TOML's relative path is from the TOML's folder, wherever the command runs
+    assert static("--params", "stage/p.toml") == expected
+    from twin.sim.scenario import Scenario
+    (tmp_path / "stage" / "run.toml").write_text('[trajectory]\nkind = "file"\npath = "ref.csv"\n[run]\n'
+                                                 'duration = "0.1s"\n[parameters]\ncoil.force_table = "big.csv"\n')
+    (tmp_path / "stage" / "ref.csv").write_text("time_s,position_m\n0,0\n1,1e-4\n")
+    scenario = Scenario.from_toml(tmp_path / "stage" / "run.toml")
+    assert dict(scenario.overrides)["coil.force_table"] == str(tmp_path / "stage" / "big.csv")
+    assert scenario.trajectory.path == str(tmp_path / "stage" / "ref.csv")
+
+
+def test_a_mujoco_warning_is_a_divergence_and_leaves_no_log_file(twin, tmp_path, monkeypatch, capfd):
+    """MuJoCo's own handler appends to ./MUJOCO_LOG.TXT and prints on stdout; the twin's reads the counters."""
+    from controllers.open_loop import OpenLoopCurrent
+    from twin import RunDiverged
+    from twin.sim.loop import run_closed_loop
+    monkeypatch.chdir(tmp_path)
+    hardware = twin.hardware(seed=0)
+    hardware.physics.data.qvel[:] = np.nan  # the state a blown-up integration leaves
+    with pytest.raises(RunDiverged, match="MuJoCo warning"):
+        run_closed_loop(hardware, OpenLoopCurrent(twin.controller_config(ecoil=False), np.zeros(50)), np.zeros(50),
+                        lost_tracking_m=math.inf)
+    assert capfd.readouterr().out == ""
+    assert not list(tmp_path.iterdir())
+
+
+def test_seed_help_says_when_it_matters(capsys):
+    for argv in (["run", "sine", "--help"], ["experiment", "--help"], ["reproduce", "--help"]):
+        with pytest.raises(SystemExit):
+            main(argv)
+        text = " ".join(capsys.readouterr().out.split())
+        assert "it matters only once something is random" in text and "disturbances.d5.level=1e-4" in text
+
+
+def test_a_second_reproduce_into_the_same_folder_is_refused_while_one_runs(tmp_path, capfd):
+    out = tmp_path / "report"
+    with open(tmp_path / ".report.lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)  # what a running reproduce holds
+        code, _, err = _run_main(["reproduce", "--quick", "--quiet", "--out", str(out)], capfd)
+    assert code == 2 and err.strip() == (f"twin: error: another twin reproduce is writing {out}; wait for it to "
+                                         "finish or give another --out")
+    assert not out.exists()

@@ -1,13 +1,15 @@
 """Command-line interface: ``twin`` (also ``python -m twin``). Run ``twin --help`` for the commands.
 
-Results go to stdout (``--json``: one JSON object); progress and logs go to stderr. A user mistake
-(bad value, missing file, unstable gains) prints one line ``twin: error: ...`` and exits with status 2,
-without a traceback.
+Results go to stdout (``--json``: one JSON object), or to stderr when ``--stdout`` sends a recording there;
+progress and logs go to stderr. A user mistake (bad value, missing file, unwritable output, unstable gains)
+prints one line ``twin: error: ...`` and exits with status 2, without a traceback, before the run wherever it
+can be known then.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import sys
 from pathlib import Path
@@ -56,14 +58,15 @@ def _fault_kinds() -> list[str]:
 
 
 def parse_set(items: list[str] | None) -> dict[str, Any]:
-    """``--set KEY=VALUE`` options as parameter overrides."""
+    """``--set KEY=VALUE`` options as parameter overrides; a relative file path is from the current folder."""
+    from twin.params import anchor_paths
     overrides: dict[str, Any] = {}
     for item in items or []:
         key, sep, value = item.partition("=")
         if not sep:
             raise ConfigError(f"--set expects KEY=VALUE (e.g. control.kd=0.5), got {item!r}")
         overrides[key.strip()] = _literal(value.strip())
-    return overrides
+    return anchor_paths(overrides, Path.cwd())
 
 
 def overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
@@ -88,11 +91,14 @@ def _literal(text: str) -> Any:
         return text
 
 
+def _results_out(args: argparse.Namespace):
+    """Where a command's result goes: stdout, or stderr when stdout carries the recording (``--stdout``)."""
+    return sys.stderr if getattr(args, "stdout", False) else sys.stdout
+
+
 def _emit(args: argparse.Namespace, payload: dict, text: str) -> None:
-    if getattr(args, "json", False):
-        print(json.dumps(payload, default=_json_default))
-    else:
-        print(text)
+    print(json.dumps(payload, default=_json_default) if getattr(args, "json", False) else text,
+          file=_results_out(args))
 
 
 def _json_default(o: Any) -> Any:
@@ -172,8 +178,6 @@ def _cmd_run(args: argparse.Namespace) -> None:
     if args.save_trace:
         check_trace_path(args.save_trace)  # before the run, not after it
         _check_writable(args.save_trace, "--save-trace")
-    if args.save:
-        _check_writable(args.save, "--save")
     tw = _twin(args)
     target = _rerun_target(args)
     progress = Progress(f"run {args.trajectory}", enabled=not args.quiet)
@@ -195,8 +199,8 @@ def _cmd_run(args: argparse.Namespace) -> None:
     else:
         scenario = _scenario(args)
         traj, params = scenario.trajectory, tw.variant(scenario.overrides).params
-        traj.validate(scenario.duration, stroke_m=params.mechanics.stroke_m,
-                      max_speed_m_per_s=params.encoder.max_speed_m_per_s)  # before a viewer opens
+        traj.validate(scenario.duration, stroke_m=params.mechanics.stroke_m,  # before a viewer opens
+                      max_speed_m_per_s=params.encoder.max_speed_m_per_s, sample_time_s=params.control.sample_time_s)
         peak = float(np.max(np.abs(traj.position(np.arange(0.0, scenario.duration, 1e-3)))))
         settings = {**traj.describe(), "duration": scenario.duration, "electronic coil": scenario.ecoil,
                     "seed": scenario.seed, "Kp": scenario.kp, "Ki": scenario.ki, "Kd": scenario.kd, "A": scenario.gain_A}
@@ -246,17 +250,40 @@ def _check_writable(path: str, option: str) -> None:
         raise ConfigError(f"{option} {path} is a folder; give a file name")
     if not p.parent.is_dir():
         raise ConfigError(f"{option} {path}: the folder {p.parent} does not exist")
+    if not os.access(p.parent, os.W_OK | os.X_OK):
+        raise ConfigError(f"{option} {path}: the folder {p.parent} is not writable")
+
+
+def _out_folder(path: str, option: str = "--out") -> Path:
+    """The folder ``option`` will write into (created by the writer): refused before the run if it is a file, is not
+    writable or cannot be made. A missing folder is made and removed again, so that a run refused later leaves
+    nothing behind."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ConfigError(f"{option} {path} is a file; give a folder (it is created if missing)")
+    missing = [q for q in (p, *p.parents) if not q.exists()]
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"{option} {path}: cannot create the folder ({exc.strerror})") from None
+    if not os.access(p, os.W_OK | os.X_OK):
+        raise ConfigError(f"{option} {path}: the folder is not writable")
+    for q in missing:  # deepest first
+        q.rmdir()
+    return p
 
 
 def _rerun_target(args: argparse.Namespace):
     """Rerun's standard flags as a plain ``RerunTarget``."""
-    from twin.viz.streaming import RerunTarget
+    from twin.viz.streaming import RerunTarget, check_viewer
     if args.magnify is not None and not (args.magnify > 0 and np.isfinite(args.magnify)):
         raise ConfigError(f"--magnify must be a positive finite factor, got {args.magnify:g}")
     if args.url and not args.url.startswith(("rerun://", "rerun+http://", "rerun+https://")):
         raise ConfigError(f"--url {args.url!r} is not a Rerun URL; give e.g. rerun+http://127.0.0.1:9876/proxy")
     if args.save:
         _check_writable(args.save, "--save")
+    if args.connect or args.url:
+        check_viewer(args.url)
     return RerunTarget(connect=bool(args.connect), url=args.url, serve=bool(args.serve), save=args.save,
                        stdout=bool(args.stdout), headless=bool(args.headless), magnify=args.magnify)
 
@@ -292,7 +319,7 @@ def _study_options(args: argparse.Namespace) -> dict[str, Any]:
 def _cmd_experiment(args: argparse.Namespace) -> None:
     from twin.params import TwinParams
     from twin.progress import Progress
-    from twin.studies.experiments import EXPERIMENTS, STUDIES, SWEEPING, experiment_list
+    from twin.studies.experiments import EXPERIMENTS, STUDIES, SWEEPING, experiment_list, fixed_overrides
     from twin.viz.streaming import recording, stream_results
     if args.list:
         print("\n".join(experiment_list()))
@@ -309,29 +336,36 @@ def _cmd_experiment(args: argparse.Namespace) -> None:
     study = _study_options(args)
     overrides = overrides_from_args(args)
     params = TwinParams.default().with_overrides(overrides)  # a bad override fails here, before any run
+    fixed = fixed_overrides(args.name, overrides)
+    if fixed:
+        raise ConfigError(f"{', '.join(fixed)} would change nothing in {args.name}: "
+                          + "; ".join(dict.fromkeys(fixed.values()))
+                          + f"; drop {'them' if len(fixed) > 1 else 'it'} from --set/--params")
+    out = _out_folder(args.out) if args.out else None
+    target = _rerun_target(args)
     progress = Progress(f"experiment {args.name}", enabled=not args.quiet)
     with _executor(args) as executor:
         result = EXPERIMENTS[args.name](quick=args.quick, overrides=overrides, seed=args.seed, kp=args.kp,
                                         workers=args.workers, executor=executor, progress=progress, **study)
     _print_result(args, result)
-    if args.out:
+    if out is not None:
         if args.name in STUDIES:
             from twin.studies.monte_carlo import write_study as write
         else:
             from twin.studies.report import write_experiment as write
-        paths = write(result, Path(args.out), svg=args.svg)
-        shown = [str(p) for p in paths if p.parent == Path(args.out)]
+        paths = write(result, out, svg=args.svg)
+        shown = [str(p) for p in paths if p.parent == out]
         print("wrote " + ", ".join(shown) + (f" and {len(paths) - len(shown)} traces" if len(shown) < len(paths)
                                              else ""), file=sys.stderr)
-    with recording(_rerun_target(args)) as rec:
+    with recording(target) as rec:
         stream_results(rec, args.name, result.traces, params)
 
 
 def _cmd_analyze(args: argparse.Namespace) -> None:
     from twin.studies.loop_analysis import analyze_loop, write_loop_figure
+    out = _out_folder(args.out) if args.out else None
     data = analyze_loop(_twin(args), kp=args.kp, ecoil=args.ecoil, quick=args.quick)
-    if args.out:
-        out = Path(args.out)
+    if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         (out / "loop.json").write_text(json.dumps(data))
         write_loop_figure(data, out / "loop.png")
@@ -353,32 +387,50 @@ def _cmd_design(args: argparse.Namespace) -> None:
 
 def _print_result(args: argparse.Namespace, result) -> None:
     from twin.studies.experiments import summary_lines
-    if args.json:
-        print(json.dumps(result.data if result.name != "design" else result.data["values"]))
-    else:
-        print("\n".join(summary_lines(result)))
+    print(json.dumps(result.data if result.name != "design" else result.data["values"]) if args.json
+          else "\n".join(summary_lines(result)), file=_results_out(args))
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> None:
     from twin.params import TwinParams
-    from twin.studies.report import reproduce
+    from twin.studies.experiments import fixed_overrides
+    from twin.studies.report import ORDER, check_report_folder, reproduce, staging_folder
     from twin.viz.streaming import recording, stream_results
     out = Path(args.out or ("out/quick" if args.quick else "out/full"))
     overrides = overrides_from_args(args)
     params = TwinParams.default().with_overrides(overrides)  # also checks the overrides before any run
-    with _executor(args) as executor, recording(_rerun_target(args)) as rec:  # one recording for every experiment
-        reproduce(out, quick=args.quick, workers=args.workers, executor=executor, progress_enabled=not args.quiet,
-                  overrides=overrides, svg=args.svg,
-                  on_result=lambda r: stream_results(rec, r.name, r.traces, params))
+    check_report_folder(out)
+    target = _rerun_target(args)
+    for name in ORDER:
+        if fixed := fixed_overrides(name, overrides):
+            why = "; ".join(dict.fromkeys(fixed.values()))
+            print(f"twin: warning: {', '.join(fixed)} not applied in {name}: {why}", file=sys.stderr)
+    finished: list[str] = []
+
+    def on_result(result) -> None:
+        finished.append(result.name)
+        stream_results(rec, result.name, result.traces, params)
+
+    try:
+        with _executor(args) as executor, recording(target) as rec:  # one recording for every experiment
+            reproduce(out, quick=args.quick, workers=args.workers, executor=executor, progress_enabled=not args.quiet,
+                      overrides=overrides, seed=args.seed, svg=args.svg, on_result=on_result)
+    except KeyboardInterrupt:
+        kept = (f"{len(finished)} finished experiment(s) kept in {staging_folder(out)}" if finished
+                else "no experiment finished")
+        raise KeyboardInterrupt(f"{kept}; {out} keeps its previous report, if it had one") from None
     print(f"wrote {out / 'report.md'}, {out / 'results.json'} and figures", file=sys.stderr)
     if args.json:
-        print(json.dumps({"report": str(out / "report.md"), "results": str(out / "results.json")}))
+        print(json.dumps({"report": str(out / "report.md"), "results": str(out / "results.json")}),
+              file=_results_out(args))
 
 
 def _cmd_plot(args: argparse.Namespace) -> None:
     from twin.sim.loop import Trace
     from twin.viz.plots import check_figure_path, plot_run, save_figure
     out = None if args.show else check_figure_path(args.out or Path(args.trace).with_suffix(".png"))
+    if out is not None:
+        _check_writable(str(out), "--out")
     trace, settings = Trace.load(args.trace)
     fig = plot_run(trace, settings, on_screen=args.show)
     if args.show:
@@ -404,9 +456,10 @@ def _cmd_compare(args: argparse.Namespace) -> None:
         TwinParams.default().with_overrides(sets[name])  # a bad file fails here, before any run
     if len(sets) != 2:
         raise ConfigError(f"compare needs two different parameter sets, got {args.a} twice")
+    out = _out_folder(args.out)
     result = compare(sets, args.trajectory or ["sine", "staircase"], duration_s=args.duration, seed=args.seed,
                      kp=args.kp, workers=args.workers, progress=Progress("compare", enabled=not args.quiet))
-    paths = write_comparison(result, Path(args.out), svg=args.svg)
+    paths = write_comparison(result, out, svg=args.svg)
     print("wrote " + ", ".join(str(p) for p in paths), file=sys.stderr)
     _emit(args, result.to_json(), "\n".join(result.table()))
 
@@ -418,7 +471,7 @@ def _cmd_view(args: argparse.Namespace) -> None:
 
 def _cmd_calibrate(args: argparse.Namespace) -> None:
     from twin.studies.calibration import calibrate
-    calibrate(Path(args.out) if args.out else None, log=lambda msg: print(msg, file=sys.stderr, flush=True))
+    calibrate(_out_folder(args.out) if args.out else None, log=lambda msg: print(msg, file=sys.stderr, flush=True))
 
 
 class _Parser(argparse.ArgumentParser):
@@ -429,6 +482,9 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"twin: error: {where + ': ' if where else ''}{message} (see {self.prog} --help)\n")
 
 
+SEED_HELP = ("seed of {what} (default 0); it matters only once something is random: every noise level "
+             "(disturbances.d1-d7.level), dac.dnl_lsb and summing.resistor_tolerance are 0 by default, so set one, "
+             "e.g. --set disturbances.d5.level=1e-4")
 _NEGATIVE = re.compile(r"^-(\d|\.\d)")
 
 
@@ -483,9 +539,7 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("path", help="TOML file with [trajectory], [run], [controller], [parameters] tables")
             continue
         p.add_argument("--duration", type=_q("time", "--duration"), default=3.0, help="run length (default 3s)")
-        p.add_argument("--seed", type=_whole("--seed", 0), default=0,
-                       help="seed of the run's noise (default 0); the calibrated noise levels d3 and d5 are 0, so it "
-                            "changes a run only once a disturbance level is set (--set disturbances.d5.level=1e-4)")
+        p.add_argument("--seed", type=_whole("--seed", 0), default=0, help=SEED_HELP.format(what="the run's noise"))
         if name == "open-loop":
             p.add_argument("--current", type=_q("current", "--current"), required=True, help="coil current, e.g. 0.1A")
             continue
@@ -540,7 +594,9 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("name", nargs="?", choices=sorted(EXPERIMENTS), help="the experiment (see --list)")
     exp.add_argument("--list", action="store_true", help="one line per experiment, then exit")
     exp.add_argument("--quick", action="store_true", help="shorter runs (same physics)")
-    exp.add_argument("--seed", type=_whole("--seed", 0), default=0, help="seed of every run's noise (default 0)")
+    exp.add_argument("--seed", type=_whole("--seed", 0), default=0,
+                     help=SEED_HELP.format(what="every run's noise") + "; monte-carlo and sensitivity draw their "
+                          "stages with it too, so there it always matters")
     exp.add_argument("--kp", type=float, default=None, help="PID Kp of every closed-loop run (default 15; "
                      "table1 keeps the paper's Kp per frequency and identify runs open loop: both refuse it)")
     exp.add_argument("--out", metavar="DIR", help="also write NAME.json, NAME.md and the figures to DIR")
@@ -584,10 +640,12 @@ def build_parser() -> argparse.ArgumentParser:
     des.set_defaults(func=_cmd_design)
 
     rep = sub.add_parser("reproduce", help="run every experiment and write report.md, results.json and figures")
-    rep.add_argument("--out", metavar="DIR", help="output folder (default out/quick or out/full)")
+    rep.add_argument("--out", metavar="DIR", help="output folder (default out/quick or out/full), replaced when the "
+                     "new report is complete; meanwhile it is built in DIR.partial")
     rep.add_argument("--quick", action="store_true", help="shorter runs: about 2 minutes on 2 cores")
     rep.add_argument("--workers", type=_whole("--workers", 1), default=None, help="parallel processes (default: one per core)")
     _add_scheduler(rep)
+    rep.add_argument("--seed", type=_whole("--seed", 0), default=0, help=SEED_HELP.format(what="every run's noise"))
     rep.add_argument("--svg", action="store_true", help="figures as SVG too (PNG always)")
     _add_common(rep)
     _add_rerun(rep)
@@ -605,7 +663,7 @@ def build_parser() -> argparse.ArgumentParser:
                           "(default: sine and staircase)")
     cmp.add_argument("--duration", type=_q("time", "--duration"), default=None,
                      help="run length (default: each preset's own; needed for a CSV)")
-    cmp.add_argument("--seed", type=_whole("--seed", 0), default=0, help="seed of every run's noise (default 0)")
+    cmp.add_argument("--seed", type=_whole("--seed", 0), default=0, help=SEED_HELP.format(what="every run's noise"))
     cmp.add_argument("--kp", type=float, default=None, help="PID Kp of every run (default: the parameter set's)")
     cmp.add_argument("--workers", type=_whole("--workers", 1), default=None, help="parallel processes (default: one per core)")
     cmp.add_argument("--out", metavar="DIR", default="out/compare", help="output folder (default out/compare)")
@@ -650,8 +708,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"twin: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("twin: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:
+        print("twin: interrupted" + (f": {exc}" if str(exc) else ""), file=sys.stderr)
         return 130
     except BrokenPipeError:
         return 0

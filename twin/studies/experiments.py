@@ -275,13 +275,13 @@ def paper_identified() -> dict[str, float]:
     return {"m_kg": c.model_mass_kg, "c_N_s_per_m": c.model_damping_N_s_per_m, "k_N_per_m": c.model_stiffness_N_per_m}
 
 
-def phase_lag(*, quick: bool = False, overrides: dict | None = None, **options: Any) -> ExperimentResult:
+def phase_lag(*, quick: bool = False, overrides: dict | None = None, seed: int = 0, **options: Any) -> ExperimentResult:
     """Table 1's sines and the random path, e-coil on: PID (paper gains), ZPETC and ILC (Sec. 5.3's future work)."""
     duration, trials = (2.0, 6) if quick else (5.0, 10)
     ov = _overrides(overrides)
     refs = [(Sine(amplitude=a, frequency=f), paper_kp(f)) for a, f in TABLE1_ROWS]
     refs.append((RandomPath(amplitude=2e-3, bandwidth=2.0, seed=0), None))
-    configs = [Scenario(traj, duration, ecoil=True, kp=kp, transient_s=1.0, overrides=ov, controller=c,
+    configs = [Scenario(traj, duration, ecoil=True, seed=seed, kp=kp, transient_s=1.0, overrides=ov, controller=c,
                          iterations=trials if c == "ilc" else None,
                          label=f"{_reference_label(traj)} {c}")
                for traj, kp in refs for c in ("pid", "zpetc", "ilc")]
@@ -302,7 +302,7 @@ def _reference_label(traj) -> str:
     return "random path"
 
 
-def loop_margins(*, quick: bool = False, overrides: dict | None = None, **_: Any) -> ExperimentResult:
+def loop_margins(*, quick: bool = False, overrides: dict | None = None, seed: int = 0, **_: Any) -> ExperimentResult:
     """Margins measured on the twin (and of the analytic loop) for the PID gains of Sec. 4.2."""
     from twin.sim.api import Twin
     from twin.studies.loop_analysis import analyze_loop
@@ -310,7 +310,7 @@ def loop_margins(*, quick: bool = False, overrides: dict | None = None, **_: Any
     rows = []
     for kp in (15.0, 125.0, 175.0):
         for ec in (True, False):
-            d = analyze_loop(twin, kp=kp, ecoil=ec, quick=quick)
+            d = analyze_loop(twin, kp=kp, ecoil=ec, quick=quick, seed=seed)
             rows.append({k: d[k] for k in ("kp", "ecoil", "phase_margin_deg", "gain_margin_db", "sensitivity_peak",
                                            "bandwidth_hz", "analytic")})
     return ExperimentResult("loop-margins", {"rows": rows})
@@ -338,6 +338,28 @@ EXPERIMENTS: dict[str, Callable[..., ExperimentResult]] = {
     "random-path": random_path, "ablation": ablation, "phase-lag": phase_lag, "loop-margins": loop_margins,
     "monte-carlo": monte_carlo, "sensitivity": sensitivity,
 }
+_OPEN_LOOP = "it runs open loop (a force sweep through DAC1): no controller gain acts"
+_PAPER_KP = "it uses the paper's Kp per sine frequency (15 at 1 Hz, 125 at 5 Hz, 175 at 10 Hz; Sec. 4.2)"
+# the parameters an experiment sets itself run by run, or never uses: an override of them changes nothing there
+FIXED_PARAMETERS: dict[str, dict[str, str]] = {
+    "identify": {f"control.{k}": _OPEN_LOOP for k in ("kp", "ki", "kd", "derivative_filter_per_s", "pid_form",
+                                                      "ecoil_kp", "ecoil_ki", "feedforward_scheme",
+                                                      "force_to_current")},
+    "table1": {"control.kp": _PAPER_KP},
+    "phase-lag": {"control.kp": _PAPER_KP},
+    "gain-sweep": {"control.gain_A": "it sweeps A from 1 to 100 (Sec. 4.4)"},
+    "ablation": {"control.force_to_current": "it runs the force-to-current block on and off (Sec. 3.2)"},
+    "loop-margins": {"control.kp": "it measures the paper's Kp 15, 125 and 175 (Sec. 4.2)"},
+}
+
+
+def fixed_overrides(name: str, overrides: dict[str, Any] | None) -> dict[str, str]:
+    """The keys of ``overrides`` that experiment ``name`` sets itself or never uses (they would change nothing),
+    each with why."""
+    fixed = FIXED_PARAMETERS.get(name, {})
+    return {k: fixed[k] for k in (overrides or {}) if k in fixed}
+
+
 # studies beyond the paper, of many drawn stages (twin.studies.monte_carlo): not in the report, own options
 STUDIES = ("monte-carlo", "sensitivity")
 # experiments whose runs go through twin.sweep, so --scheduler can send them to a cluster

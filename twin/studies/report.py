@@ -1,27 +1,33 @@
 """``twin reproduce``: every experiment, then ``report.md``, ``results.json`` and the figures (``figures``,
 like Figs. 6b, 8-14; PNG, and SVG on request).
 
-Experiments run one after the other, each with its runs in parallel (``twin.sweep``). After each experiment
-``results.json`` and ``report.md`` are rewritten atomically (temporary file, then rename), so an interrupted
-reproduce keeps every experiment that finished; unfinished ones show as "not run". ``report.md`` sets each
-twin number beside the paper's, with their ratio where the paper's number is visible and "withheld" where
-the paper withholds it.
+Experiments run one after the other, each with its runs in parallel (``twin.sweep``), into a staging folder
+``DIR.partial`` beside the output folder ``DIR``: after each experiment its ``results.json`` and ``report.md``
+are rewritten atomically (temporary file, then rename), unfinished experiments showing as "not run". Only a
+complete reproduce replaces ``DIR`` (two renames), so an interrupted one leaves the previous complete report
+intact and keeps the experiments that finished in ``DIR.partial``. A lock (``.DIR.lock`` beside it) refuses a
+second reproduce into the same ``DIR`` while one runs. ``report.md`` sets each twin number beside the paper's,
+with their ratio where the paper's number is visible and "withheld" where the paper withholds it; its header
+and ``results.json`` record the version, the commit, the seed and every parameter override.
 """
 from __future__ import annotations
 
+import fcntl
 import json
 import os
-import sys
+import re
+import shutil
 import time
-from pathlib import Path
 from concurrent.futures import Executor
-from typing import Any, Callable
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Callable, Iterator
 
-
+from controllers.errors import ConfigError
 from twin import resources
 from twin.studies.calibration import FIT_ROWS
 from twin.version import provenance
-from twin.studies.experiments import EXPERIMENTS, ExperimentResult, design
+from twin.studies.experiments import EXPERIMENTS, ExperimentResult, design, fixed_overrides
 from twin.studies.figures import write_figures
 from twin.studies.loop_analysis import write_convergence_figure
 
@@ -242,14 +248,32 @@ SECTIONS = [
 ]
 
 
+def _parameters_line(results: dict[str, Any]) -> str:
+    """The header's account of the parameter set: the calibrated one, or it with the run's overrides."""
+    overrides = results.get("overrides") or {}
+    if not overrides:
+        return ("Twin numbers come from the physics and the one calibrated parameter set "
+                "(`assets/calibrated.toml`), without overrides")
+    given = ", ".join(f"`{k}` = {v!r}" for k, v in overrides.items())
+    unused = results.get("overrides_not_applied") or {}
+    where = ", ".join(f"{', '.join(f'`{k}`' for k in keys)} in {name}" for name, keys in unused.items())
+    return (f"Twin numbers come from the physics and the calibrated parameter set (`assets/calibrated.toml`) with "
+            f"the overrides {given}" + (f", not applied where an experiment sets the parameter itself or never uses "
+                                        f"it: {where}" if where else "")
+            + "; the fitted/validated marks refer to the calibrated set without overrides")
+
+
 def render_markdown(results: dict[str, dict], *, quick: bool, elapsed_s: float) -> str:
     """The report's text from the results (a dict of experiment name -> data); missing ones show "not run"."""
     prov = results.get("provenance") or {}
+    done = sum(1 for name in ORDER if results.get(name))
     out = ["# Twin vs paper: reproduction report", "",
-           f"stage twin {prov.get('version', '?')}, commit {prov.get('commit') or 'unknown'}.", "",
-           f"{'Quick' if quick else 'Full'} run, {elapsed_s:.0f} s. Twin numbers come from the physics and the one "
-           "calibrated parameter set (`assets/calibrated.toml`); ratio = twin / paper; "
-           "\"withheld\" = the paper withholds the number. No run here uses a ramp-in (`--ramp-in`): the references "
+           f"stage twin {prov.get('version', '?')}, commit {prov.get('commit') or 'unknown'}; seed "
+           f"{results.get('seed', 0)} (every run's noise).", ""]
+    if done < len(ORDER):
+        out += [f"**Incomplete**: {done} of {len(ORDER)} experiments finished; the others show \"not run\".", ""]
+    out += [f"{'Quick' if quick else 'Full'} run, {elapsed_s:.0f} s. {_parameters_line(results)}; ratio = twin / "
+           "paper; \"withheld\" = the paper withholds the number. No run here uses a ramp-in (`--ramp-in`): the references "
            "start as the paper's do (the sines at full speed from rest, the step's ramp at 0.0625 m/s, the random "
            "path with its own 0.5 s fade-in); each metrics window excludes the start-up, and each figure shows the "
            "start-up apart from the window.", ""]
@@ -282,35 +306,102 @@ def write_experiment(result: ExperimentResult, out_dir: Path, *, svg: bool = Fal
 
 
 def reproduce(out_dir: Path, *, quick: bool, workers: int | None = None, executor: Executor | None = None,
-              progress_enabled: bool = True,
-              overrides: dict[str, Any] | None = None, svg: bool = False,
-              on_result: Callable[[ExperimentResult], None] | None = None) -> dict:
-    """Run every experiment, writing results and report after each one; returns the results.
+              progress_enabled: bool = True, overrides: dict[str, Any] | None = None, seed: int = 0,
+              svg: bool = False, on_result: Callable[[ExperimentResult], None] | None = None) -> dict:
+    """Run every experiment into ``DIR.partial``, then put it in place of ``out_dir``; returns the results.
 
     ``executor`` (e.g. a Dask cluster's) runs every sweep instead of a local pool of ``workers``;
-    ``overrides`` (dotted parameter keys) apply to every experiment; ``svg`` adds SVG figures to the PNGs;
-    ``on_result`` sees each experiment's
-    result as it finishes (the CLI streams it to Rerun).
+    ``overrides`` (dotted parameter keys) apply to every experiment that uses them (``overrides_not_applied``
+    in the results lists the others); ``seed`` seeds every run's noise; ``svg`` adds SVG figures to the PNGs;
+    ``on_result`` sees each experiment's result as it finishes (the CLI streams it to Rerun). A folder that
+    holds other files than a report's, or one another reproduce is writing, is a ``ConfigError``.
     """
     from twin.progress import Progress
-    out_dir.mkdir(parents=True, exist_ok=True)
-    start = time.monotonic()
-    results: dict[str, Any] = {"provenance": provenance(), "design": design().data, "quick": quick}
+    out_dir = Path(out_dir)
+    overrides = dict(overrides or {})
+    with _locked(out_dir) as staging:
+        start = time.monotonic()
+        results: dict[str, Any] = {
+            "provenance": provenance(), "quick": quick, "seed": seed, "overrides": overrides,
+            "overrides_not_applied": {n: list(f) for n in ORDER if (f := fixed_overrides(n, overrides))},
+            "design": design().data}
 
-    def flush() -> None:
-        _atomic_write(out_dir / "results.json", json.dumps(results, indent=1))
-        _atomic_write(out_dir / "report.md", render_markdown(results, quick=quick, elapsed_s=time.monotonic() - start))
+        def flush() -> None:
+            _atomic_write(staging / "results.json", json.dumps(results, indent=1))
+            _atomic_write(staging / "report.md", render_markdown(results, quick=quick,
+                                                                 elapsed_s=time.monotonic() - start))
 
-    flush()
-    for i, name in enumerate(ORDER, start=1):
-        label = f"reproduce [{i}/{len(ORDER)}] {name}"
-        result = EXPERIMENTS[name](quick=quick, workers=workers, executor=executor, overrides=overrides,
-                                   progress=Progress(label, enabled=progress_enabled))
-        results[name] = result.data
-        write_figures(name, result, out_dir, svg=svg)
-        if name == "phase-lag":
-            write_convergence_figure(result.data, out_dir / "fig_phase_lag_ilc.png")
         flush()
-        if on_result is not None:
-            on_result(result)
+        for i, name in enumerate(ORDER, start=1):
+            label = f"reproduce [{i}/{len(ORDER)}] {name}"
+            applied = {k: v for k, v in overrides.items() if k not in results["overrides_not_applied"].get(name, [])}
+            result = EXPERIMENTS[name](quick=quick, workers=workers, executor=executor, overrides=applied, seed=seed,
+                                       progress=Progress(label, enabled=progress_enabled))
+            results[name] = result.data
+            write_figures(name, result, staging, svg=svg)
+            if name == "phase-lag":
+                write_convergence_figure(result.data, staging / "fig_phase_lag_ilc.png")
+            flush()
+            if on_result is not None:
+                on_result(result)
+        _swap_in(staging, out_dir)
     return results
+
+
+def staging_folder(out_dir: Path) -> Path:
+    """Where ``reproduce`` builds the report for ``out_dir`` (and leaves the finished experiments if interrupted)."""
+    return out_dir.with_name(out_dir.name + ".partial")
+
+
+_REPORT_FILES = re.compile(r"(report\.md|results\.json)(\.tmp)?|fig[\w.-]*\.(png|svg)")  # what reproduce writes
+
+
+def check_report_folder(out_dir: Path) -> None:
+    """Refuse an ``out_dir`` that is a file or holds files a reproduce did not write (it replaces the folder)."""
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ConfigError(f"--out {out_dir} is a file; give a folder for the report")
+    if out_dir.is_dir():
+        foreign = sorted(p.name for p in out_dir.iterdir() if not (p.is_file() and _REPORT_FILES.fullmatch(p.name)))
+        if foreign:
+            raise ConfigError(f"--out {out_dir} holds {', '.join(foreign[:3])}{', ...' if len(foreign) > 3 else ''}, "
+                              "which twin reproduce did not write; a complete reproduce replaces the whole folder: "
+                              "give an empty or new folder")
+
+
+@contextmanager
+def _locked(out_dir: Path) -> Iterator[Path]:
+    """Hold the lock of ``out_dir`` and yield an empty staging folder; refuse a folder that is not a report's."""
+    previous = _previous(out_dir)
+    if not out_dir.exists() and previous.is_dir():  # a swap interrupted between its two renames
+        previous.rename(out_dir)
+    check_report_folder(out_dir)
+    try:
+        out_dir.parent.mkdir(parents=True, exist_ok=True)
+        lock = open(out_dir.with_name(f".{out_dir.name}.lock"), "a")
+    except OSError as exc:
+        raise ConfigError(f"--out {out_dir}: cannot write there ({exc.strerror})") from None
+    with lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)  # released when the process ends, however it ends
+        except BlockingIOError:
+            raise ConfigError(f"another twin reproduce is writing {out_dir}; wait for it to finish or give "
+                              "another --out") from None
+        staging = staging_folder(out_dir)
+        shutil.rmtree(staging, ignore_errors=True)  # what an earlier interrupted reproduce left
+        staging.mkdir()
+        yield staging
+
+
+def _previous(out_dir: Path) -> Path:
+    return out_dir.with_name(f".{out_dir.name}.previous")
+
+
+def _swap_in(staging: Path, out_dir: Path) -> None:
+    """Put the complete ``staging`` folder in place of ``out_dir``: at every instant one complete report exists
+    (``out_dir``, or between the two renames its previous version, which ``_locked`` restores)."""
+    previous = _previous(out_dir)
+    shutil.rmtree(previous, ignore_errors=True)
+    if out_dir.exists():
+        out_dir.rename(previous)
+    staging.rename(out_dir)
+    shutil.rmtree(previous, ignore_errors=True)
