@@ -189,6 +189,14 @@ def test_cli_bad_input_through_the_installed_command(tmp_path):
     assert not list(tmp_path.iterdir())
 
 
+def test_model_info_json_is_one_json_object(capfd):
+    code, out, err = _run_main(["model", "info", "--json"], capfd)
+    assert code == 0, err
+    data = json.loads(out)
+    assert {p["key"]: p["value"] for p in data["parameters"]}["coil.turns"] == 480  # Sec. 2.2
+    assert data["mover_mass_paper_kg"] == 0.089
+
+
 def test_negative_quantities_with_units_and_the_greek_mu():
     out = run_cli("run", "open-loop", "--current", "-0.1A", "--duration", "0.05s", "--quiet", "--json")
     assert out.returncode == 0, out.stderr
