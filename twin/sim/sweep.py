@@ -16,7 +16,8 @@ are retried once, each in a process of its own (on the own pool) or on the given
 failed if they fail again; the study completes either way.
 
 Each worker keeps one default twin, whose variants (``Twin.variant``) are compiled once per distinct
-overrides, so a sweep over gains or trajectories compiles the model once per worker.
+overrides, so a sweep over gains or trajectories compiles the model once per worker; the own pool's workers
+fork from this process after it built its default twin, so they start with it.
 """
 from __future__ import annotations
 
@@ -61,14 +62,18 @@ def run_config(config: Scenario, keep_trace: bool = True) -> SweepOutcome:
     """Run one scenario (in whatever process calls it); never raises for a failing run."""
     try:
         with _RUN_LOCK:
-            if not _TWIN:
-                _TWIN.append(Twin())
-            result = _TWIN[0].run(config)
+            result = _default_twin().run(config)
         return SweepOutcome(config, result if keep_trace else None, summary=result.to_json())
     except ConfigError as exc:
         return SweepOutcome(config, None, str(exc))
     except Exception as exc:  # a bug or a MuJoCo failure: keep the other runs, report this one fully
         return SweepOutcome(config, None, f"{type(exc).__name__}: {exc}", traceback.format_exc())
+
+
+def _default_twin() -> Twin:
+    if not _TWIN:
+        _TWIN.append(Twin())
+    return _TWIN[0]
 
 
 def default_workers(n_configs: int) -> int:
@@ -94,6 +99,8 @@ def sweep(configs: Sequence[Scenario], *, executor: Executor | None = None, work
             outcomes[i] = task(cfg)
             report(outcomes[i])
         return outcomes  # type: ignore[return-value]
+    if executor is None:  # built before the pool forks, so that every worker starts with it compiled
+        _default_twin()
     lost = _collect(executor or ProcessPoolExecutor(max_workers=n), executor is None, task, configs,
                     range(len(configs)), outcomes, report, final=False)
     if lost:  # once more, each in a fresh process of its own (a run that kills its worker harms no other)
