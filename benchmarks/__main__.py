@@ -11,7 +11,11 @@
 (f) ilc_trial_over_pid: one ILC trial (its learning update included) over one PID run of the same length;
 (g) dask_over_pool: the 8-run sweep of (d) on a running 2-worker Dask ``LocalCluster`` (loopback, one thread per
     worker; started before the timing, as a cluster is running before a study is sent) over the 2-worker pool;
-(h) monte_carlo_runs_per_minute: a Monte Carlo study of 3 s runs (the default tolerances) on 2 workers.
+(h) monte_carlo_runs_per_minute: a Monte Carlo study of 3 s runs (the default tolerances) on 2 workers;
+(i) loop_parts_us_per_sample: where (b)'s time goes, one run with a timer around each part (the timers' own
+    cost, about 1 us per sample, lands in the parts): the physics (MuJoCo's steps of the lean model with the
+    Lorentz callback), the rest of ``StageHardware.advance`` (electronics, drive lag, wires, events), the
+    controller's ``step`` and the loop itself (encoder read, trace, checks).
 (a), (b) and (c) are timed in turn in each of ``--repeat`` rounds; each ratio is the median of the rounds'
 ratios, each time the median of the rounds. Ratios are what compare across machines; absolute
 times vary with the machine and its load. ``--json`` prints one JSON object.
@@ -107,6 +111,36 @@ def dask_ratios(repeat: int) -> list[float]:
         return [sweep_time(2, executor) / sweep_time(2) for _ in range(repeat)]
 
 
+def loop_parts(twin, sim_s: float) -> dict[str, float]:
+    """(i): microseconds per sample of each part of one closed-loop run, timed in place."""
+    from controllers.stage_controller import StageController
+    from twin.hardware.stage_hardware import StageHardware
+    spent = {"physics": 0.0, "advance": 0.0, "controller": 0.0}
+    originals = [(StageController, "step", "controller"), (StageHardware, "advance", "advance"),
+                 (mujoco, "mj_step", "physics")]
+
+    def timed(fn, part):
+        def wrapper(*args, **kwargs):
+            t0 = time.perf_counter()
+            out = fn(*args, **kwargs)
+            spent[part] += time.perf_counter() - t0
+            return out
+        return wrapper
+
+    saved = [getattr(owner, name) for owner, name, _ in originals]
+    try:
+        for (owner, name, part), fn in zip(originals, saved):
+            setattr(owner, name, timed(fn, part))
+        total = _median_time(lambda: closed_loop(twin, sim_s), 1)
+    finally:
+        for (owner, name, _), fn in zip(originals, saved):
+            setattr(owner, name, fn)
+    us = 1e6 / round(sim_s / twin.params.control.sample_time_s)
+    return {"physics": spent["physics"] * us, "electronics": (spent["advance"] - spent["physics"]) * us,
+            "controller": spent["controller"] * us,
+            "loop": (total - spent["advance"] - spent["controller"]) * us}
+
+
 # VmHWM, not ru_maxrss: Linux carries ru_maxrss across exec, so a child would report the parent's peak
 MEMORY_SNIPPET = """
 from twin import Twin, Sine
@@ -151,6 +185,7 @@ def main() -> None:
         pid_s = _median_time(lambda: closed_loop(twin, SIM_S), 1)
         ilc_s = _median_time(lambda: ilc_trial(twin, SIM_S), 1)
         ilc_ratios.append(ilc_s / pid_s)
+    parts = loop_parts(twin, SIM_S)
     memory = peak_memory_mb()
     dask_over_pool = statistics.median(dask_ratios(args.repeat))
     mc_rate = statistics.median(monte_carlo_rate(args.mc_runs) for _ in range(max(1, args.repeat // 2)))
@@ -172,6 +207,7 @@ def main() -> None:
         "dask_over_pool": dask_over_pool,
         "monte_carlo_runs_per_minute": mc_rate,
         "monte_carlo_runs": args.mc_runs,
+        "loop_parts_us_per_sample": parts,
         "repeat": args.repeat,
     }
     if args.json:
@@ -190,7 +226,9 @@ def main() -> None:
             ("(e) peak memory, 60 s run + trace", f"{memory:.0f} MB   (target <= 100)"),
             ("(f) one ILC trial / one PID run", f"{result['ilc_trial_over_pid']:.2f}   (target <= 1.1)"),
             ("(g) sweep on Dask / on the pool", f"{result['dask_over_pool']:.2f}   (target <= 1.15)"),
-            ("(h) Monte Carlo, 3 s runs, 2 workers", f"{mc_rate:.0f} runs per minute")]
+            ("(h) Monte Carlo, 3 s runs, 2 workers", f"{mc_rate:.0f} runs per minute"),
+            ("(i) one sample of (b), us", ", ".join(f"{k} {v:.1f}" for k, v in parts.items())
+             + f"; (a) {result['raw_us_per_sim_ms']:.1f}")]
     width = max(len(r[0]) for r in rows)
     for name, value in rows:
         print(f"{name:{width}s}  {value}")
