@@ -1,11 +1,12 @@
 """The paper's experiments at reduced length, the design equations and the reproduction report."""
 import json
 import re
+import subprocess
 
 import numpy as np
 import pytest
 
-from conftest import run_cli
+from conftest import ROOT, run_cli
 from twin.studies import experiments as ex
 from twin.studies.design import design_values, flexure_stiffness
 from twin.studies.report import reproduce
@@ -162,7 +163,7 @@ def test_reproduce_interrupted_by_sigint_after_an_experiment_leaves_the_previous
 def test_reproduce_records_overrides_seed_version_and_commit(tmp_path, monkeypatch, capsys):
     from twin.cli import main
     from twin.studies import report
-    from twin.version import __version__, git_commit
+    from twin.version import __version__
     monkeypatch.setattr(report, "ORDER", ["ablation"])
     noisy = ["--set", "disturbances.d5.level=1e-4"]
     runs = {}
@@ -173,9 +174,11 @@ def test_reproduce_records_overrides_seed_version_and_commit(tmp_path, monkeypat
         runs[seed, tuple(extra)] = (json.loads((out / "results.json").read_text()), (out / "report.md").read_text(),
                                     capsys.readouterr().err)
     plain, text, _ = runs["0", ()]
-    assert plain["provenance"] == {"version": __version__, "commit": git_commit()}
+    git = lambda *a: subprocess.run(["git", *a], cwd=ROOT, capture_output=True, text=True, check=True).stdout.strip()  # noqa: E731
+    head = git("rev-parse", "HEAD") + ("+dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
+    assert plain["provenance"] == {"version": __version__, "commit": head}
     assert plain["seed"] == 0 and plain["overrides"] == {"disturbances.d5.level": 1e-4}
-    assert f"stage twin {__version__}, commit {git_commit()}; seed 0" in text
+    assert f"stage twin {__version__}, commit {head}; seed 0" in text
     assert "with the overrides `disturbances.d5.level` = 0.0001" in text and "one calibrated" not in text
     seeded, text, _ = runs["3", ()]
     assert seeded["seed"] == 3 and "; seed 3 " in text
@@ -203,3 +206,16 @@ def test_experiment_cli_applies_overrides_and_rejects_unknown_ones(tmp_path):
     assert from_toml == from_set != default  # A = 1 leaves DAC2's resolution no better than DAC1's
     bad = run_cli("experiment", "step", "--quick", "--set", "mechanics.stifness=3")
     assert bad.returncode == 2 and "unknown parameter 'mechanics.stifness'" in bad.stderr and "Traceback" not in bad.stderr
+
+
+@pytest.mark.parametrize("out", [".", "sub/.."])
+def test_reproduce_into_the_current_folder_is_refused(tmp_path, monkeypatch, capsys, out):
+    """The swap replaces the whole --out folder: the current folder cannot be it (nor hold it)."""
+    from twin.cli import main
+    (tmp_path / "sub").mkdir()
+    monkeypatch.chdir(tmp_path)
+    assert main(["reproduce", "--quick", "--quiet", "--out", out]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0] == (f"twin: error: --out {out} is the current folder or holds it, which a "
+                                        "complete reproduce would replace; give a new folder, e.g. --out report")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sub"]

@@ -1,6 +1,5 @@
 """Any user input gives a value or a clear ConfigError, never a traceback (issue 13): properties of the parsers,
 the CLI's bad-input cases end to end, and the inputs that must give a correct result instead."""
-import fcntl
 import json
 import math
 import subprocess
@@ -178,7 +177,7 @@ def test_cli_bad_input_is_one_line_and_exit_2(argv, says, inputs, capfd):
     assert not list(inputs.glob("MUJOCO_LOG.TXT"))
 
 
-def test_cli_bad_input_through_the_installed_command(tmp_path):
+def test_cli_bad_input_from_a_real_process(tmp_path):
     """The same errors from a real process: exit status 2, one line, no traceback, no file left behind."""
     for argv in (["run", "staircase", "--dwell", "1e-9"], ["run", "sine", "--seed", "-1"],
                  ["experiment", "table1", "--set", "control.kp=5000"]):
@@ -298,9 +297,16 @@ def test_seed_help_says_when_it_matters(capsys):
 
 def test_a_second_reproduce_into_the_same_folder_is_refused_while_one_runs(tmp_path, capfd):
     out = tmp_path / "report"
-    with open(tmp_path / ".report.lock", "a") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)  # what a running reproduce holds
+    holder = subprocess.Popen(  # another process, as a running reproduce is: a record lock is per process
+        [sys.executable, "-c", "import fcntl, sys, time\n"
+         f"lock = open({str(tmp_path / '.report.lock')!r}, 'a'); fcntl.lockf(lock, fcntl.LOCK_EX)\n"
+         "print('locked', flush=True); time.sleep(60)"], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
         code, _, err = _run_main(["reproduce", "--quick", "--quiet", "--out", str(out)], capfd)
+    finally:
+        holder.kill()
+        holder.wait()
     assert code == 2 and err.strip() == (f"twin: error: another twin reproduce is writing {out}; wait for it to "
                                          "finish or give another --out")
     assert not out.exists()

@@ -391,10 +391,20 @@ def _print_result(args: argparse.Namespace, result) -> None:
           else "\n".join(summary_lines(result)), file=_results_out(args))
 
 
+def _interrupted_reproduce(out: Path, finished: list[str]) -> str:
+    """What an interrupted reproduce left, from the disk: the staging folder is gone once the report swapped in."""
+    from twin.studies.report import staging_folder
+    staging = staging_folder(out.resolve())
+    if not staging.is_dir():
+        return f"the report was complete: {out} holds it" if finished else "no experiment finished"
+    kept = f"{len(finished)} finished experiment(s) kept in {staging}" if finished else "no experiment finished"
+    return f"{kept}; {out} keeps its previous report, if it had one"
+
+
 def _cmd_reproduce(args: argparse.Namespace) -> None:
     from twin.params import TwinParams
     from twin.studies.experiments import fixed_overrides
-    from twin.studies.report import ORDER, check_report_folder, reproduce, staging_folder
+    from twin.studies.report import ORDER, check_report_folder, reproduce
     from twin.viz.streaming import recording, stream_results
     out = Path(args.out or ("out/quick" if args.quick else "out/full"))
     overrides = overrides_from_args(args)
@@ -416,9 +426,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> None:
             reproduce(out, quick=args.quick, workers=args.workers, executor=executor, progress_enabled=not args.quiet,
                       overrides=overrides, seed=args.seed, svg=args.svg, on_result=on_result)
     except KeyboardInterrupt:
-        kept = (f"{len(finished)} finished experiment(s) kept in {staging_folder(out)}" if finished
-                else "no experiment finished")
-        raise KeyboardInterrupt(f"{kept}; {out} keeps its previous report, if it had one") from None
+        raise KeyboardInterrupt(_interrupted_reproduce(out, finished)) from None
     print(f"wrote {out / 'report.md'}, {out / 'results.json'} and figures", file=sys.stderr)
     if args.json:
         print(json.dumps({"report": str(out / "report.md"), "results": str(out / "results.json")}),
@@ -598,7 +606,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help=SEED_HELP.format(what="every run's noise") + "; monte-carlo and sensitivity draw their "
                           "stages with it too, so there it always matters")
     exp.add_argument("--kp", type=float, default=None, help="PID Kp of every closed-loop run (default 15; "
-                     "table1 keeps the paper's Kp per frequency and identify runs open loop: both refuse it)")
+                     "table1 and loop-margins keep the paper's Kp per frequency and identify runs open loop: they "
+                     "refuse it; phase-lag's sines keep the paper's Kp, its random path takes it)")
     exp.add_argument("--out", metavar="DIR", help="also write NAME.json, NAME.md and the figures to DIR")
     exp.add_argument("--svg", action="store_true", help="with --out: figures as SVG too")
     exp.add_argument("--workers", type=_whole("--workers", 1), default=None, help="parallel processes (default: one per core)")

@@ -17,11 +17,12 @@ failed if they fail again; the study completes either way.
 
 Each worker keeps one default twin, whose variants (``Twin.variant``) are compiled once per distinct
 overrides, so a sweep over gains or trajectories compiles the model once per worker; the own pool's workers
-fork from this process after it built its default twin, so they start with it.
+fork from this process after it built its default twin, so they start with it (where processes fork).
 """
 from __future__ import annotations
 
 import functools
+import multiprocessing
 import os
 import threading
 import traceback
@@ -71,6 +72,7 @@ def run_config(config: Scenario, keep_trace: bool = True) -> SweepOutcome:
 
 
 def _default_twin() -> Twin:
+    """This process's default twin (the caller holds ``_RUN_LOCK``)."""
     if not _TWIN:
         _TWIN.append(Twin())
     return _TWIN[0]
@@ -99,8 +101,9 @@ def sweep(configs: Sequence[Scenario], *, executor: Executor | None = None, work
             outcomes[i] = task(cfg)
             report(outcomes[i])
         return outcomes  # type: ignore[return-value]
-    if executor is None:  # built before the pool forks, so that every worker starts with it compiled
-        _default_twin()
+    if executor is None and multiprocessing.get_start_method() == "fork":  # built before the pool forks, so
+        with _RUN_LOCK:  # that every worker starts with it compiled
+            _default_twin()
     lost = _collect(executor or ProcessPoolExecutor(max_workers=n), executor is None, task, configs,
                     range(len(configs)), outcomes, report, final=False)
     if lost:  # once more, each in a fresh process of its own (a run that kills its worker harms no other)

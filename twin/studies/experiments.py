@@ -275,12 +275,15 @@ def paper_identified() -> dict[str, float]:
     return {"m_kg": c.model_mass_kg, "c_N_s_per_m": c.model_damping_N_s_per_m, "k_N_per_m": c.model_stiffness_N_per_m}
 
 
-def phase_lag(*, quick: bool = False, overrides: dict | None = None, seed: int = 0, **options: Any) -> ExperimentResult:
-    """Table 1's sines and the random path, e-coil on: PID (paper gains), ZPETC and ILC (Sec. 5.3's future work)."""
+def phase_lag(*, quick: bool = False, overrides: dict | None = None, seed: int = 0, kp: float | None = None,
+              **options: Any) -> ExperimentResult:
+    """Table 1's sines and the random path, e-coil on: PID (paper gains), ZPETC and ILC (Sec. 5.3's future work).
+
+    The sines run at the paper's Kp per frequency; the random path at ``kp`` (default: the parameter set's)."""
     duration, trials = (2.0, 6) if quick else (5.0, 10)
     ov = _overrides(overrides)
     refs = [(Sine(amplitude=a, frequency=f), paper_kp(f)) for a, f in TABLE1_ROWS]
-    refs.append((RandomPath(amplitude=2e-3, bandwidth=2.0, seed=0), None))
+    refs.append((RandomPath(amplitude=2e-3, bandwidth=2.0, seed=0), kp))
     configs = [Scenario(traj, duration, ecoil=True, seed=seed, kp=kp, transient_s=1.0, overrides=ov, controller=c,
                          iterations=trials if c == "ilc" else None,
                          label=f"{_reference_label(traj)} {c}")
@@ -302,15 +305,18 @@ def _reference_label(traj) -> str:
     return "random path"
 
 
-def loop_margins(*, quick: bool = False, overrides: dict | None = None, seed: int = 0, **_: Any) -> ExperimentResult:
+def loop_margins(*, quick: bool = False, overrides: dict | None = None, seed: int = 0, kp: float | None = None,
+                 **_: Any) -> ExperimentResult:
     """Margins measured on the twin (and of the analytic loop) for the PID gains of Sec. 4.2."""
+    _fixed_kp(kp, "loop-margins", "it measures the paper's Kp 15, 125 and 175 (Sec. 4.2); for another Kp run "
+              "'twin analyze loop --kp ...'")
     from twin.sim.api import Twin
     from twin.studies.loop_analysis import analyze_loop
     twin = Twin(**(overrides or {}))
     rows = []
-    for kp in (15.0, 125.0, 175.0):
+    for gain in (15.0, 125.0, 175.0):
         for ec in (True, False):
-            d = analyze_loop(twin, kp=kp, ecoil=ec, quick=quick, seed=seed)
+            d = analyze_loop(twin, kp=gain, ecoil=ec, quick=quick, seed=seed)
             rows.append({k: d[k] for k in ("kp", "ecoil", "phase_margin_deg", "gain_margin_db", "sensitivity_peak",
                                            "bandwidth_hz", "analytic")})
     return ExperimentResult("loop-margins", {"rows": rows})
@@ -346,7 +352,6 @@ FIXED_PARAMETERS: dict[str, dict[str, str]] = {
                                                       "ecoil_kp", "ecoil_ki", "feedforward_scheme",
                                                       "force_to_current")},
     "table1": {"control.kp": _PAPER_KP},
-    "phase-lag": {"control.kp": _PAPER_KP},
     "gain-sweep": {"control.gain_A": "it sweeps A from 1 to 100 (Sec. 4.4)"},
     "ablation": {"control.force_to_current": "it runs the force-to-current block on and off (Sec. 3.2)"},
     "loop-margins": {"control.kp": "it measures the paper's Kp 15, 125 and 175 (Sec. 4.2)"},

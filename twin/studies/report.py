@@ -317,7 +317,7 @@ def reproduce(out_dir: Path, *, quick: bool, workers: int | None = None, executo
     holds other files than a report's, or one another reproduce is writing, is a ``ConfigError``.
     """
     from twin.progress import Progress
-    out_dir = Path(out_dir)
+    out_dir = Path(out_dir).resolve()  # "." or "x/.." has no name to build DIR.partial and the lock from
     overrides = dict(overrides or {})
     with _locked(out_dir) as staging:
         start = time.monotonic()
@@ -360,6 +360,10 @@ def check_report_folder(out_dir: Path) -> None:
     """Refuse an ``out_dir`` that is a file or holds files a reproduce did not write (it replaces the folder)."""
     if out_dir.exists() and not out_dir.is_dir():
         raise ConfigError(f"--out {out_dir} is a file; give a folder for the report")
+    here = Path.cwd().resolve()
+    if out_dir.resolve() in (here, *here.parents):
+        raise ConfigError(f"--out {out_dir} is the current folder or holds it, which a complete reproduce would "
+                          "replace; give a new folder, e.g. --out report")
     if out_dir.is_dir():
         foreign = sorted(p.name for p in out_dir.iterdir() if not (p.is_file() and _REPORT_FILES.fullmatch(p.name)))
         if foreign:
@@ -371,21 +375,23 @@ def check_report_folder(out_dir: Path) -> None:
 @contextmanager
 def _locked(out_dir: Path) -> Iterator[Path]:
     """Hold the lock of ``out_dir`` and yield an empty staging folder; refuse a folder that is not a report's."""
-    previous = _previous(out_dir)
-    if not out_dir.exists() and previous.is_dir():  # a swap interrupted between its two renames
-        previous.rename(out_dir)
-    check_report_folder(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        check_report_folder(out_dir)
     try:
         out_dir.parent.mkdir(parents=True, exist_ok=True)
         lock = open(out_dir.with_name(f".{out_dir.name}.lock"), "a")
     except OSError as exc:
         raise ConfigError(f"--out {out_dir}: cannot write there ({exc.strerror})") from None
     with lock:
-        try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)  # released when the process ends, however it ends
-        except BlockingIOError:
+        try:  # a POSIX record lock: released when this process ends, however it ends, and not held by its
+            fcntl.lockf(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)  # forked workers (flock's would outlive it there)
+        except (BlockingIOError, PermissionError):
             raise ConfigError(f"another twin reproduce is writing {out_dir}; wait for it to finish or give "
                               "another --out") from None
+        previous = _previous(out_dir)
+        if not out_dir.exists() and previous.is_dir():  # a swap interrupted between its two renames
+            previous.rename(out_dir)
+        check_report_folder(out_dir)
         staging = staging_folder(out_dir)
         shutil.rmtree(staging, ignore_errors=True)  # what an earlier interrupted reproduce left
         staging.mkdir()
