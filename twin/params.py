@@ -77,9 +77,11 @@ class Mechanics:
                     hint="it must divide the 1 ms controller period")
         stable_hz = 1.0 / (math.pi * self.physics_timestep_s)  # explicit stiffness: omega h < 2
         for name in ("mode2_hz", "mode3_hz", "mode4_hz", "mode5_hz"):
-            check_range(f"mechanics.{name}", getattr(self, name), 1e-3, stable_hz, unit="Hz",
+            hz = getattr(self, name)
+            check_range(f"mechanics.{name}", hz, 1e-3, stable_hz, unit="Hz",
                         hint=f"{stable_hz:.0f} Hz = 1 / (pi h) is where the {self.physics_timestep_s:g} s physics "
-                             "step turns unstable; lower mechanics.physics_timestep_s for a stiffer mode")
+                             "step turns unstable; lower mechanics.physics_timestep_s for a stiffer mode"
+                        if isinstance(hz, (int, float)) and hz > stable_hz else "")
         check_range("mechanics.flexure_damping_ratio", self.flexure_damping_ratio, 0.0, 0.2)
         check_range("mechanics.intermediate_travel_ratio", self.intermediate_travel_ratio, 0.01, 0.99)
 

@@ -242,9 +242,9 @@ def run_closed_loop(hardware: StageHardware, controller: Controller, reference_m
             if closed:
                 raise RunDiverged(f"the closed loop diverged at t = {k * ts:.4f} s: {what}; lower the gains "
                                   "or check the parameters", partial)
-            raise RunDiverged(f"the open-loop run stopped at t = {k * ts:.4f} s: {what}; with no feedback the "
-                              "current alone drives the head, which overshoots its static position: lower the current",
-                              partial)
+            why = ("with no feedback the current alone drives the head, which overshoots its static position: "
+                   "lower the current" if math.isfinite(x) and not ph.warnings() else "check the parameters")
+            raise RunDiverged(f"the open-loop run stopped at t = {k * ts:.4f} s: {what}; {why}", partial)
         code1, code2 = controller.step(count, r, ref_next[k])
         if safety is not None:
             code1, code2 = safety.check(count, hardware.encoder_alarm, r, (code1, code2))
