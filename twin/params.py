@@ -322,11 +322,16 @@ def anchor_paths(overrides: dict[str, Any], folder: str | Path) -> dict[str, Any
     def anchored(key: str, value: str) -> str:
         if value.startswith(resources.ASSET_PREFIX) or value.strip().lower() in ("", "none"):
             return value
-        try:
-            return str(Path(folder, Path(value).expanduser()).resolve())  # an absolute value replaces the folder
-        except (ValueError, RuntimeError, OSError) as exc:  # a NUL byte, an unknown ~user
-            raise ConfigError(f"parameter {key!r} must name a file, got {value!r} ({exc})") from None
+        return anchor_path(value, folder, f"parameter {key!r}")
     return {k: anchored(k, v) if k in PATH_PARAMETERS and isinstance(v, str) else v for k, v in overrides.items()}
+
+
+def anchor_path(value: str, folder: str | Path, what: str) -> str:
+    """``value`` (a file path, ``~`` expanded) as an absolute path, a relative one from ``folder``."""
+    try:
+        return str(Path(folder, Path(value).expanduser()).resolve())  # an absolute value replaces the folder
+    except (ValueError, RuntimeError, OSError) as exc:  # a NUL byte, an unknown ~user
+        raise ConfigError(f"{what} must name a file, got {value!r} ({exc})") from None
 
 
 def flatten_overrides(overrides: dict[str, Any]) -> dict[str, Any]:

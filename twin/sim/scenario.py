@@ -35,7 +35,7 @@ from typing import Any
 
 from controllers.errors import ConfigError, check_range
 from twin.hardware.faults import Fault, faults_from
-from twin.params import anchor_paths, flatten_overrides, parse_bool, read_toml
+from twin.params import anchor_path, anchor_paths, flatten_overrides, parse_bool, read_toml
 from twin.sim.trajectories import FileReference, RandomPath, Sine, Staircase, Step, Trajectory
 from twin.units import parse_quantity
 
@@ -164,7 +164,7 @@ def trajectory_from_table(table: dict[str, Any], *, where: str = "trajectory", f
     values = {}
     for key, value in table.items():
         if key == "path":
-            values[key] = str(Path(folder, str(value)).resolve())
+            values[key] = anchor_path(str(value), folder, f"{where}: [trajectory] path")
         elif key in ("seed", "steps", "components"):
             if isinstance(value, bool) or not isinstance(value, int):
                 raise ConfigError(f"{where}: {key} must be an integer, got {value!r}")
