@@ -319,7 +319,7 @@ def _study_options(args: argparse.Namespace) -> dict[str, Any]:
 def _cmd_experiment(args: argparse.Namespace) -> None:
     from twin.params import TwinParams
     from twin.progress import Progress
-    from twin.studies.experiments import EXPERIMENTS, STUDIES, SWEEPING, experiment_list, fixed_overrides
+    from twin.studies.experiments import EXPERIMENTS, STUDIES, SWEEPING, experiment_list, fixed_overrides, why_fixed
     from twin.viz.streaming import recording, stream_results
     if args.list:
         print("\n".join(experiment_list()))
@@ -339,7 +339,7 @@ def _cmd_experiment(args: argparse.Namespace) -> None:
     fixed = fixed_overrides(args.name, overrides)
     if fixed:
         raise ConfigError(f"{', '.join(fixed)} would change nothing in {args.name}: "
-                          + "; ".join(dict.fromkeys(fixed.values()))
+                          + why_fixed(fixed)
                           + f"; drop {'them' if len(fixed) > 1 else 'it'} from --set/--params")
     out = _out_folder(args.out) if args.out else None
     target = _rerun_target(args)
@@ -403,7 +403,7 @@ def _interrupted_reproduce(out: Path, finished: list[str]) -> str:
 
 def _cmd_reproduce(args: argparse.Namespace) -> None:
     from twin.params import TwinParams
-    from twin.studies.experiments import fixed_overrides
+    from twin.studies.experiments import fixed_overrides, why_fixed
     from twin.studies.report import ORDER, check_report_folder, reproduce
     from twin.viz.streaming import recording, stream_results
     out = Path(args.out or ("out/quick" if args.quick else "out/full"))
@@ -413,8 +413,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> None:
     target = _rerun_target(args)
     for name in ORDER:
         if fixed := fixed_overrides(name, overrides):
-            why = "; ".join(dict.fromkeys(fixed.values()))
-            print(f"twin: warning: {', '.join(fixed)} not applied in {name}: {why}", file=sys.stderr)
+            print(f"twin: warning: {', '.join(fixed)} not applied in {name}: {why_fixed(fixed)}", file=sys.stderr)
     finished: list[str] = []
 
     def on_result(result) -> None:

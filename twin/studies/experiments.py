@@ -365,6 +365,11 @@ def fixed_overrides(name: str, overrides: dict[str, Any] | None) -> dict[str, st
     return {k: fixed[k] for k in (overrides or {}) if k in fixed}
 
 
+def why_fixed(fixed: dict[str, str]) -> str:
+    """The reasons of ``fixed_overrides``, each once."""
+    return "; ".join(dict.fromkeys(fixed.values()))
+
+
 # studies beyond the paper, of many drawn stages (twin.studies.monte_carlo): not in the report, own options
 STUDIES = ("monte-carlo", "sensitivity")
 # experiments whose runs go through twin.sweep, so --scheduler can send them to a cluster
