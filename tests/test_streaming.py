@@ -1,5 +1,6 @@
 """Rerun streaming: a saved recording read back, a live run through a real loopback gRPC server, Rerun's flags
 together, a recording on stdout (and a pipe closed early), and a viewer that never answers."""
+import contextlib
 import json
 import os
 import re
@@ -213,3 +214,81 @@ def test_shaded_meshes_share_vertices_and_keep_every_corner(twin):
         np.testing.assert_allclose(n[tri], normals, atol=1e-6, err_msg=path)
         corners, shared = corners + len(positions), shared + len(v)
     assert shared < 0.5 * corners  # smooth sides share their corners
+
+
+def test_a_divergence_at_a_flush_sends_every_sample_held_back(twin, tmp_path, monkeypatch):
+    """A reference stepping 2 mm (beyond the 1 mm lost-tracking limit) at sample 1000 diverges at k = 1000, the
+    sample the loop last handed the stream; with an hour between sends the stream still holds samples 0-999 and
+    the divergence must send them all."""
+    from controllers import StageController
+    from twin import RunDiverged
+    from twin.plant.actuator import lorentz_gain_installed
+    from twin.sim.loop import run_closed_loop
+    from twin.viz import streaming
+    monkeypatch.setattr(streaming, "SEND_PERIOD_S", 3600.0)
+    path = tmp_path / "run.rrd"
+    rec = rr.RecordingStream("test_twin")
+    rec.save(str(path))
+    reference = np.where(np.arange(2000) < 1000, 0.0, 2e-3)
+    controller = StageController(twin.controller_config(), twin.controller_table)
+    with lorentz_gain_installed(), pytest.raises(RunDiverged, match=r"diverged at t = 1\.0000 s") as info:
+        run_closed_loop(twin.hardware(seed=0), controller, reference, observers=(RerunStream(rec, name="test"),))
+    rec.flush()
+    rec.disconnect()
+    assert len(info.value.trace) == 1000
+    rows, _, last = _read(path)
+    for entity in SIGNALS:
+        assert rows[entity] == 1000, entity
+    assert last["t_s"] == pytest.approx(0.999, abs=1e-9)
+    assert last["value"] == pytest.approx(info.value.trace.true_position_m[-1] * 1e3, rel=1e-9)
+
+
+class _Interrupt:
+    """An observer after the stream: Ctrl-C once the loop has handed out ``at`` samples."""
+
+    def __init__(self, at: int | None) -> None:
+        self.at = at
+
+    def on_samples(self, trace, start, stop, events):
+        if stop == self.at:
+            raise KeyboardInterrupt
+
+
+@pytest.mark.parametrize("interrupt_at, rows", [(1000, 1000), (None, 1500)])
+def test_run_stream_sends_what_it_holds_once_whether_the_run_ends_or_is_cut_short(twin, tmp_path, monkeypatch,
+                                                                                  interrupt_at, rows):
+    """With an hour between sends the stream holds every sample until the end: a Ctrl-C after 1000 of 1500
+    samples still records those 1000; a finished run records each of its 1500 samples once."""
+    from twin.viz import streaming
+    monkeypatch.setattr(streaming, "SEND_PERIOD_S", 3600.0)
+    path = tmp_path / "run.rrd"
+    target = streaming.RerunTarget(save=str(path))
+    with pytest.raises(KeyboardInterrupt) if interrupt_at else contextlib.nullcontext():
+        with streaming.run_stream(target, "run sine", twin.params, twin.model) as observers:
+            twin.run(Sine(amplitude=0.5e-3, frequency=1.0), duration=1.5,
+                     observers=(*observers, _Interrupt(interrupt_at)))
+    counted, _, last = _read(path)
+    for entity in SIGNALS:
+        assert counted[entity] == rows, entity
+    assert counted["/stage/head"] == rows // 20  # one pose every 20 samples
+    assert last["t_s"] == pytest.approx((rows - 1) * 1e-3, abs=1e-9)
+
+
+def test_a_rerun_failure_while_sending_the_rest_is_a_warning_not_the_runs_error(twin, tmp_path, monkeypatch,
+                                                                                 capsys):
+    """The user's Ctrl-C comes through, not Rerun's error from sending the held-back samples."""
+    from twin.viz import streaming
+    monkeypatch.setattr(streaming, "SEND_PERIOD_S", 3600.0)
+    target = streaming.RerunTarget(save=str(tmp_path / "run.rrd"))
+
+    def refuse(*args, **kwargs):
+        raise RuntimeError("sink gone")
+
+    with pytest.raises(KeyboardInterrupt):
+        with streaming.run_stream(target, "run sine", twin.params, twin.model) as (stream,):
+            try:
+                twin.run(Sine(amplitude=0.5e-3, frequency=1.0), duration=1.5, observers=(stream, _Interrupt(1000)))
+            finally:
+                monkeypatch.setattr(stream.rec, "send_columns", refuse)
+    # the loop handed 1000 samples; the stream held them (an hour between sends), then Rerun refused them
+    assert "twin: warning: the last samples did not reach the recording: sink gone" in capsys.readouterr().err

@@ -2,8 +2,9 @@
 
 The only module that logs to rerun (``blueprint`` lays the view out). ``RerunStream`` is a loop observer: the
 loop hands it every 1000 samples (one simulated second), and it sends what is new at most five times a second
-of wall time (``SEND_PERIOD_S``) and at the run's end, with ``rr.send_columns`` (one call per entity, not one
-``rr.log`` per sample), on the ``sim_time`` timeline (duration, s). What the view shows is recorded:
+of wall time (``SEND_PERIOD_S``) and at the run's end (also one cut short by an exception: ``finish``), with
+``rr.send_columns`` (one call per entity, not one ``rr.log`` per sample), on the ``sim_time`` timeline
+(duration, s). What the view shows is recorded:
 
 - ``signals/position`` [reference, measured] (in ``ViewScales.position_unit``: mm, um or nm),
   ``signals/error_nm`` e = y - r and ``signals/true_error_nm`` x - r (nm), ``signals/current_mA`` [command,
@@ -92,7 +93,7 @@ class RerunTarget:
 class RerunStream:
     """Streams a run to a ``rr.RecordingStream`` in batches (an ``Observer`` of ``run_closed_loop``): the samples
     handed to it are sent once ``SEND_PERIOD_S`` has passed since the last send, and all of them at the end
-    (``stop == len(trace)``)."""
+    (``stop == len(trace)``, a divergence's partial trace too) or at ``finish`` (a run cut short)."""
 
     def __init__(self, recording: rr.RecordingStream, *, name: str, model: mujoco.MjModel | None = None,
                  params: TwinParams | None = None, scales: ViewScales = ViewScales(), settings: dict | None = None,
@@ -107,6 +108,7 @@ class RerunStream:
         self.stage = model is not None
         self._events_sent = 0
         self._trace: Trace | None = None
+        self._events: list[Event] = []
         self._stop = 0      # samples handed to the stream
         self._sent = 0      # samples sent
         self._log_static(name, params, settings or {}, model, run_style)
@@ -135,13 +137,30 @@ class RerunStream:
             rec.log(pre + path, style.lines(), static=True)
 
     def on_samples(self, trace: Trace, start: int, stop: int, events: list[Event]) -> None:
-        if stop <= start:
+        # against what was sent, not the loop's ``start``: a divergence at the sample of the last hand-over
+        # (start == stop) ends the run, and the samples held back since the last send go with it
+        if stop <= self._sent:
             return
-        self._trace, self._stop = trace, stop
+        self._trace, self._stop, self._events = trace, stop, events
         if stop < len(trace) and time.monotonic() - self._sent_at < SEND_PERIOD_S:
             return  # a later call sends these samples with its own
-        self._send(trace, self._sent, stop, events)
-        self._sent, self._sent_at = stop, time.monotonic()
+        self._send_held()
+
+    def finish(self) -> None:
+        """Send the samples and events handed to the stream and not sent yet (up to ``SEND_PERIOD_S`` of wall
+        time of a run ended by an exception or Ctrl-C); after a run's end, which sent them all, nothing. A failure
+        to send is a warning on stderr: it must not replace the run's own error or result."""
+        if self._stop <= self._sent and len(self._events) <= self._events_sent:
+            return
+        try:
+            self._send_held()
+        except Exception as exc:  # whatever Rerun raises: the run's own exception, or result, goes on
+            print(f"twin: warning: the last samples did not reach the recording: {exc}", file=sys.stderr)
+
+    def _send_held(self) -> None:
+        assert self._trace is not None
+        self._send(self._trace, self._sent, self._stop, self._events)
+        self._sent, self._sent_at = self._stop, time.monotonic()
 
     def _send(self, trace: Trace, start: int, stop: int, events: list[Event]) -> None:
         rec = self.rec
@@ -480,5 +499,8 @@ def run_stream(target: RerunTarget, name: str, params: TwinParams, model: mujoco
     camera = stage_camera(stage_meshes(model))
     with _recording(target, run_blueprint(scales, camera)) as rec:
         stream = RerunStream(rec, name=name, model=model, params=params, scales=scales, settings=settings)
-        yield (stream,)
+        try:
+            yield (stream,)
+        finally:  # a run cut short (an exception, Ctrl-C) keeps what the stream held back; a finished one sent it
+            stream.finish()
         rec.send_blueprint(run_blueprint(scales, camera, stream.data_ranges()))
