@@ -381,7 +381,14 @@ def check_viewer(url: str | None) -> None:
     url = url or DEFAULT_URL
     parts = urlsplit(url)
     plain = parts.scheme == "rerun+http"
-    port = parts.port or (80 if plain else 443)
+    try:
+        port = parts.port  # ValueError: not a number, or beyond 65535
+    except ValueError:
+        port = 0
+    if port == 0:
+        raise ConfigError(f"--connect: {url} has no valid port; the port must be 1-65535, "
+                          "e.g. rerun+http://127.0.0.1:9876/proxy")
+    port = port or (80 if plain else 443)
     hint = "start one (.venv/bin/rerun), give its --url, or --save FILE.rrd and open it with 'twin view'"
     try:
         with socket.create_connection((parts.hostname or "127.0.0.1", port), timeout=2.0) as sock:
