@@ -228,8 +228,20 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--params", metavar="TOML", help="parameter file overriding the defaults")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override one parameter, e.g. --set control.kd=0.5 (repeatable; see 'twin model info')")
+    _add_output(p)
+
+
+def _add_output(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
+
+def _add_seed(p: argparse.ArgumentParser, what: str, more: str = "") -> None:
+    p.add_argument("--seed", type=_whole("--seed", 0), default=0, help=SEED_HELP.format(what=what) + more)
+
+
+def _add_workers(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--workers", type=_whole("--workers", 1), default=None, help="parallel processes (default: one per core)")
 
 
 def _add_scheduler(p: argparse.ArgumentParser) -> None:
@@ -546,7 +558,7 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("path", help="TOML file with [trajectory], [run], [controller], [parameters] tables")
             continue
         p.add_argument("--duration", type=_q("time", "--duration"), default=3.0, help="run length (default 3s)")
-        p.add_argument("--seed", type=_whole("--seed", 0), default=0, help=SEED_HELP.format(what="the run's noise"))
+        _add_seed(p, "the run's noise")
         if name == "open-loop":
             p.add_argument("--current", type=_q("current", "--current"), required=True, help="coil current, e.g. 0.1A")
             continue
@@ -601,15 +613,14 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("name", nargs="?", choices=sorted(EXPERIMENTS), help="the experiment (see --list)")
     exp.add_argument("--list", action="store_true", help="one line per experiment, then exit")
     exp.add_argument("--quick", action="store_true", help="shorter runs (same physics)")
-    exp.add_argument("--seed", type=_whole("--seed", 0), default=0,
-                     help=SEED_HELP.format(what="every run's noise") + "; monte-carlo and sensitivity draw their "
-                          "stages with it too, so there it always matters")
+    _add_seed(exp, "every run's noise", "; monte-carlo and sensitivity draw their stages with it too, so there it "
+              "always matters")
     exp.add_argument("--kp", type=float, default=None, help="PID Kp of every closed-loop run (default 15; "
                      "table1 and loop-margins keep the paper's Kp per frequency and identify runs open loop: they "
                      "refuse it; phase-lag's sines keep the paper's Kp, its random path takes it)")
     exp.add_argument("--out", metavar="DIR", help="also write NAME.json, NAME.md and the figures to DIR")
     exp.add_argument("--svg", action="store_true", help="with --out: figures as SVG too")
-    exp.add_argument("--workers", type=_whole("--workers", 1), default=None, help="parallel processes (default: one per core)")
+    _add_workers(exp)
     _add_scheduler(exp)
     mc = exp.add_argument_group("monte-carlo and sensitivity (stages drawn from their tolerances)")
     mc.add_argument("--runs", type=int, default=None, help="monte-carlo: stages drawn (default 200, --quick 16)")
@@ -651,9 +662,9 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", metavar="DIR", help="output folder (default out/quick or out/full), replaced when the "
                      "new report is complete; meanwhile it is built in DIR.partial")
     rep.add_argument("--quick", action="store_true", help="shorter runs: about 2 minutes on 2 cores")
-    rep.add_argument("--workers", type=_whole("--workers", 1), default=None, help="parallel processes (default: one per core)")
+    _add_workers(rep)
     _add_scheduler(rep)
-    rep.add_argument("--seed", type=_whole("--seed", 0), default=0, help=SEED_HELP.format(what="every run's noise"))
+    _add_seed(rep, "every run's noise")
     rep.add_argument("--svg", action="store_true", help="figures as SVG too (PNG always)")
     _add_common(rep)
     _add_rerun(rep)
@@ -671,13 +682,12 @@ def build_parser() -> argparse.ArgumentParser:
                           "(default: sine and staircase)")
     cmp.add_argument("--duration", type=_q("time", "--duration"), default=None,
                      help="run length (default: each preset's own; needed for a CSV)")
-    cmp.add_argument("--seed", type=_whole("--seed", 0), default=0, help=SEED_HELP.format(what="every run's noise"))
+    _add_seed(cmp, "every run's noise")
     cmp.add_argument("--kp", type=float, default=None, help="PID Kp of every run (default: the parameter set's)")
-    cmp.add_argument("--workers", type=_whole("--workers", 1), default=None, help="parallel processes (default: one per core)")
+    _add_workers(cmp)
     cmp.add_argument("--out", metavar="DIR", default="out/compare", help="output folder (default out/compare)")
     cmp.add_argument("--svg", action="store_true", help="the figure as SVG too")
-    cmp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    cmp.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    _add_output(cmp)
     cmp.set_defaults(func=_cmd_compare)
 
     plot = sub.add_parser("plot", help="plot a saved trace: position, error, current and DAC codes",
