@@ -33,9 +33,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from controllers.errors import ConfigError, check_range
-from controllers.force_constant import ForceConstantTable
 from controllers.loop_model import LoopModel
-from controllers.stage_controller import ControllerSignals, StageController, StageControllerConfig
+from controllers.stage_controller import WrappedStageController
 
 GROWING_TRIALS_TO_STOP = 3
 
@@ -62,18 +61,14 @@ class IlcSettings:
 
 
 @dataclass
-class IterativeLearningController:
+class IterativeLearningController(WrappedStageController):
     """``StageController`` plus a learned force command; conforms to ``controllers.LearningController``.
 
     ``reset()`` starts a trial (the learned force is kept); ``learn()`` ends it. ``trial_rmse_m`` lists the
     rms error of every finished trial over the whole trial, as the controller measured it.
     """
 
-    config: StageControllerConfig
-    table: ForceConstantTable
     settings: IlcSettings = IlcSettings()
-    inner: StageController = field(init=False)
-    last: ControllerSignals | None = field(default=None, init=False)
     learned_N: np.ndarray | None = field(default=None, init=False)
     trial_rmse_m: list[float] = field(default_factory=list, init=False)
     best_trial: int | None = field(default=None, init=False)
@@ -82,12 +77,11 @@ class IterativeLearningController:
     _error: np.ndarray = field(default_factory=lambda: np.zeros(0), init=False)
     _learned: list[float] = field(default_factory=list, init=False)
     _best_learned: np.ndarray | None = field(default=None, init=False)
-    _sample: int = field(default=0, init=False)
 
     def __post_init__(self) -> None:
         if self.settings.dac1_rounding_to_dac2 and self.config.ecoil:
             self.config = replace(self.config, dac1_rounding_to_dac2=True)
-        self.inner = StageController(self.config, self.table)
+        super().__post_init__()
         self.model = LoopModel.of(self.config)
 
     @property
@@ -111,20 +105,14 @@ class IterativeLearningController:
             self._error = np.zeros(len(r))
         self._sample = 0
 
-    def reset(self) -> None:
-        self.inner.reset()
-        self.last = None
-        self._sample = 0
-
     def step(self, encoder_count: int, reference_m: float, next_reference_m: float | None = None) -> tuple[int, int]:
         k = self._sample
         if k >= len(self._error):
             raise ConfigError("ILC needs the trial's reference in advance: call plan(reference) before each trial")
         self._sample = k + 1
         f = self._learned[k] if self._learned else 0.0
-        codes = self.inner.step(encoder_count, reference_m, next_reference_m, added_command_N=f)
+        codes = self._inner_step(encoder_count, reference_m, next_reference_m, added_command_N=f)
         self._error[k] = encoder_count * self.config.encoder_resolution_m - reference_m
-        self.last = self.inner.last
         return codes
 
     def learn(self) -> bool:

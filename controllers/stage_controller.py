@@ -145,3 +145,29 @@ class StageController:
             code2 = 0
         self.last = ControllerSignals(f_ff, f_fb, f_cmd, f_meas, f_e, i_main, i_e, code1, code2)
         return code1, code2
+
+
+@dataclass
+class WrappedStageController:
+    """The part ZPETC and ILC share: a ``StageController`` they feed, its signals as theirs (``last``), and the
+    sample index into the reference they planned; ``reset()`` restarts all three."""
+
+    config: StageControllerConfig
+    table: ForceConstantTable
+    inner: StageController = field(init=False)
+    last: ControllerSignals | None = field(default=None, init=False)
+    _sample: int = field(default=0, init=False)
+
+    def __post_init__(self) -> None:
+        self.inner = StageController(self.config, self.table)
+
+    def reset(self) -> None:
+        self.inner.reset()
+        self.last = None
+        self._sample = 0
+
+    def _inner_step(self, encoder_count: int, reference_m: float, next_reference_m: float | None,
+                    added_command_N: float = 0.0) -> tuple[int, int]:
+        codes = self.inner.step(encoder_count, reference_m, next_reference_m, added_command_N=added_command_N)
+        self.last = self.inner.last
+        return codes

@@ -25,9 +25,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from controllers.errors import ConfigError, check_range
-from controllers.force_constant import ForceConstantTable
 from controllers.loop_model import LoopModel, Rational, apply
-from controllers.stage_controller import ControllerSignals, StageController, StageControllerConfig
+from controllers.stage_controller import StageControllerConfig, WrappedStageController
 
 MIN_PREVIEW = 2  # relative degree 1 of P plus the one unacceptable sampling zero
 MAX_PREVIEW = 50  # samples; each one beyond 2 is one term of the gain compensation W
@@ -99,20 +98,15 @@ class ZpetcPrefilter:
 
 
 @dataclass
-class ZpetcController:
+class ZpetcController(WrappedStageController):
     """``StageController`` fed the ZPETC-shaped reference; conforms to ``controllers.Controller``."""
 
-    config: StageControllerConfig
-    table: ForceConstantTable
     preview_samples: int = 4
-    inner: StageController = field(init=False)
     prefilter: ZpetcPrefilter = field(init=False)
-    last: ControllerSignals | None = field(default=None, init=False)
     _shaped: list[float] | None = field(default=None, init=False)
-    _sample: int = field(default=0, init=False)
 
     def __post_init__(self) -> None:
-        self.inner = StageController(self.config, self.table)
+        super().__post_init__()
         self.prefilter = ZpetcPrefilter(self.config, self.preview_samples)
 
     def plan(self, reference_m: np.ndarray) -> None:
@@ -120,16 +114,9 @@ class ZpetcController:
         self._shaped = self.prefilter.shaped(reference_m).tolist()
         self._sample = 0
 
-    def reset(self) -> None:
-        self.inner.reset()
-        self.last = None
-        self._sample = 0
-
     def step(self, encoder_count: int, reference_m: float, next_reference_m: float | None = None) -> tuple[int, int]:
         if self._shaped is None:
             raise ConfigError("ZPETC needs the reference in advance: call plan(reference) before the run")
         k = min(self._sample, len(self._shaped) - 1)
         self._sample += 1
-        codes = self.inner.step(encoder_count, self._shaped[k], self._shaped[min(k + 1, len(self._shaped) - 1)])
-        self.last = self.inner.last
-        return codes
+        return self._inner_step(encoder_count, self._shaped[k], self._shaped[min(k + 1, len(self._shaped) - 1)])
