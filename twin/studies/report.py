@@ -375,8 +375,7 @@ def check_report_folder(out_dir: Path) -> None:
 @contextmanager
 def _locked(out_dir: Path) -> Iterator[Path]:
     """Hold the lock of ``out_dir`` and yield an empty staging folder; refuse a folder that is not a report's."""
-    if out_dir.exists() and not out_dir.is_dir():
-        check_report_folder(out_dir)
+    check_report_folder(out_dir)  # before the lock file is written beside it; again under the lock, below
     try:
         out_dir.parent.mkdir(parents=True, exist_ok=True)
         lock = open(out_dir.with_name(f".{out_dir.name}.lock"), "a")
