@@ -118,12 +118,13 @@ class Step(Trajectory):
 
 @dataclass(frozen=True)
 class Staircase(Trajectory):
-    """Steps of ``step_height`` every ``dwell`` seconds: ``steps`` up, then the same down (Fig. 12)."""
+    """Steps of ``step_height`` every ``dwell`` seconds from ``base`` (m): ``steps`` up, then the same down (Fig. 12)."""
 
     step_height: float = 10e-9
     dwell: float = 0.2
     steps: int = 5
     start: float = 0.5
+    base: float = 0.0
     name: str = field(default="staircase", init=False)
 
     def __post_init__(self) -> None:
@@ -133,6 +134,7 @@ class Staircase(Trajectory):
             raise ConfigError(f"steps must be a whole number of stairs, got {self.steps!r}")
         check_range("steps", self.steps, 1, 10000)
         check_range("start", self.start, 0.0, 1e6, unit="s")
+        check_range("base", self.base, -1.0, 1.0, unit="m")
 
     def level(self, t: np.ndarray) -> np.ndarray:
         """Index of the stair (0 = start level) at each time."""
@@ -141,7 +143,7 @@ class Staircase(Trajectory):
         return np.where(k <= self.steps, k, 2 * self.steps - k)
 
     def position(self, t: np.ndarray) -> np.ndarray:
-        return self.step_height * self.level(t)
+        return self.base + self.step_height * self.level(t)
 
     def validate(self, duration_s: float, *, stroke_m: float, max_speed_m_per_s: float,
                  sample_time_s: float = LOOP_SAMPLE_S) -> None:

@@ -9,11 +9,13 @@ Closed-loop runs go through ``twin.sweep`` (a process pool by default). Definiti
 - table1: RMSE/MAXE of e = y - r after the first second (the integrator's start-up), paper gains
   (Kp 15 / 125 / 175 at 1 / 5 / 10 Hz), with and without the electronic coil.
 - step: the 5 mm step as a 0.0625 m/s ramp; ``error_band_m`` is the half-width that holds 99 % of the
-  error samples from 0.5 s after the ramp to the end (the "main error band" of Fig. 11).
+  error samples from 0.5 s after the ramp to the end (the "main error band" of Fig. 11), the median over
+  steps whose ends spread the holding force over one DAC1 code (``code_phase_offsets``).
 - resolution: staircases of 5 steps up and 5 down; a step height is *resolved* when every stair's mean
   measured position rises or falls by the step height within +-50 % and the rms scatter of the position
   about its stair's mean (second half of each dwell) is below half a step: adjacent stairs are then
-  distinguishable, as a reader of Fig. 12 judges. ``resolution_m`` is the smallest resolved height tried.
+  distinguishable, as a reader of Fig. 12 judges. ``resolution_m`` is the smallest height tried that is
+  resolved at at least half of the DAC1 code's phases (staircases from ``code_phase_offsets``).
 - gain-sweep: RMSE of the 10 nm staircase for each A, with R2 = A RF (docs/design.md, D5).
 - random-path: a seeded band-limited path (2 mm peak, 2 Hz), RMSE/MAXE after its 0.5 s fade-in + 0.5 s.
 - ablation: the 2.5 mm 1 Hz sine with the electronic coil, force-to-current block on and off (Fig. 6b).
@@ -43,6 +45,7 @@ PAPER = {"step_band_m": {False: 50e-9, True: 10e-9}, "resolution_m": {False: 50e
          "ablation_rmse_m": {True: 0.104e-6, False: 3.775e-6}, "ablation_maxe_m": {True: 0.2937e-6, False: 10.37e-6}}
 
 
+CODE_PHASES, CODE_PHASES_QUICK = 8, 4  # standstill runs per metric, spread over one DAC1 code (code_phase_offsets)
 PAPER_KP_BY_FREQUENCY_HZ = {1.0: 15.0, 5.0: 125.0, 10.0: 175.0}  # Sec. 4.2
 
 
@@ -108,23 +111,50 @@ def error_band(trace: Trace, start_s: float, fraction: float = 0.99) -> float:
     return float(np.quantile(np.abs(e), fraction))
 
 
+def code_phase_offsets(quick: bool) -> list[float]:
+    """Position offsets (m, >= 0) that spread the holding force evenly over one DAC1 code.
+
+    At standstill the coil-only loop dithers between the two DAC1 codes around the force it needs, and the
+    dither's pattern, so the error band and the stairs' scatter, depends on where that force falls between
+    two codes: a nuisance the paper's single run sampled once. One code is LSB x T x Kf / k of position
+    (20 V / 2^16 x 0.4217 A/V x 13.5 N/A / 1691 N/m = 1.03 um, the paper's values); each offset is a whole
+    number of encoder counts, so that the reference stays on the encoder's grid. The standstill metrics take
+    the median over these offsets (docs/design.md, Experiments and metrics).
+    """
+    paper = TwinParams()
+    code_m = (2 * paper.dac.half_range_V / 2 ** paper.dac.bits * paper.drive.transconductance_A_per_V
+              * paper.control.average_N_per_A / paper.control.model_stiffness_N_per_m)
+    count_m = paper.encoder.resolution_m
+    n = CODE_PHASES_QUICK if quick else CODE_PHASES
+    return [round(code_m * j / n / count_m) * count_m for j in range(n)]
+
+
 def step(*, quick: bool = False, overrides: dict | None = None, seed: int = 0, kp: float | None = None,
          **options: Any) -> ExperimentResult:
-    """The 5 mm step as a 0.0625 m/s ramp: the 99 % error band after settling (Sec. 4.3, Fig. 11)."""
-    traj = Step()  # the paper's 5 mm at 0.0625 m/s
+    """The 5 mm step as a 0.0625 m/s ramp: the 99 % error band after settling (Sec. 4.3, Fig. 11).
+
+    The band is the median over steps whose ends spread the holding force over one DAC1 code."""
     duration = 1.5 if quick else 3.0
-    settle = traj.ramp_end_s + 0.5
-    configs = [Scenario(traj, duration, ecoil=ec, seed=seed, kp=kp, transient_s=settle,
-                         overrides=_overrides(overrides), label=f"step {'coil+ecoil' if ec else 'coil'}")
-               for ec in (False, True)]
+    offsets = code_phase_offsets(quick)
+    settle = Step().ramp_end_s + 0.5  # the paper's 5 mm at 0.0625 m/s; the offsets shorten it by < 1 um
+    configs = [Scenario(Step(height=Step().height - offset), duration, ecoil=ec, seed=seed, kp=kp,
+                        transient_s=settle, overrides=_overrides(overrides),
+                        label=f"step {'coil+ecoil' if ec else 'coil'}" + (f" phase {j}" if j else ""))
+               for ec in (False, True) for j, offset in enumerate(offsets)]
     rows = []
-    result = ExperimentResult("step", {"rows": rows, "settled_from_s": settle, "duration_s": duration})
-    for cfg, out in zip(configs, _run_all(configs, options)):
-        rows.append({"ecoil": cfg.ecoil, "error_band_m": error_band(out.result.trace, settle),
-                     "rmse_m": out.result.rmse, "maxe_m": out.result.maxe,
-                     "paper_error_band_m": PAPER["step_band_m"][cfg.ecoil],
-                     "overspeed_samples": sum(e.samples for e in out.result.events if e.kind == "encoder_overspeed")})
-        result.keep(cfg.label, out.result)
+    result = ExperimentResult("step", {"rows": rows, "settled_from_s": settle, "duration_s": duration,
+                                       "code_phases": len(offsets)})
+    outcomes = _run_all(configs, options)
+    for ec in (False, True):
+        runs = [(cfg, out) for cfg, out in zip(configs, outcomes) if cfg.ecoil == ec]
+        bands = [error_band(out.result.trace, settle) for _, out in runs]
+        first = runs[0][1].result
+        rows.append({"ecoil": ec, "error_band_m": float(np.median(bands)),
+                     "error_band_range_m": [min(bands), max(bands)],
+                     "rmse_m": first.rmse, "maxe_m": first.maxe,
+                     "paper_error_band_m": PAPER["step_band_m"][ec],
+                     "overspeed_samples": sum(e.samples for e in first.events if e.kind == "encoder_overspeed")})
+        result.keep(runs[0][0].label, first)
     return result
 
 
@@ -147,8 +177,8 @@ def staircase_resolved(trace: Trace, stairs: Staircase) -> tuple[bool, float, fl
     return rise_err < 0.5 and rms < 0.5, rise_err, rms
 
 
-def _stairs(height: float, quick: bool) -> Staircase:
-    return Staircase(step_height=height, dwell=0.2, steps=3 if quick else 5, start=0.5)
+def _stairs(height: float, quick: bool, base: float = 0.0) -> Staircase:
+    return Staircase(step_height=height, dwell=0.2, steps=3 if quick else 5, start=0.5, base=base)
 
 
 def _stairs_duration(stairs: Staircase) -> float:
@@ -157,33 +187,42 @@ def _stairs_duration(stairs: Staircase) -> float:
 
 def resolution(*, quick: bool = False, overrides: dict | None = None, seed: int = 0, kp: float | None = None,
                **options: Any) -> ExperimentResult:
-    """Resolution: the smallest staircase step resolved, 10-200 nm, coil vs coil + e-coil (Sec. 4.4, Fig. 12)."""
+    """Resolution: the smallest staircase step resolved, 10-200 nm, coil vs coil + e-coil (Sec. 4.4, Fig. 12).
+
+    A height counts as resolved when it is at at least half of the DAC1 code's phases (``code_phase_offsets``)."""
     heights = [h for h in RESOLUTION_HEIGHTS_M if not quick or h in (10e-9, 20e-9, 30e-9, 50e-9, 70e-9, 100e-9, 200e-9)]
+    offsets = code_phase_offsets(quick)
     ov = _overrides(overrides)
     configs = []
     for ec in (False, True):
         for h in heights:
-            st = _stairs(h, quick)
-            configs.append(Scenario(st, _stairs_duration(st), ecoil=ec, seed=seed, kp=kp, transient_s=st.start,
-                                     overrides=ov, label=f"{h * 1e9:g} nm {'coil+ecoil' if ec else 'coil'}"))
+            for j, offset in enumerate(offsets):
+                st = _stairs(h, quick, offset)
+                configs.append(Scenario(st, _stairs_duration(st), ecoil=ec, seed=seed, kp=kp, transient_s=st.start,
+                                        overrides=ov, label=f"{h * 1e9:g} nm {'coil+ecoil' if ec else 'coil'}"
+                                        + (f" phase {j}" if j else "")))
     outcomes = _run_all(configs, options)
     rows, per_height = [], []
-    result = ExperimentResult("resolution", {"rows": rows, "heights": per_height})
+    result = ExperimentResult("resolution", {"rows": rows, "heights": per_height, "code_phases": len(offsets)})
     for ec in (False, True):
-        resolved = None
-        for cfg, out in zip(configs, outcomes):
-            if cfg.ecoil != ec:
-                continue
-            ok, rise_err, rms = staircase_resolved(out.result.trace, cfg.trajectory)
-            per_height.append({"ecoil": ec, "step_height_m": cfg.trajectory.step_height, "resolved": ok,
-                               "rise_error_fraction": rise_err, "scatter_fraction": rms, "rmse_m": out.result.rmse})
-            if ok and resolved is None:
-                resolved = cfg.trajectory.step_height
-            if cfg.trajectory.step_height == 10e-9:
-                ten_nm_rmse = out.result.rmse
-                result.keep(f"10 nm {'coil+ecoil' if ec else 'coil'}", out.result)
-            if cfg.trajectory.step_height == 50e-9:
-                result.keep(f"50 nm {'coil+ecoil' if ec else 'coil'}", out.result)
+        resolved, ten_nm_rmse = None, None
+        for h in heights:
+            runs = [(cfg, out) for cfg, out in zip(configs, outcomes)
+                    if cfg.ecoil == ec and cfg.trajectory.step_height == h]
+            judged = [staircase_resolved(out.result.trace, cfg.trajectory) for cfg, out in runs]
+            fraction = sum(ok for ok, _, _ in judged) / len(judged)
+            first = runs[0][1].result
+            per_height.append({"ecoil": ec, "step_height_m": h, "resolved": fraction >= 0.5,
+                               "resolved_fraction": fraction,
+                               "rise_error_fraction": float(np.median([r for _, r, _ in judged])),
+                               "scatter_fraction": float(np.median([q for _, _, q in judged])),
+                               "rmse_m": first.rmse})
+            if fraction >= 0.5 and resolved is None:
+                resolved = h
+            if h == 10e-9:
+                ten_nm_rmse = first.rmse
+            if h in (10e-9, 50e-9):
+                result.keep(f"{h * 1e9:g} nm {'coil+ecoil' if ec else 'coil'}", first)
         rows.append({"ecoil": ec, "resolution_m": resolved, "rmse_m": ten_nm_rmse,
                      "paper_resolution_m": PAPER["resolution_m"][ec]})
     return result
