@@ -9,12 +9,12 @@
     ground --k_outer-- flexure_stage (m_i) --k_inner-- head (m_h), fixed tendon head_x = q_outer + q_inner
     is the head's absolute position relative to the stator.
     m_h = 0.089 kg (actual, Sec. 4.1); flexures k = 1652.5 N/m (measured, Sec. 2.5 / 4.1), alpha = 0.5:
-    k_outer = k_inner = k/(alpha(1-alpha)) = 3305 N/m; the wires add 180.63 N/m head-to-ground (calibrated:
-    stiffness on tendon head_x); det(K - (2 pi 117.47)^2 M) = 0 (FEA second mode) => m_i = 0.0125791 kg.
+    k_outer = k_inner = k/(alpha(1-alpha)) = 3305 N/m; the wires add 38.5 N/m head-to-ground (calibrated:
+    stiffness on tendon head_x); det(K - (2 pi 117.47)^2 M) = 0 (FEA second mode) => m_i = 0.0125777 kg.
     Air damping between bobbin and center pole (Sec. 2.5) acts head-to-ground: damping on tendon head_x.
     Flexure material damping, zeta = 1 % (assumed), stiffness-proportional: c_j = 2 zeta / (2 pi 117.47) * k_j
     = 0.089556 N s/m per axial joint; it adds 0.0448 N s/m at low frequency, taken off the air damper:
-    10.0199 (calibrated) - 0.0448 = 9.97512 N s/m on head_x. Rotational joints: c = 2 zeta I w.
+    9.243 (calibrated) - 0.0448 = 9.19822 N s/m on head_x. Rotational joints: c = 2 zeta I w.
     Parasitic modes: torsion about x (122.14 Hz), tilts about y and z (203.5 Hz): stiffness = I (2 pi f)^2
     with assumed head inertias Ix = 1.6e-5, Iyz = 1.1e-5 kg m^2.
 
@@ -93,7 +93,7 @@
     </body>
     <body name="flexure_stage">
       <joint name="flexure_outer" class="flexure_axial" stiffness="3305" damping="0.089556"/>
-      <inertial pos="0.0055 0 0" mass="0.0125791" diaginertia="2e-6 1e-6 1e-6"/>
+      <inertial pos="0.0055 0 0" mass="0.0125777" diaginertia="2e-6 1e-6 1e-6"/>
       <geom name="flexure_1" class="visual" mesh="flexure_1" material="flexure"/>
       <geom name="flexure_2" class="visual" mesh="flexure_2" material="flexure"/>
       <geom name="flexure_3" class="visual" mesh="flexure_3" material="flexure"/>
@@ -116,7 +116,7 @@
   </worldbody>
 
   <tendon>
-    <fixed name="head_x" damping="9.97512" stiffness="180.63">
+    <fixed name="head_x" damping="9.19822" stiffness="38.5">
       <joint joint="flexure_outer" coef="1"/>
       <joint joint="flexure_inner" coef="1"/>
     </fixed>

@@ -1,5 +1,6 @@
 """The paper's experiments at reduced length, the design equations and the reproduction report."""
 import json
+import math
 import re
 import subprocess
 
@@ -19,13 +20,15 @@ def report(tmp_path_factory):
     return out, results
 
 
-def test_identification_recovers_the_model_within_2_percent(report):
+def test_identification_recovers_the_plant_k_c_and_its_effective_mass(report):
+    """k and c as the paper identified them; m the plant's effective mass, the head's actual 0.089 kg plus a
+    quarter of the 12.6 g intermediate stage (docs/design.md, D8, D11), not the paper's 0.085 kg."""
     _, results = report
     ident = results["identify"]
-    assert ident["m_kg"] == pytest.approx(0.085, rel=0.02)
+    assert ident["m_kg"] == pytest.approx(0.089 + 0.25 * 0.0126, rel=0.02)
     assert ident["c_N_s_per_m"] == pytest.approx(9.243, rel=0.02)
     assert ident["k_N_per_m"] == pytest.approx(1691.0, rel=0.02)
-    assert ident["natural_frequency_hz"] == pytest.approx(22.45, rel=0.02)  # Sec. 4.1
+    assert ident["natural_frequency_hz"] == pytest.approx(math.sqrt(1691.0 / 0.0921) / (2 * math.pi), rel=0.02)
     # Sec. 4.1 reports a 93.4 % fit on the stage; the quick sweep starts at 1 Hz instead of 0.1 Hz
     assert ident["fit_percent"] == pytest.approx(93.4, abs=2.0)
 

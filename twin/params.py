@@ -37,8 +37,7 @@ class Mechanics:
     head_mass_kg: float = _v(0.089, "Sec. 4.1: actual mass of the moving parts (coil, bobbin, head, scale); "
                                     "the flexures' intermediate stage comes on top")
     damping_N_s_per_m: float = _v(10.0, f"air damping bobbin-pole (Sec. 2.5) plus the flexures' share at low "
-                                        f"frequency; {CALIBRATED} on the identification; 10.0 before calibration "
-                                        "(the identified c times the force gain ~1.08)")
+                                        f"frequency; {CALIBRATED} on the identification (its c); 10.0 before calibration")
     stiffness_N_per_m: float = _v(1652.5, "measured, the flexure assembly: 1655 (Sec. 2.5), 1650 (Sec. 4.1) "
                                           "(FEA 1781, Eq. 1 1836, identified 1691)")
     wire_stiffness_N_per_m: float = _v(0.0, f"the coil's supple wires (Sec. 2.5, 5.1), head to ground; {CALIBRATED} "
@@ -202,8 +201,8 @@ class Disturbances:
     d2: Disturbance = _v(Disturbance(), "U1/U2 buffer noise and offset (V); none: the AD817s are offset-trimmed (Sec. 2.3)")
     d3: Disturbance = _v(Disturbance(), f"current-drive output noise (A rms); {CALIBRATED}")
     d4: Disturbance = _v(Disturbance(), "relative error of the plant's force constant against the measured table "
-                                        "(Sec. 3.2: 'measurement errors'); offset: " + CALIBRATED + " on the "
-                                        "identification, bounds [-0.05, 0.10]; level: rms drawn once per run")
+                                        "(Sec. 3.2: 'measurement errors'); offset 0: the table is the measured "
+                                        "force constant (Fig. 6a); level: rms drawn once per run")
     d5: Disturbance = _v(Disturbance(), f"environmental force on the head (N rms); {CALIBRATED}")
     d6: Disturbance = _v(Disturbance(), "DAC2 output noise (V rms) beyond its quantization; none known")
     d7: Disturbance = _v(Disturbance(), "U3 summer output noise and offset (V); none: offset-trimmed (Sec. 2.3)")

@@ -4,17 +4,18 @@ The plant carries the paper's physical values (head mass 0.089 kg, flexures 1652
 controller carries the identified model (0.085 kg, 9.243 N s/m, 1691 N/m) and the measured tables
 (docs/design.md, D11). What neither states is calibrated here, within the bounds of ``BOUNDS``:
 
-- on the identification (Sec. 4.1): the plant's force-constant error against the measured table
-  (``disturbances.d4.offset``), the wires' stiffness and the plant's damping, so that the plant is the
-  identified model times the one force gain the identification cannot see (it scales m, c and k alike):
-  the head's actual mass fixes the gain, the identified k then the wire and c the damping, in closed form
-  (``identification_fit``); running the paper's identification on the twin must then return the paper's
-  m, c, k within 3 % (checked, fit set);
+- on the identification (Sec. 4.1): the wires' stiffness and the plant's damping, so that the plant's
+  static stiffness and damping are what the identification measures (``identification_fit``). Its force
+  constant is the measured table (Fig. 6a: ``disturbances.d4.offset`` = 0) and its mass the head's actual
+  0.089 kg plus the intermediate stage, so the identification divides by the right force and k, c come out as
+  the paper's; the mass is not fitted: the twin's identification returns the plant's effective mass, 8 %
+  above the paper's 0.085 kg, which Sec. 4.1 itself puts below the actual 0.089 kg (docs/design.md, D11);
 - on the ablation (Sec. 3.2, Fig. 6b): the push/pull asymmetry of the force-constant table (bisection on the
   RMSE without the force-to-current block);
 - on the rest of the fit set (Table 1's 1 Hz coil-only rows, the 50 / 10 nm resolution, the ablation, the
   identification's fit %): the derivative filter N and the wires' Dahl hysteresis, on a grid, minimizing
-  the mean squared log-ratio twin / paper.
+  the mean squared log-ratio twin / paper; of the grid points within ``COST_TIE`` of the lowest cost, the one
+  with the most phase margin at the paper's Kp 175 coil-only (measured on the twin, ``analyze_loop``).
 
 The validation set (Table 1's 5 and 10 Hz coil-only rows, the step band) is never looked at here until the
 end, where every target is measured once with the full-length experiments and written, fit and validation
@@ -37,18 +38,25 @@ from twin.params import TwinParams
 from twin.sim.scenario import Scenario
 from twin.sim.sweep import sweep
 from twin.sim.trajectories import Sine
+from twin.sim.api import Twin
 from twin.studies import experiments as ex
+from twin.studies.loop_analysis import analyze_loop
 
 PAPER = TwinParams()  # the paper's values: the identified model, the table's average, the stroke
 BOUNDS = {  # physically plausible ranges (docs/design.md, Calibration protocol)
-    "disturbances.d4.offset": (-0.05, 0.10),  # Sec. 3.2: 13.5 N/A measured vs 12.6 designed, 12.4 FEA
     "mechanics.wire_stiffness_N_per_m": (0.0, 200.0),  # up to ~12 % of the flexures: a loop of supple wire
     "mechanics.damping_N_s_per_m": (5.0, 15.0),  # around the identified 9.243 N s/m
     "mechanics.wire_hysteresis_N": (0.0, 2e-3),  # up to a few mN: the wires are "supple" (Sec. 2.5)
     "control.derivative_filter_per_s": (50.0, 600.0),  # N Ts < 2 with margin
 }
+# the paper's values the calibration runs with whatever an earlier calibrated.toml said, and does not write
+HELD = {"disturbances.d4.offset": PAPER.disturbances.d4.offset}  # the table is the measured force constant
 N_GRID = [100.0, 150.0, 200.0, 300.0]
 HYSTERESIS_GRID = [0.0, 0.1e-3, 0.25e-3, 0.5e-3, 1e-3]
+# Grid points whose fit cost is within this fraction of the lowest are equivalent: a standstill run's resolution
+# or a MAXE moving by one encoder count moves the cost by about this much. Among them the calibration keeps the
+# one that leaves the paper's Kp 175 coil-only loop the most phase margin: the paper ran it on the real stage.
+COST_TIE = 0.10
 FIT_ROWS = [(a, f) for a, f in ex.TABLE1_ROWS if f == 1.0]
 VALIDATION_ROWS = [(a, f) for a, f in ex.TABLE1_ROWS if f != 1.0]
 
@@ -71,28 +79,23 @@ def _clip(key: str, value: float) -> float:
 
 
 def identification_fit(base: dict, log: Callable[[str], None]) -> dict:
-    """d4 offset, wire stiffness and damping such that the plant is the identified model times one force gain.
+    """Wire stiffness and damping such that the plant's k and c are the identified ones, seen through its force.
 
-    The identification measures x / F_assumed = G / g with g the plant's force against the table, so the
-    plant (m_eff, c, k + k_w) = g (m, c, k)_identified makes the controller's model exact up to that gain,
-    which its force table carries too: g = m_eff / m_identified fixes the rest in closed form. The twin's own
-    identification of that plant is then reported, as the paper's would be, with its method's small bias.
+    The identification measures x / F_assumed = G / g with g = 1 + d4 the plant's force against the table it
+    assumes, so the plant's static stiffness k + k_w and damping c are g times the identified k and c (g = 1:
+    the table is the measured force constant). Its mass stays the paper's actual value; the twin's own
+    identification of that plant is reported against the paper's, m included.
     """
     target = ex.paper_identified()
-    mech = TwinParams.default().with_overrides(base).mechanics
-    from twin.plant.mechanics import derive_chain
-    chain = derive_chain(mech)
-    a = mech.intermediate_travel_ratio
-    gain = (chain.head_mass_kg + a * a * chain.intermediate_mass_kg) / target["m_kg"]  # m_eff / m_identified
-    values = {"disturbances.d4.offset": gain - 1.0,
-              "mechanics.wire_stiffness_N_per_m": target["k_N_per_m"] * gain - mech.stiffness_N_per_m,
+    params = TwinParams.default().with_overrides(base)
+    gain = 1.0 + params.disturbances.d4.offset
+    values = {"mechanics.wire_stiffness_N_per_m": target["k_N_per_m"] * gain - params.mechanics.stiffness_N_per_m,
               "mechanics.damping_N_s_per_m": target["c_N_s_per_m"] * gain}
     values = {key: _clip(key, value) for key, value in values.items()}
     got = ex.identify(quick=True, overrides={**base, **values}).data
-    log(f"plant: force gain {gain:.4f} (d4 offset {values['disturbances.d4.offset']:+.4f}), wire "
-        f"{values['mechanics.wire_stiffness_N_per_m']:.1f} N/m, damping {values['mechanics.damping_N_s_per_m']:.3f} "
-        f"N s/m; identified on the twin: m {got['m_kg']:.4f} kg, c {got['c_N_s_per_m']:.3f} N s/m, "
-        f"k {got['k_N_per_m']:.1f} N/m")
+    log(f"plant: wire {values['mechanics.wire_stiffness_N_per_m']:.1f} N/m, damping "
+        f"{values['mechanics.damping_N_s_per_m']:.3f} N s/m (force gain {gain:.4f}); identified on the twin: "
+        f"m {got['m_kg']:.4f} kg, c {got['c_N_s_per_m']:.3f} N s/m, k {got['k_N_per_m']:.1f} N/m")
     return values
 
 
@@ -166,25 +169,33 @@ def calibrate(out_dir: Path | None = None, *, log: Callable[[str], None] = print
 def _calibrate(out_dir: Path, tmp: Path, log: Callable[[str], None]) -> dict:
     start = time.monotonic()
     say = lambda msg: log(f"[{time.monotonic() - start:6.1f} s] {msg}")  # noqa: E731
-    ov = {"control.derivative_filter_per_s": 150.0, "mechanics.wire_hysteresis_N": 0.0,
+    ov = {**HELD, "control.derivative_filter_per_s": 150.0, "mechanics.wire_hysteresis_N": 0.0,
           "disturbances.d3.level": 0.0, "disturbances.d5.level": 0.0,
           "coil.force_table": table_path(0.08, tmp)}
     ov.update(identification_fit(ov, say))
     gap = fit_asymmetry(ov, tmp)
     ov["coil.force_table"] = table_path(gap, tmp)
     say(f"asymmetry: half-gap {gap:.4f}")
-    best = None
+    grid = []
     for n in N_GRID:
         for hyst in HYSTERESIS_GRID:
             trial = {**ov, "control.derivative_filter_per_s": n, "mechanics.wire_hysteresis_N": hyst}
             c = cost(fit_targets(trial))
             say(f"N = {n:g} 1/s, wire hysteresis {hyst * 1e3:g} mN: fit cost {c:.4f}")
-            if best is None or c < best[0]:
-                best = (c, n, hyst)
-    ov["control.derivative_filter_per_s"], ov["mechanics.wire_hysteresis_N"] = best[1], best[2]
+            grid.append((c, n, hyst))
+    lowest = min(c for c, _, _ in grid)
+    tied = [(n, hyst) for c, n, hyst in grid if c <= lowest * (1 + COST_TIE)]
+    margin = {}
+    for n, hyst in tied:
+        trial = {**ov, "control.derivative_filter_per_s": n, "mechanics.wire_hysteresis_N": hyst}
+        margin[n, hyst] = analyze_loop(Twin(**trial), kp=ex.paper_kp(10.0), ecoil=False, quick=True)["phase_margin_deg"]
+        say(f"N = {n:g} 1/s, wire hysteresis {hyst * 1e3:g} mN: within {COST_TIE:.0%} of the lowest fit cost; "
+            f"Kp {ex.paper_kp(10.0):g} coil-only phase margin {margin[n, hyst]:.1f} deg")
+    best = max(tied, key=lambda key: margin[key])
+    ov["control.derivative_filter_per_s"], ov["mechanics.wire_hysteresis_N"] = best
     gap = fit_asymmetry(ov, tmp)
     ov["coil.force_table"] = table_path(gap, tmp)
-    say(f"final: N = {best[1]:g} 1/s, hysteresis {best[2] * 1e3:g} mN, half-gap {gap:.4f}")
+    say(f"final: N = {best[0]:g} 1/s, hysteresis {best[1] * 1e3:g} mN, half-gap {gap:.4f}")
 
     table = _table(gap)
     table.to_csv(out_dir / "force_constant.csv", header_comment=(
@@ -194,7 +205,7 @@ def _calibrate(out_dir: Path, tmp: Path, log: Callable[[str], None]) -> dict:
         "the half-gap is calibrated by `twin calibrate` on the ablation's 3.775 um (Sec. 3.2).\n"
         "The controller holds this table; the plant's force is it times (1 + disturbances.d4.offset).\n"
         "Replace with a measured table of the same columns."))
-    written = {k: v for k, v in ov.items() if k != "coil.force_table"}
+    written = {k: v for k, v in ov.items() if k != "coil.force_table" and k not in HELD}
     sections: dict[str, list[str]] = {}
     for key, value in sorted(written.items()):
         table_name, _, field = key.rpartition(".")
@@ -207,7 +218,7 @@ def _calibrate(out_dir: Path, tmp: Path, log: Callable[[str], None]) -> dict:
     part = out_dir / "calibrated.toml.tmp"
     part.write_text("\n".join(toml))
     part.replace(out_dir / "calibrated.toml")
-    final_ov = {**written, "coil.force_table": str(out_dir / "force_constant.csv")}
+    final_ov = {**HELD, **written, "coil.force_table": str(out_dir / "force_constant.csv")}
     fit = fit_targets(final_ov, quick=False)
     validation = validation_targets(final_ov, quick=False)
     at_bounds = [key for key, value in written.items() if key in BOUNDS and value in BOUNDS[key]]
