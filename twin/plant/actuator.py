@@ -11,9 +11,9 @@ by a factor (1 + gamma |i|).
 
 Two implementations of the same function: the Python callback ``lorentz_gain`` (the reference, also used
 for the drive's back-EMF) and ``lorentz_gain.c``, compiled at first use against MuJoCo's headers and
-installed through ctypes (``compiled_lorentz_gain``). MuJoCo calls the C one without entering Python,
-about 3 us less per physics step, i.e. half the closed loop's time. The tests pin the two to the same
-forces bit for bit. Without a C compiler the Python callback is used.
+installed through ctypes (``compiled_lorentz_gain``, by ``twin.plant.callbacks``). MuJoCo calls the C one
+without entering Python, about 3 us less per physics step, i.e. half the closed loop's time. The tests pin
+the two to the same forces bit for bit. Without a C compiler the Python callback is used.
 
 MuJoCo callbacks are process-global. ``lorentz_gain_installed()`` installs a callback for the duration of
 a ``with`` block, nests (a counter), and restores whatever was installed before, as ``mujoco/batch_test.py``
@@ -23,21 +23,15 @@ from __future__ import annotations
 
 import ctypes
 import functools
-import hashlib
-import os
-import shutil
-import subprocess
-import threading
-import warnings
-from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator
+from typing import ContextManager
 
 import mujoco
 import numpy as np
 
 from controllers.errors import ConfigError
 from controllers.force_constant import kf_from_table
+from twin.plant.callbacks import GlobalCallback, compiled_callback
 
 TABLE_NAME = "kf_table"
 
@@ -74,82 +68,26 @@ def lorentz_gain(model: mujoco.MjModel, data: mujoco.MjData, actuator_id: int) -
 
 
 SOURCE = Path(__file__).with_name("lorentz_gain.c")
-
-
-def _cache_dir() -> Path:
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "stage-twin"
-
-
-# no fused multiply-adds: on CPUs with FMA they would round differently from the Python reference
-CFLAGS = ["-O2", "-ffp-contract=off", "-shared", "-fPIC"]
+GAIN_CALLBACK = ctypes.CFUNCTYPE(ctypes.c_double, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int)
 
 
 @functools.lru_cache(maxsize=1)
 def compiled_lorentz_gain():
-    """The C callback (a ctypes function pointer), or None (with a warning saying why) when it cannot be built.
-
-    ``lorentz_gain.c`` is compiled against MuJoCo's own headers (shipped in the wheel) into
-    ``~/.cache/stage-twin`` (``$XDG_CACHE_HOME``), once per source, flags and MuJoCo version.
-    """
-    package = Path(mujoco.__file__).parent
-    include = package / "include"
-    # linked against MuJoCo's own library for mju_error (ctypes loads the callback with local symbols only)
-    libraries = sorted(package.glob("libmujoco.so*")) + sorted(package.glob("libmujoco*.dylib"))
-    link = [str(libraries[0]), f"-Wl,-rpath,{package}"] if libraries else []
-    key = hashlib.sha256(SOURCE.read_bytes() + " ".join(CFLAGS + link).encode()
-                         + mujoco.__version__.encode()).hexdigest()[:16]
-    lib_path = _cache_dir() / f"lorentz_gain-{key}.so"
-    fallback = "the Python Lorentz-gain callback runs instead (same forces, about twice slower)"
-    try:
-        if not lib_path.is_file():
-            compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
-            if compiler is None:
-                warnings.warn(f"no C compiler (cc, gcc or $CC) found; {fallback}", RuntimeWarning, stacklevel=2)
-                return None
-            lib_path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = lib_path.with_name(f"{lib_path.name}.{os.getpid()}.tmp")
-            done = subprocess.run([compiler, *CFLAGS, f"-I{include}", str(SOURCE), "-o", str(tmp), *link, "-lm"],
-                                  capture_output=True, text=True)
-            if done.returncode != 0:
-                warnings.warn(f"compiling {SOURCE.name} with {compiler} failed; {fallback}:\n{done.stderr.strip()}",
-                              RuntimeWarning, stacklevel=2)
-                return None
-            os.replace(tmp, lib_path)  # atomic: parallel workers may race to build it
-        lib = ctypes.CDLL(str(lib_path))
-    except OSError as exc:  # no writable cache, or a library that will not load
-        warnings.warn(f"the compiled Lorentz-gain callback is unavailable ({exc}); {fallback}", RuntimeWarning,
-                      stacklevel=2)
-        return None
-    return GAIN_CALLBACK(ctypes.cast(lib.twin_lorentz_gain, ctypes.c_void_p).value)
+    """The C callback (a ctypes function pointer), or None (with a warning saying why) when it cannot be built
+    (``twin.plant.callbacks.compiled_callback``: compiled once per source, flags and MuJoCo version)."""
+    return compiled_callback(SOURCE, "twin_lorentz_gain", GAIN_CALLBACK,
+                             "the Python Lorentz-gain callback runs instead (same forces, about twice slower)")
 
 
-GAIN_CALLBACK = ctypes.CFUNCTYPE(ctypes.c_double, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int)
+_GAIN = GlobalCallback(mujoco.get_mjcb_act_gain, mujoco.set_mjcb_act_gain)
 
 
-_lock = threading.Lock()
-_depth = 0
-_previous: object = None
-
-
-@contextmanager
-def lorentz_gain_installed(*, compiled: bool = True) -> Iterator[None]:
+def lorentz_gain_installed(*, compiled: bool = True) -> ContextManager[None]:
     """Install the Lorentz gain as MuJoCo's global actuator-gain callback inside the block; restore after.
 
     ``compiled`` picks the C callback when available (the outermost block decides for nested ones).
     """
-    global _depth, _previous
-    with _lock:
-        if _depth == 0:
-            _previous = mujoco.get_mjcb_act_gain()
-            fast = compiled_lorentz_gain() if compiled else None
-            mujoco.set_mjcb_act_gain(fast if fast is not None else lorentz_gain)
-        _depth += 1
-    try:
-        yield
-    finally:
-        with _lock:
-            _depth -= 1
-            if _depth == 0:
-                mujoco.set_mjcb_act_gain(_previous)
-                _previous = None
+    def choose():
+        fast = compiled_lorentz_gain() if compiled else None
+        return fast if fast is not None else lorentz_gain
+    return _GAIN.installed(choose)
