@@ -21,8 +21,10 @@
   Actuator `coil`: ctrl = coil current (A, +-4 A TA115 limit, Sec. 3.3); force = Kf(x, sign i) * i through
   gaintype="user" (mjcb_act_gain, installed by twin.plant.actuator). The drive's 5 kHz lag (tau = 31.83 us) is
   electronics and lives with them (twin.hardware.electronics.DriveLag): it integrates the coil current exactly
-  and hands each physics step the current that step must apply, so that MuJoCo's step adds no delay of its own. The callback reads the numeric whose index is
-  the actuator's gainprm[0] (0: `kf_table`):
+  and hands each physics step the current that step must apply, so that MuJoCo's step adds no delay of its own
+  (set inside mj_step by mjcb_control, twin.plant.coil_current, from the numeric `drive_lag` and the userdata
+  that the model builder adds). The gain callback reads the numeric whose index is the actuator's gainprm[0]
+  (0: `kf_table`):
     [n, gap_widening_per_A, x_1..x_n, push_1..push_n, pull_1..pull_n]
   This file carries a flat 13.5 N/A placeholder (Sec. 3.2 average); the twin replaces it with
   assets/force_constant.csv when it loads the model. Without the callback MuJoCo's user gain is 0.

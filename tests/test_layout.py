@@ -1,6 +1,7 @@
 """The package's shape: imports flow one way, the data is packaged, a wheel install runs from anywhere."""
 import ast
 import os
+import shutil
 import subprocess
 import sys
 import venv
@@ -140,6 +141,8 @@ def test_wheel_installs_and_runs_from_another_folder(tmp_path):
     run = subprocess.run([str(twin_exe), "run", "sine", "--duration", "2s", "--json", "--quiet"], cwd=elsewhere,
                          capture_output=True, text=True, env=env, timeout=300)
     assert run.returncode == 0, run.stderr
+    if shutil.which("cc") or shutil.which("gcc"):  # the C callbacks' sources are in the wheel and compile
+        assert "RuntimeWarning" not in run.stderr, run.stderr
     import json
     assert json.loads(run.stdout)["rmse_m"] < 1e-6
     rep = subprocess.run([str(twin_exe), "reproduce", "--quick", "--out", "X", "--quiet"], cwd=elsewhere,

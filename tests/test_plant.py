@@ -7,7 +7,9 @@ import pytest
 
 from controllers import ForceConstantTable
 from controllers.errors import ConfigError
+from twin.plant import coil_current
 from twin.plant.actuator import compiled_lorentz_gain, lorentz_gain, lorentz_gain_installed
+from twin.plant.coil_current import compiled_coil_current, coil_current_installed
 from twin.plant.mechanics import chain_frequencies_hz, derive_chain
 from twin.plant.model import StagePhysics, build_model, low_frequency_plant, modal_frequencies_hz
 from twin.params import Mechanics, TwinParams
@@ -133,6 +135,25 @@ def test_callback_context_restores_the_previous_callback():
         mujoco.set_mjcb_act_gain(None)
 
 
+def test_coil_current_context_installs_the_c_callback_or_none_and_restores_the_previous():
+    def previous(m, d):
+        pass
+    mujoco.set_mjcb_control(previous)
+    try:
+        with coil_current_installed(compiled=False):
+            with coil_current_installed():
+                assert mujoco.get_mjcb_control() is None and not coil_current.stepped_in_c()
+        assert mujoco.get_mjcb_control() is previous and not coil_current.stepped_in_c()
+        if compiled_coil_current() is not None:
+            with coil_current_installed():
+                assert mujoco.get_mjcb_control() is compiled_coil_current() and coil_current.stepped_in_c()
+                mujoco.set_mjcb_control(previous)  # replaced behind the block's back: Python sets the currents
+                assert not coil_current.stepped_in_c()
+        assert mujoco.get_mjcb_control() is previous
+    finally:
+        mujoco.set_mjcb_control(None)
+
+
 def test_compiled_callback_equals_the_python_one(twin):
     """The compiled C callback is the same function: the same forces to the last bit."""
     if shutil.which("cc") is None and shutil.which("gcc") is None:
@@ -150,6 +171,59 @@ def test_compiled_callback_equals_the_python_one(twin):
                     forces.append(ph.lorentz_force_N)
         traces.append(np.array(forces))
     assert np.array_equal(traces[0], traces[1])
+
+
+def _arm(physics, command, current, previous, steps):
+    """What CoilCurrentSteps.step_sample writes before its mj_step: the sample in the data's userdata."""
+    state = physics.data.userdata
+    state[coil_current.STATE_COMMAND], state[coil_current.STATE_CURRENT] = command, current
+    state[coil_current.STATE_PREVIOUS], state[coil_current.STATE_STEPS_LEFT] = previous, steps
+
+
+@pytest.mark.parametrize("tau", [1.0 / (2 * np.pi * 5000.0), 1e-3])  # the drive's lag; one that never settles
+def test_compiled_coil_current_sets_each_step_to_the_drive_lags_current(twin, tau):
+    """Step by step, coil_current.c sets ctrl to DriveLag.substep_currents' value (the Python reference), to the
+    last bit, then the command for the settled steps; after the sample's last step it leaves ctrl alone."""
+    if compiled_coil_current() is None:
+        pytest.skip("no C compiler: the twin sets the coil current from Python")
+    import copy
+    from twin.hardware.electronics import DriveLag
+    physics = StagePhysics(copy.copy(twin.stepping_model))
+    steps = 10
+    lag, reference = DriveLag(tau, 1e-4, steps), DriveLag(tau, 1e-4, steps)
+    assert (lag.settled_after < steps) == (tau < 1e-4)  # both branches of the C: settling, and none
+    coil_current.CoilCurrentSteps(physics.model, physics.data, physics.actuator, substeps=steps,
+                                  settled_after=lag.settled_after, left=lag.left, right=lag.right, decay=lag.decay)
+    applied, expected = [], []
+    with lorentz_gain_installed(), coil_current_installed():
+        for command in (0.3, -0.2, -0.2, 0.05, 1.7):
+            currents = reference.substep_currents(command)
+            expected += currents + [command] * (steps - len(currents))
+            _arm(physics, *lag.hold(command), steps)
+            for _ in range(steps):
+                mujoco.mj_step(physics.model, physics.data)
+                applied.append(physics.coil_current_A)
+        physics.ctrl[physics.actuator] = 0.123
+        mujoco.mj_step(physics.model, physics.data)  # no sample in progress: the callback leaves ctrl alone
+    assert applied == expected
+    assert physics.coil_current_A == 0.123
+
+
+def test_coil_current_leaves_other_models_alone_and_refuses_a_bad_drive_lag_numeric(twin):
+    if compiled_coil_current() is None:
+        pytest.skip("no C compiler here")
+    foreign = mujoco.MjModel.from_xml_string(FOREIGN_USER_GAIN.format(numeric=""))
+    data = mujoco.MjData(foreign)
+    data.ctrl[0] = 0.5
+    with coil_current_installed():
+        mujoco.mj_step(foreign, data)
+        assert data.ctrl[0] == 0.5
+        physics = StagePhysics(twin.stepping_model)  # its numeric is all zeros: no weights written
+        _arm(physics, 0.1, 0.0, 0.0, 3)
+        with pytest.raises(mujoco.FatalError, match="numeric 'drive_lag' has"):
+            mujoco.mj_step(physics.model, physics.data)
+    with pytest.raises(ConfigError, match="no numeric 'drive_lag'"):
+        coil_current.drive_lag_numeric(foreign)
 
 
 def test_gap_widening_option_widens_push_pull_gap_with_current(twin):
@@ -230,14 +304,18 @@ def test_both_callbacks_refuse_a_model_that_is_not_the_twins(numeric, compiled):
         mujoco.mj_step(model, data)
 
 
-def test_a_failed_compile_is_a_visible_warning_with_the_compilers_message(tmp_path, monkeypatch):
+@pytest.mark.parametrize("compiled, runs_instead", [(compiled_lorentz_gain, "the Python Lorentz-gain callback"),
+                                                    (compiled_coil_current, "the coil current is set from Python")])
+def test_a_failed_compile_is_a_visible_warning_with_the_compilers_message(tmp_path, monkeypatch, compiled,
+                                                                           runs_instead):
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     broken = tmp_path / "cc"
     broken.write_text("#!/bin/sh\necho 'cc: fatal error: this compiler is broken' >&2\nexit 1\n")
     broken.chmod(0o755)
     monkeypatch.setenv("CC", str(broken))
-    with pytest.warns(RuntimeWarning, match="this compiler is broken"):
-        assert compiled_lorentz_gain.__wrapped__() is None
+    with pytest.warns(RuntimeWarning, match="this compiler is broken") as seen:
+        assert compiled.__wrapped__() is None
+    assert runs_instead in str(seen[0].message)
 
 
 def _hand_system(mech):

@@ -115,6 +115,8 @@ class DriveLag:
     i(t) = u + (i_k - u) exp(-(t - t_k) / tau) inside the sample and the previous command's response before
     it; then it advances ``current_A`` to t_k + Ts. Steps whose average differs from u by less than
     1e-9 of the current step (|i_k - u|) are returned as u (``settled_after``).
+    ``twin/plant/coil_current.c`` applies the same two formulas to these weights inside MuJoCo, from the
+    sample's ``hold(u)``; ``substep_currents`` is its reference.
     """
 
     def __init__(self, time_constant_s: float, step_s: float, substeps: int) -> None:
@@ -131,11 +133,17 @@ class DriveLag:
         self.current_A = 0.0
         self.previous_command_A = 0.0
 
-    def substep_currents(self, command_A: float) -> list[float]:
-        """Hat-averaged coil current (A) of each physics step of this sample, for the held command (A)."""
+    def hold(self, command_A: float) -> tuple[float, float, float]:
+        """Hold ``command_A`` (A) over this sample and advance ``current_A`` to its end; returns what the
+        sample's step currents are formed from: (the command, the coil current at the sample's start, the
+        previous sample's command), A."""
         u, i, before = command_A, self.current_A, self.previous_command_A
-        first = 0.5 * (before + u) + (i - before) * self.left + (i - u) * self.right
-        out = [first] + [u + (i - u) * w for w in self.decay[1:self.settled_after]]
         self.current_A = u + (i - u) * self.sample_decay
         self.previous_command_A = u
-        return out
+        return u, i, before
+
+    def substep_currents(self, command_A: float) -> list[float]:
+        """Hat-averaged coil current (A) of each physics step of this sample, for the held command (A)."""
+        u, i, before = self.hold(command_A)
+        first = 0.5 * (before + u) + (i - before) * self.left + (i - u) * self.right
+        return [first] + [u + (i - u) * w for w in self.decay[1:self.settled_after]]

@@ -8,10 +8,12 @@
 - ``advance()`` -> one controller sample (Ts = 1 ms): the physics runs ``substeps`` MuJoCo steps.
 
 Behind it: DACs -> summing amplifier -> current drive -> coil current (``DriveLag``, the 5 kHz lag
-integrated exactly) -> Lorentz force (``mjcb_act_gain``) -> flexure mechanics and wires (a spring in the
-model, their Dahl hysteresis applied here once per sample) -> encoder. Disturbances d1-d7 (Sec. 3.3) are
-drawn from the run's one ``numpy.random.Generator``; the same seed gives bit-identical runs. Saturations
-and encoder overspeed are recorded as events (onset time and number of samples).
+integrated exactly; each physics step's current is set by ``mjcb_control`` inside one ``mj_step`` per sample
+under ``coil_current_installed()``, else from Python step by step, bit for bit the same) -> Lorentz force
+(``mjcb_act_gain``) -> flexure mechanics and wires (a spring in the model, their Dahl hysteresis applied here
+once per sample) -> encoder. Disturbances d1-d7 (Sec. 3.3) are drawn from the run's one
+``numpy.random.Generator``; the same seed gives bit-identical runs. Saturations and encoder overspeed are
+recorded as events (onset time and number of samples).
 Scheduled faults (``twin.hardware.faults``) act here, where they would on the stage: on the count and the
 read head's alarm line (``encoder_alarm``), the DAC outputs, the drive and the head; each is an event
 ``fault_<kind>`` while it acts.
@@ -26,6 +28,7 @@ import numpy as np
 
 from controllers.errors import ConfigError
 from twin.plant.actuator import force_constant, model_table
+from twin.plant.coil_current import CoilCurrentSteps, stepped_in_c
 from twin.hardware.electronics import CurrentDriveModel, Dac, DriveLag, SummingAmplifierModel
 from twin.hardware.encoder import EncoderModel
 from twin.hardware.faults import Fault, FaultSchedule
@@ -101,7 +104,10 @@ class StageHardware:
         self.dac2 = Dac(params.dac, self.rng)
         self.summer = SummingAmplifierModel(params.summing, params.control.gain_A, self.rng)
         self.drive = CurrentDriveModel(params.drive, params.coil.resistance_ohm)
-        self.drive_lag = DriveLag(params.drive.time_constant_s, model.opt.timestep, self.substeps)
+        lag = self.drive_lag = DriveLag(params.drive.time_constant_s, model.opt.timestep, self.substeps)
+        self._coil_steps = CoilCurrentSteps(model, self.physics.data, self.physics.actuator, substeps=lag.substeps,
+                                            settled_after=lag.settled_after, left=lag.left, right=lag.right,
+                                            decay=lag.decay)
         self.encoder = EncoderModel(params.encoder)
         dist = params.disturbances
         specs = [getattr(dist, c.split("_")[0]) for c in NOISE_COLUMNS]
@@ -177,14 +183,17 @@ class StageHardware:
             current, limited = self.drive.current(vd, d3, back_emf)
         wire = self.wire.force_on_head(ph.head_position_m) if self.wire is not None else 0.0
         ph.xfrc_applied[ph.head_body, 0] = d5 + wire  # held over the sample, like d5
-        model, data, ctrl, a = ph.model, ph.data, ph.ctrl, ph.actuator
-        steps = self.drive_lag.substep_currents(current)
-        for applied in steps:  # the steps in which the coil current still settles, one at a time
-            ctrl[a] = applied
-            mujoco.mj_step(model, data)
-        if len(steps) < self.substeps:
-            ctrl[a] = current
-            mujoco.mj_step(model, data, self.substeps - len(steps))
+        if stepped_in_c():  # one mj_step: coil_current.c sets each step's current from the lag's weights
+            self._coil_steps.step_sample(*self.drive_lag.hold(current))
+        else:  # the reference: the same currents set from Python, one step at a time while they settle
+            model, data, ctrl, a = ph.model, ph.data, ph.ctrl, ph.actuator
+            steps = self.drive_lag.substep_currents(current)
+            for applied in steps:
+                ctrl[a] = applied
+                mujoco.mj_step(model, data)
+            if len(steps) < self.substeps:
+                ctrl[a] = current
+                mujoco.mj_step(model, data, self.substeps - len(steps))
         ph.sync()
         self.drive_voltage_V, self.commanded_current_A = vd, current
         self.sample += 1

@@ -2,8 +2,9 @@
 and read it back (modal frequencies, low-frequency m, c, k) from the compiled model.
 
 ``build_model(params, table)`` sets the masses and stiffnesses of ``twin.plant.mechanics.derive_chain``, the
-current limit, the physics timestep and the force-constant table (numeric ``kf_table``), then compiles: the
-physical model, with the meshes, as any MuJoCo tool shows it. ``build_stepping_model`` compiles the model a
+current limit, the physics timestep and the force-constant table (numeric ``kf_table``), reserves the numeric
+``drive_lag`` and the userdata the coil-current callback reads (``twin.plant.coil_current``), then compiles:
+the physical model, with the meshes, as any MuJoCo tool shows it. ``build_stepping_model`` compiles the model a
 run steps: the same dynamics without the 19 visual meshes and with contact and constraint off (nothing in
 this model can touch), and with the air damper's half-step of ``implicitfast`` taken out of the head's mass:
 
@@ -29,6 +30,7 @@ import numpy as np
 from controllers.errors import ConfigError
 from controllers.force_constant import ForceConstantTable
 from controllers.force_constant import table_vector
+from twin.plant import coil_current
 from twin.plant.actuator import TABLE_NAME
 from twin.plant.mechanics import derive_chain
 from twin import resources
@@ -95,6 +97,10 @@ def build_model(params: TwinParams, table: ForceConstantTable, *, path: Path | N
     data = table_vector(table.position_m, table.push_N_per_A, table.pull_N_per_A, params.coil.gap_widening_per_A)
     numeric.size = len(data)
     numeric.data = data
+    # room for the drive lag's weights and each sample's state, read by coil_current.c (filled by StageHardware)
+    substeps = max(1, round(params.control.sample_time_s / mech.physics_timestep_s))
+    spec.add_numeric(name=coil_current.NUMERIC_NAME, size=coil_current.numeric_size(substeps))
+    spec.nuserdata = coil_current.STATE_SIZE
     try:
         return spec.compile()
     except ValueError as exc:

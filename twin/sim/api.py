@@ -3,9 +3,9 @@
 A ``Twin`` holds one parameter set (``TwinParams.default()`` plus overrides by keyword or TOML file),
 the plant's force-constant table and the compiled MuJoCo model. ``run`` takes a ``Scenario`` (or builds
 one from its keywords), builds fresh hardware (one seeded generator) and a fresh controller, runs the
-sampled loop inside ``lorentz_gain_installed()`` and returns the trace with RMSE/MAXE over the window after
-the start-up transient. A scenario's parameter overrides run on a variant of the twin, compiled once and
-kept (``Twin.variant``).
+sampled loop with MuJoCo's callbacks installed (``lorentz_gain_installed()``, ``coil_current_installed()``)
+and returns the trace with RMSE/MAXE over the window after the start-up transient. A scenario's parameter
+overrides run on a variant of the twin, compiled once and kept (``Twin.variant``).
 
     >>> from twin import Twin, Sine
     >>> result = Twin().run(Sine(amplitude=0.5e-3, frequency=1.0), duration=3.0, ecoil=True)
@@ -16,9 +16,10 @@ from __future__ import annotations
 import functools
 import math
 from collections import OrderedDict
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import mujoco
 import numpy as np
@@ -32,6 +33,7 @@ from controllers.protocol import Controller, LearningController
 from controllers.safety import SafetyLimits, SafetyMonitor, SafetyTrip
 from controllers.zpetc import ZpetcController
 from twin.plant.actuator import lorentz_gain_installed
+from twin.plant.coil_current import coil_current_installed
 from twin.hardware.stage_hardware import Event, StageHardware
 from twin.sim.loop import LOST_TRACKING_M, Metrics, Observer, Trace, metrics, run_closed_loop
 from twin.plant.model import build_model, build_stepping_model
@@ -107,9 +109,10 @@ class Twin:
     """The digital twin of the stage: parameters, plant model, and runs of the closed loop."""
 
     def __init__(self, params: TwinParams | None = None, *, toml: str | Path | None = None,
-                 compiled_gain: bool = True, **overrides: Any) -> None:
-        """``compiled_gain=False`` runs the Python reference of the Lorentz-gain callback (same results, slower)."""
-        self.compiled_gain = compiled_gain
+                 compiled: bool = True, **overrides: Any) -> None:
+        """``compiled=False`` runs the Python references of the C callbacks, the Lorentz gain and the coil current
+        of each physics step (the same results, bit for bit; slower)."""
+        self.compiled = compiled
         base = params if params is not None else (TwinParams.from_toml(toml) if toml else TwinParams.default())
         self.params = base.with_overrides(**overrides) if overrides else base
         stroke = self.params.mechanics.stroke_m
@@ -123,7 +126,7 @@ class Twin:
         self._variants: OrderedDict[tuple[tuple[str, Any], ...], Twin] = OrderedDict()
 
     def with_overrides(self, **overrides: Any) -> "Twin":
-        return Twin(self.params.with_overrides(**overrides), compiled_gain=self.compiled_gain)
+        return Twin(self.params.with_overrides(**overrides), compiled=self.compiled)
 
     def variant(self, overrides: tuple[tuple[str, Any], ...]) -> "Twin":
         """This twin with ``overrides`` (dotted keys) applied; compiled once per distinct overrides and kept
@@ -134,7 +137,7 @@ class Twin:
             self._variants.move_to_end(overrides)
         else:
             self._variants[overrides] = Twin(self.params.with_overrides(dict(overrides)),
-                                             compiled_gain=self.compiled_gain)
+                                             compiled=self.compiled)
             if len(self._variants) > MAX_VARIANTS:
                 self._variants.popitem(last=False)
         return self._variants[overrides]
@@ -167,6 +170,12 @@ class Twin:
         if gain_A is not None and gain_A != params.control.gain_A:
             params = params.with_overrides(**{"control.gain_A": gain_A})
         return StageHardware(params, self.stepping_model, seed=seed, faults=faults)
+
+    @contextmanager
+    def _callbacks(self) -> Iterator[None]:
+        """MuJoCo's callbacks for a run: the Lorentz gain and the coil current of each physics step."""
+        with lorentz_gain_installed(compiled=self.compiled), coil_current_installed(compiled=self.compiled):
+            yield
 
     def safety_monitor(self, config: StageControllerConfig) -> SafetyMonitor:
         """The safety layer for a controller configured as ``config``, with the limits of ``params.safety``."""
@@ -232,7 +241,7 @@ class Twin:
             safety = self.safety_monitor(config) if sc.safety_on else None
             ctrl.reset()
             part = None if progress is None else (lambda f: progress((trial + f) / trials))
-            with lorentz_gain_installed(compiled=self.compiled_gain):
+            with self._callbacks():
                 trace = run_closed_loop(hardware, ctrl, reference, observers=observers if trial == trials - 1
                                         or not learning else (), progress=part, safety=safety)
             return RunResult(trace, metrics(trace, transient_s), list(hardware.events.events),
@@ -293,7 +302,7 @@ class Twin:
         if not np.isfinite(peak) or peak > limit:
             raise ConfigError(f"current must be within +-{limit:g} A (the TA115's limit), got {peak:g} A")
         hardware = self.hardware(seed=seed)
-        with lorentz_gain_installed(compiled=self.compiled_gain):
+        with self._callbacks():
             trace = run_closed_loop(hardware, OpenLoopCurrent(config, currents), np.zeros(len(currents)),
                                     observers=observers, progress=progress, lost_tracking_m=math.inf)
         return trace, list(hardware.events.events)
