@@ -3,8 +3,8 @@
 Each physics step must apply the drive lag's hat-averaged coil current (``twin.hardware.electronics.DriveLag``,
 docs/design.md D12), a closed form in the sample's command u, the coil current i at the sample's start and
 the previous command, with weights that depend only on the drive's time constant and the step. Set from Python,
-the steps in which the current still settles (7 of 10 at 1e-4 s, 33 of 50 at 2e-5 s) are one ``mj_step`` call
-each; set by this callback, a sample is one ``mj_step(model, data, substeps)``, about 6 us less per sample.
+the steps in which the current still settles (7 of 10 at 1e-4 s, 34 of 50 at 2e-5 s) are one ``mj_step`` call
+each; set by this callback, a sample is one ``mj_step(model, data, substeps)``, about 5 us less per sample.
 
 Where its inputs live (the layout is in ``coil_current.c``'s comment too):
 
@@ -99,7 +99,7 @@ def compiled_coil_current():
     """The C callback (a ctypes function pointer), or None (with a warning saying why) when it cannot be built."""
     return compiled_callback(SOURCE, "twin_coil_current", CONTROL_CALLBACK,
                              "the coil current is set from Python, one physics step at a time (the same "
-                             "currents, about 6 us per sample slower)")
+                             "currents, about 5 us per sample slower)")
 
 
 _CONTROL = GlobalCallback(mujoco.get_mjcb_control, mujoco.set_mjcb_control)
