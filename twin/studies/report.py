@@ -110,8 +110,10 @@ def _identify(d: dict) -> list[str]:
             ("natural_frequency_hz", "natural frequency (Hz)"), ("fit_percent", "fit (%)")]
     return _table(["quantity", "twin", "paper", "ratio", "set"],
                   [[label, f"{d[k]:.4g}", f"{p[k]:g}", f"{d[k] / p[k]:.3f}", FITTED] for k, label in keys]) + [
-        "The plant is not the identified model (head 0.089 kg on the flexures' measured 1652.5 N/m, with wires and "
-        "a force-constant error; docs/design.md, D11): this is the paper's identification run on it.", "",
+        "The plant is not the identified model (head 0.089 kg and the intermediate stage on the flexures' measured "
+        "1652.5 N/m, with wires, and the measured force table; docs/design.md, D11): this is the paper's "
+        "identification run on it. It returns the plant's effective mass, 0.0921 kg; the paper's 0.085 kg, which "
+        "the controller keeps, is below its own actual 0.089 kg.", "",
         f"Twin TF = {tf['b0']:.2f} / (s^2 + {tf['a1']:.1f} s + {tf['a0']:.0f}); paper Eq. 5 = 11.76 / "
         f"(s^2 + 108.7 s + 18720). {d['eq5_note']}.", "",
         "The twin's points are the sampled response (encoder over commanded force), so they carry the zero-order "
