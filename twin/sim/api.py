@@ -111,7 +111,8 @@ class Twin:
     def __init__(self, params: TwinParams | None = None, *, toml: str | Path | None = None,
                  compiled: bool = True, **overrides: Any) -> None:
         """``compiled=False`` runs the Python references of the C callbacks, the Lorentz gain and the coil current
-        of each physics step (the same results, bit for bit; slower)."""
+        of each physics step (the same results, bit for bit, up to the last sample of a run that diverges inside
+        MuJoCo; slower)."""
         self.compiled = compiled
         base = params if params is not None else (TwinParams.from_toml(toml) if toml else TwinParams.default())
         self.params = base.with_overrides(**overrides) if overrides else base

@@ -14,14 +14,15 @@ controller carries the identified model (0.085 kg, 9.243 N s/m, 1691 N/m) and th
   RMSE without the force-to-current block);
 - on the rest of the fit set (Table 1's 1 Hz coil-only rows, the 50 / 10 nm resolution, the ablation, the
   identification's fit %): the derivative filter N and the wires' Dahl hysteresis, on a grid, minimizing
-  the mean squared log-ratio twin / paper; of the grid points within ``COST_TIE`` of the lowest cost, the one
-  with the most phase margin at the paper's Kp 175 coil-only (measured on the twin, ``analyze_loop``).
+  the mean squared log-ratio twin / paper; each N with its best hysteresis, and of the N within ``COST_TIE``
+  of the lowest cost the one with the most phase margin at the paper's Kp 175 coil-only (measured on the twin,
+  ``analyze_loop``).
 
 The validation set (Table 1's 5 and 10 Hz coil-only rows, the step band) is never looked at here until the
 end, where every target is measured once with the full-length experiments and written, fit and validation
 apart, to ``calibration.json``; the withheld results (the e-coil columns) are predictions and never enter.
 It writes force_constant.csv, calibrated.toml and calibration.json into the data folder ``assets/`` (or
-``out_dir``). Run: ``twin calibrate`` or ``make calibrate`` (about ten minutes on 2 cores).
+``out_dir``). Run: ``twin calibrate`` or ``make calibrate`` (about two and a half minutes on 2 cores).
 """
 from __future__ import annotations
 
@@ -39,6 +40,7 @@ from twin.sim.scenario import Scenario
 from twin.sim.sweep import sweep
 from twin.sim.trajectories import Sine
 from twin.sim.api import Twin
+from twin.sim.loop import RunDiverged
 from twin.studies import experiments as ex
 from twin.studies.loop_analysis import analyze_loop
 
@@ -49,13 +51,15 @@ BOUNDS = {  # physically plausible ranges (docs/design.md, Calibration protocol)
     "mechanics.wire_hysteresis_N": (0.0, 2e-3),  # up to a few mN: the wires are "supple" (Sec. 2.5)
     "control.derivative_filter_per_s": (50.0, 600.0),  # N Ts < 2 with margin
 }
-# the paper's values the calibration runs with whatever an earlier calibrated.toml said, and does not write
+# paper values the calibration holds, overriding whatever an earlier calibrated.toml said; it does not write them
 HELD = {"disturbances.d4.offset": PAPER.disturbances.d4.offset}  # the table is the measured force constant
 N_GRID = [100.0, 150.0, 200.0, 300.0]
 HYSTERESIS_GRID = [0.0, 0.1e-3, 0.25e-3, 0.5e-3, 1e-3]
-# Grid points whose fit cost is within this fraction of the lowest are equivalent: a standstill run's resolution
-# or a MAXE moving by one encoder count moves the cost by about this much. Among them the calibration keeps the
-# one that leaves the paper's Kp 175 coil-only loop the most phase margin: the paper ran it on the real stage.
+# assumed: derivative filters whose best fit cost is within this fraction of the lowest are equivalent (the
+# grid's costs move by a few % when a MAXE moves by one encoder count, and by more when a resolution moves by a
+# grid step). Among them the calibration keeps the N that leaves the paper's Kp 175 coil-only loop the most phase
+# margin: the paper ran that loop on the real stage. It is the loop of the 10 Hz validation row, whose number the
+# choice never reads.
 COST_TIE = 0.10
 FIT_ROWS = [(a, f) for a, f in ex.TABLE1_ROWS if f == 1.0]
 VALIDATION_ROWS = [(a, f) for a, f in ex.TABLE1_ROWS if f != 1.0]
@@ -88,7 +92,8 @@ def identification_fit(base: dict, log: Callable[[str], None]) -> dict:
     """
     target = ex.paper_identified()
     params = TwinParams.default().with_overrides(base)
-    gain = 1.0 + params.disturbances.d4.offset
+    d4 = params.disturbances.d4
+    gain = 1.0 + (d4.offset if d4.enabled else 0.0)
     values = {"mechanics.wire_stiffness_N_per_m": target["k_N_per_m"] * gain - params.mechanics.stiffness_N_per_m,
               "mechanics.damping_N_s_per_m": target["c_N_s_per_m"] * gain}
     values = {key: _clip(key, value) for key, value in values.items()}
@@ -166,6 +171,32 @@ def calibrate(out_dir: Path | None = None, *, log: Callable[[str], None] = print
         return _calibrate(out_dir, Path(tmp_name), log)
 
 
+def _trial(ov: dict, n: float, hysteresis: float) -> dict:
+    return {**ov, "control.derivative_filter_per_s": n, "mechanics.wire_hysteresis_N": hysteresis}
+
+
+def _most_robust_filter(grid: list[tuple[float, float, float]], ov: dict, say: Callable[[str], None]) -> tuple:
+    """(N, hysteresis) from the grid's (cost, N, hysteresis): each N with its lowest-cost hysteresis; of the N
+    within ``COST_TIE`` of the lowest cost, the one whose paper Kp 175 coil-only loop has the most phase margin
+    on the twin (a loop that diverges or never crosses over counts as none)."""
+    per_n = {n: min((c, h) for c, nn, h in grid if nn == n) for n in sorted({n for _, n, _ in grid})}
+    lowest = min(c for c, _ in per_n.values())
+    kp = ex.paper_kp(10.0)
+    margins: dict[float, float] = {}
+    for n, (c, h) in per_n.items():
+        if c > lowest * (1 + COST_TIE):
+            continue
+        try:
+            pm = analyze_loop(Twin(**_trial(ov, n, h)), kp=kp, ecoil=False, quick=True)["phase_margin_deg"]
+        except RunDiverged:
+            pm = None
+        margins[n] = -math.inf if pm is None else pm
+        say(f"N = {n:g} 1/s (wire hysteresis {h * 1e3:g} mN, fit cost {c:.4f}) is within {COST_TIE:.0%} of the "
+            f"lowest: Kp {kp:g} coil-only phase margin " + ("none (diverged)" if pm is None else f"{pm:.1f} deg"))
+    n = max(margins, key=margins.get)
+    return n, per_n[n][1]
+
+
 def _calibrate(out_dir: Path, tmp: Path, log: Callable[[str], None]) -> dict:
     start = time.monotonic()
     say = lambda msg: log(f"[{time.monotonic() - start:6.1f} s] {msg}")  # noqa: E731
@@ -179,19 +210,10 @@ def _calibrate(out_dir: Path, tmp: Path, log: Callable[[str], None]) -> dict:
     grid = []
     for n in N_GRID:
         for hyst in HYSTERESIS_GRID:
-            trial = {**ov, "control.derivative_filter_per_s": n, "mechanics.wire_hysteresis_N": hyst}
-            c = cost(fit_targets(trial))
+            c = cost(fit_targets(_trial(ov, n, hyst)))
             say(f"N = {n:g} 1/s, wire hysteresis {hyst * 1e3:g} mN: fit cost {c:.4f}")
             grid.append((c, n, hyst))
-    lowest = min(c for c, _, _ in grid)
-    tied = [(n, hyst) for c, n, hyst in grid if c <= lowest * (1 + COST_TIE)]
-    margin = {}
-    for n, hyst in tied:
-        trial = {**ov, "control.derivative_filter_per_s": n, "mechanics.wire_hysteresis_N": hyst}
-        margin[n, hyst] = analyze_loop(Twin(**trial), kp=ex.paper_kp(10.0), ecoil=False, quick=True)["phase_margin_deg"]
-        say(f"N = {n:g} 1/s, wire hysteresis {hyst * 1e3:g} mN: within {COST_TIE:.0%} of the lowest fit cost; "
-            f"Kp {ex.paper_kp(10.0):g} coil-only phase margin {margin[n, hyst]:.1f} deg")
-    best = max(tied, key=lambda key: margin[key])
+    best = _most_robust_filter(grid, ov, say)
     ov["control.derivative_filter_per_s"], ov["mechanics.wire_hysteresis_N"] = best
     gap = fit_asymmetry(ov, tmp)
     ov["coil.force_table"] = table_path(gap, tmp)

@@ -33,6 +33,7 @@ from twin.params import TwinParams
 from twin.sim.scenario import Scenario
 from twin.sim.sweep import SweepOutcome, sweep
 from twin.sim.trajectories import RandomPath, Sine, Staircase, Step
+from twin.studies.design import min_open_loop_step
 from twin.studies.result import ExperimentResult
 
 TABLE1_ROWS = [(0.5e-3, 1.0), (0.5e-3, 5.0), (0.5e-3, 10.0), (1.0e-3, 1.0), (2.5e-3, 1.0), (5.0e-3, 1.0)]
@@ -111,22 +112,26 @@ def error_band(trace: Trace, start_s: float, fraction: float = 0.99) -> float:
     return float(np.quantile(np.abs(e), fraction))
 
 
-def code_phase_offsets(quick: bool) -> list[float]:
+def code_phase_offsets(quick: bool, overrides: dict | None = None) -> list[float]:
     """Position offsets (m, >= 0) that spread the holding force evenly over one DAC1 code.
 
     At standstill the coil-only loop dithers between the two DAC1 codes around the force it needs, and the
     dither's pattern, so the error band and the stairs' scatter, depends on where that force falls between
-    two codes: a nuisance the paper's single run sampled once. One code is LSB x T x Kf / k of position
-    (20 V / 2^16 x 0.4217 A/V x 13.5 N/A / 1691 N/m = 1.03 um, the paper's values); each offset is a whole
-    number of encoder counts, so that the reference stays on the encoder's grid. The standstill metrics take
-    the median over these offsets (docs/design.md, Experiments and metrics).
+    two codes: a nuisance the paper's single run sampled once. One code is Eq. 2's step with the controller's
+    k and average Kf (20 V / 2^16 x 0.4217 A/V x 13.5 N/A / 1691 N/m = 1.03 um with the paper's values); each
+    offset is a whole number of encoder counts, so that the reference stays on the encoder's grid. The
+    standstill metrics take the median over these offsets (docs/design.md, Experiments and metrics).
     """
-    paper = TwinParams()
-    code_m = (2 * paper.dac.half_range_V / 2 ** paper.dac.bits * paper.drive.transconductance_A_per_V
-              * paper.control.average_N_per_A / paper.control.model_stiffness_N_per_m)
-    count_m = paper.encoder.resolution_m
+    p = TwinParams.default().with_overrides(overrides)
+    code_m = min_open_loop_step(p.control.model_stiffness_N_per_m, p.control.average_N_per_A,
+                                p.drive.transconductance_A_per_V, p.dac.bits, p.dac.half_range_V)
+    count_m = p.encoder.resolution_m
     n = CODE_PHASES_QUICK if quick else CODE_PHASES
     return [round(code_m * j / n / count_m) * count_m for j in range(n)]
+
+
+def _phase_label(label: str, phase: int) -> str:
+    return label + (f" phase {phase}" if phase else "")
 
 
 def step(*, quick: bool = False, overrides: dict | None = None, seed: int = 0, kp: float | None = None,
@@ -135,11 +140,11 @@ def step(*, quick: bool = False, overrides: dict | None = None, seed: int = 0, k
 
     The band is the median over steps whose ends spread the holding force over one DAC1 code."""
     duration = 1.5 if quick else 3.0
-    offsets = code_phase_offsets(quick)
+    offsets = code_phase_offsets(quick, overrides)
     settle = Step().ramp_end_s + 0.5  # the paper's 5 mm at 0.0625 m/s; the offsets shorten it by < 1 um
     configs = [Scenario(Step(height=Step().height - offset), duration, ecoil=ec, seed=seed, kp=kp,
                         transient_s=settle, overrides=_overrides(overrides),
-                        label=f"step {'coil+ecoil' if ec else 'coil'}" + (f" phase {j}" if j else ""))
+                        label=_phase_label(f"step {'coil+ecoil' if ec else 'coil'}", j))
                for ec in (False, True) for j, offset in enumerate(offsets)]
     rows = []
     result = ExperimentResult("step", {"rows": rows, "settled_from_s": settle, "duration_s": duration,
@@ -191,7 +196,7 @@ def resolution(*, quick: bool = False, overrides: dict | None = None, seed: int 
 
     A height counts as resolved when it is at at least half of the DAC1 code's phases (``code_phase_offsets``)."""
     heights = [h for h in RESOLUTION_HEIGHTS_M if not quick or h in (10e-9, 20e-9, 30e-9, 50e-9, 70e-9, 100e-9, 200e-9)]
-    offsets = code_phase_offsets(quick)
+    offsets = code_phase_offsets(quick, overrides)
     ov = _overrides(overrides)
     configs = []
     for ec in (False, True):
@@ -199,8 +204,8 @@ def resolution(*, quick: bool = False, overrides: dict | None = None, seed: int 
             for j, offset in enumerate(offsets):
                 st = _stairs(h, quick, offset)
                 configs.append(Scenario(st, _stairs_duration(st), ecoil=ec, seed=seed, kp=kp, transient_s=st.start,
-                                        overrides=ov, label=f"{h * 1e9:g} nm {'coil+ecoil' if ec else 'coil'}"
-                                        + (f" phase {j}" if j else "")))
+                                        overrides=ov,
+                                        label=_phase_label(f"{h * 1e9:g} nm {'coil+ecoil' if ec else 'coil'}", j)))
     outcomes = _run_all(configs, options)
     rows, per_height = [], []
     result = ExperimentResult("resolution", {"rows": rows, "heights": per_height, "code_phases": len(offsets)})

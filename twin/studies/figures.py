@@ -92,8 +92,8 @@ def _step(result: ExperimentResult, caption: str) -> tuple[str, object]:
         a3.plot(tr.t_s[inside], tr.error_m[inside] * 1e9, lw=0.6, color=color)
         band, paper = row["error_band_m"] * 1e9, row["paper_error_band_m"] * 1e9
         for sign in (1, -1):
-            a3.axhline(sign * band, color=color, lw=1.2, label=f"twin band {_config_label(st)}: +-{band:.3g} nm"
-                       if sign > 0 else None)
+            a3.axhline(sign * band, color=color, lw=1.2, label=f"twin band {_config_label(st)}: +-{band:.3g} nm "
+                       f"(median of {data['code_phases']} code phases)" if sign > 0 else None)
             a3.axhline(sign * paper, color=color, lw=1.0, ls="--",
                        label=f"paper band {_config_label(st)}: +-{paper:g} nm" if sign > 0 else None)
         peaks += [float(np.max(np.abs(tr.error_m[inside]))), row["paper_error_band_m"]]

@@ -112,8 +112,9 @@ def _identify(d: dict) -> list[str]:
                   [[label, f"{d[k]:.4g}", f"{p[k]:g}", f"{d[k] / p[k]:.3f}", FITTED] for k, label in keys]) + [
         "The plant is not the identified model (head 0.089 kg and the intermediate stage on the flexures' measured "
         "1652.5 N/m, with wires, and the measured force table; docs/design.md, D11): this is the paper's "
-        "identification run on it. It returns the plant's effective mass, 0.0921 kg; the paper's 0.085 kg, which "
-        "the controller keeps, is below its own actual 0.089 kg.", "",
+        "identification run on it. Its m is the plant's effective mass (the head plus a quarter of the "
+        "intermediate stage); the paper's 0.085 kg, which the controller keeps, is below its own actual 0.089 kg.",
+        "",
         f"Twin TF = {tf['b0']:.2f} / (s^2 + {tf['a1']:.1f} s + {tf['a0']:.0f}); paper Eq. 5 = 11.76 / "
         f"(s^2 + 108.7 s + 18720). {d['eq5_note']}.", "",
         "The twin's points are the sampled response (encoder over commanded force), so they carry the zero-order "
@@ -140,7 +141,11 @@ def _step(d: dict) -> list[str]:
     return _table(["configuration", "twin error band (nm)", "paper", "ratio", "set"],
                   [[_config(r), f"+-{_nm(r['error_band_m'])}", f"+-{_nm(r['paper_error_band_m'])}",
                     _ratio(r["error_band_m"], r["paper_error_band_m"]), VALIDATED] for r in d["rows"]]) + [
-        f"Band: 99 % of |e| from {d['settled_from_s']:g} s on.", "", "![step](fig11_step.png)", ""]
+        f"Band: 99 % of |e| from {d['settled_from_s']:g} s on, the median over {d['code_phases']} steps whose ends "
+        "spread the holding force over one DAC1 code (range: "
+        + "; ".join(f"{_config(r)} {_nm(r['error_band_range_m'][0])}-{_nm(r['error_band_range_m'][1])} nm"
+                    for r in d["rows"]) + "; docs/design.md, Experiments and metrics). The figure shows the "
+        "first of them.", "", "![step](fig11_step.png)", ""]
 
 
 def _resolution(d: dict) -> list[str]:
@@ -148,6 +153,8 @@ def _resolution(d: dict) -> list[str]:
                   [[_config(r), _nm(r["resolution_m"]), _nm(r["paper_resolution_m"]),
                     _ratio(r["resolution_m"], r["paper_resolution_m"]), FITTED, _nm(r["rmse_m"])]
                    for r in d["rows"]]) + [
+        f"A height counts as resolved when at least half of {d['code_phases']} staircases, whose bases spread the "
+        "holding force over one DAC1 code, resolve it; the RMSE and the figure are the first staircase's.", "",
         "![resolution](fig12_resolution.png)", ""]
 
 
