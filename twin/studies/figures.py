@@ -92,8 +92,8 @@ def _step(result: ExperimentResult, caption: str) -> tuple[str, object]:
         a3.plot(tr.t_s[inside], tr.error_m[inside] * 1e9, lw=0.6, color=color)
         band, paper = row["error_band_m"] * 1e9, row["paper_error_band_m"] * 1e9
         for sign in (1, -1):
-            a3.axhline(sign * band, color=color, lw=1.2, label=f"twin band {_config_label(st)}: +-{band:.3g} nm "
-                       f"(median of {data['code_phases']} code phases)" if sign > 0 else None)
+            a3.axhline(sign * band, color=color, lw=1.2, label=f"twin band {_config_label(st)}: +-{band:.3g} nm"
+                       if sign > 0 else None)
             a3.axhline(sign * paper, color=color, lw=1.0, ls="--",
                        label=f"paper band {_config_label(st)}: +-{paper:g} nm" if sign > 0 else None)
         peaks += [float(np.max(np.abs(tr.error_m[inside]))), row["paper_error_band_m"]]
@@ -104,8 +104,8 @@ def _step(result: ExperimentResult, caption: str) -> tuple[str, object]:
     a3.set_ylabel("e (nm)")
     a3.set_xlabel("t (s)")
     a2.set_title("whole run: the ramp's start and end set this scale", fontsize=8)
-    a3.set_title(f"band window [{settle:g}, {data['duration_s']:g}] s: 99 % of |e| lie inside the twin's band "
-                 "(nothing clipped)", fontsize=8)
+    a3.set_title(f"band window [{settle:g}, {data['duration_s']:g}] s, the first of {data['code_phases']} code "
+                 "phases (nothing clipped); the twin's band holds 99 % of |e|, median over the phases", fontsize=8)
     for ax in (a1, a2):
         ax.legend(fontsize=7, loc="best")
     a3.legend(fontsize=7, loc="upper right", ncol=2)
