@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from conftest import LSB_V, kf_reference, run_cli, static_reference_m
+from conftest import LSB_V, TRANSCONDUCTANCE_A_PER_V, kf_reference, run_cli, static_reference_m
 from controllers.errors import ConfigError
-from twin import RunDiverged, Sine, Staircase
+from twin import RunDiverged, Sine, Staircase, Step
 from twin.sim.loop import Trace, metrics
 
 
@@ -169,3 +169,18 @@ def test_trace_signals_are_what_the_controller_and_the_plant_produced(twin):
     np.testing.assert_allclose(tr.lorentz_force_N[moving] / tr.current_A[moving], kf, rtol=1e-3)
     settled = tr.t_s >= 0.3  # the start-up kick rings the 117 Hz mode (zeta ~1.5 %) for a few 0.1 s
     assert np.max(np.abs(tr.intermediate_position_m - tr.true_position_m / 2)[settled]) < 1e-6
+
+
+def test_ecoil_at_standstill_passes_g_inverse_of_the_encoder_counts_to_dac2(twin):
+    """docs/design.md D3: at rest after the 5 mm step the e-coil's DAC2 code follows G^-1(y)'s mass term on the
+    counts, m 10 nm / Ts^2 per count of second difference (0.85 mN), through the PI's Kp = 1 and the DAC2 code's
+    force LSB x T x Kf / A (20 V / 2^16 x 0.4217 A/V x 13.5 N/A / 47 = 37 uN): 23 codes per count."""
+    step = Step()
+    settled = step.ramp_end_s + 0.5
+    tr = twin.run(step, duration=1.5, ecoil=True, transient_s=settled).trace
+    rest = tr.t_s >= settled
+    counts = np.round(tr.measured_m[rest] / 10e-9)
+    basis = np.column_stack([np.diff(counts, 2), np.diff(counts)[1:], np.ones(rest.sum() - 2)])
+    per_second_difference = np.linalg.lstsq(basis, tr.dac2_code[rest][2:].astype(float), rcond=None)[0][0]
+    hand = 0.085 * 10e-9 / 1e-3 ** 2 / (LSB_V * TRANSCONDUCTANCE_A_PER_V * 13.5 / 47.0)
+    assert per_second_difference == pytest.approx(hand, rel=0.1)

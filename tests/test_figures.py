@@ -77,7 +77,7 @@ def test_experiment_list_kp_seed_and_out(tmp_path):
     assert listed.returncode == 0
     lines = listed.stdout.strip().splitlines()
     assert [line.split()[0] for line in lines] == sorted(ex.EXPERIMENTS) and all("Sec." in line for line in lines)
-    for name, why in (("table1", "Kp per frequency"), ("identify", "open loop")):
+    for name, why in (("table1", "Kp per sine frequency"), ("identify", "open loop")):
         refused = run_cli("experiment", name, "--quick", "--kp", "30")
         assert refused.returncode == 2 and why in refused.stderr and "Traceback" not in refused.stderr
     none = run_cli("experiment")

@@ -37,8 +37,8 @@ class Mechanics:
     head_mass_kg: float = _v(0.089, "Sec. 4.1: actual mass of the moving parts (coil, bobbin, head, scale); "
                                     "the flexures' intermediate stage comes on top")
     damping_N_s_per_m: float = _v(10.0, f"air damping bobbin-pole (Sec. 2.5) plus the flexures' share at low "
-                                        f"frequency; {CALIBRATED} on the identification (its c); 10.0 before calibration (assumed: "
-                                        "a round value near the identified c)")
+                                        f"frequency; {CALIBRATED} on the identification (its c); 10.0 before "
+                                        "calibration (assumed: a round value near the identified c)")
     stiffness_N_per_m: float = _v(1652.5, "measured, the flexure assembly: 1655 (Sec. 2.5), 1650 (Sec. 4.1) "
                                           "(FEA 1781, Eq. 1 1836, identified 1691)")
     wire_stiffness_N_per_m: float = _v(0.0, f"the coil's supple wires (Sec. 2.5, 5.1), head to ground; {CALIBRATED} "
@@ -207,6 +207,11 @@ class Disturbances:
     d5: Disturbance = _v(Disturbance(), f"environmental force on the head (N rms); {CALIBRATED}")
     d6: Disturbance = _v(Disturbance(), "DAC2 output noise (V rms) beyond its quantization; none known")
     d7: Disturbance = _v(Disturbance(), "U3 summer output noise and offset (V); none: offset-trimmed (Sec. 2.3)")
+
+    @property
+    def force_gain(self) -> float:
+        """The plant's force over its table's, 1 + d4's offset (d4's spread is drawn per run on top)."""
+        return 1.0 + (self.d4.offset if self.d4.enabled else 0.0)
 
 
 @dataclass(frozen=True)

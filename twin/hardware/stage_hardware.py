@@ -95,7 +95,7 @@ class StageHardware:
             table = model_table(model)  # a view: scaling it changes this run's model only (a copy)
             n = int(table[0])
             spread = d4.level * self.rng.standard_normal() if d4.level else 0.0  # no draw without a spread
-            table[2 + n:] *= 1.0 + d4.offset + spread
+            table[2 + n:] *= params.disturbances.force_gain + spread
         self.physics = StagePhysics(model)
         mech = params.mechanics
         self.wire = DahlHysteresis(mech.wire_hysteresis_N, mech.wire_hysteresis_length_m) \

@@ -312,9 +312,7 @@ class Twin:
         """x solving (k + k_wire) x = (1 + d4) Kf(x, sign i) i with the plant's table: where a constant current
         holds the head (without the wires' hysteresis, which shifts it by up to F_s / k)."""
         p = self.params
-        d4 = p.disturbances.d4
-        gain = 1.0 + (d4.offset if d4.enabled else 0.0)  # the plant's force against its table (d4.level: per run)
-        return static_position_m(self.plant_table.scaled(gain), current_A,
+        return static_position_m(self.plant_table.scaled(p.disturbances.force_gain), current_A,
                                  p.mechanics.stiffness_N_per_m + p.mechanics.wire_stiffness_N_per_m)
 
     def describe(self) -> list[tuple[str, Any, str]]:

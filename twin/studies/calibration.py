@@ -36,11 +36,11 @@ from typing import Callable
 from controllers import shaped_table
 from twin import resources
 from twin.params import TwinParams
+from twin.sim.api import Twin
+from twin.sim.loop import RunDiverged
 from twin.sim.scenario import Scenario
 from twin.sim.sweep import sweep
 from twin.sim.trajectories import Sine
-from twin.sim.api import Twin
-from twin.sim.loop import RunDiverged
 from twin.studies import experiments as ex
 from twin.studies.loop_analysis import analyze_loop
 
@@ -92,8 +92,7 @@ def identification_fit(base: dict, log: Callable[[str], None]) -> dict:
     """
     target = ex.paper_identified()
     params = TwinParams.default().with_overrides(base)
-    d4 = params.disturbances.d4
-    gain = 1.0 + (d4.offset if d4.enabled else 0.0)
+    gain = params.disturbances.force_gain
     values = {"mechanics.wire_stiffness_N_per_m": target["k_N_per_m"] * gain - params.mechanics.stiffness_N_per_m,
               "mechanics.damping_N_s_per_m": target["c_N_s_per_m"] * gain}
     values = {key: _clip(key, value) for key, value in values.items()}

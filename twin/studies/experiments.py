@@ -48,6 +48,9 @@ PAPER = {"step_band_m": {False: 50e-9, True: 10e-9}, "resolution_m": {False: 50e
 
 CODE_PHASES, CODE_PHASES_QUICK = 8, 4  # standstill runs per metric, spread over one DAC1 code (code_phase_offsets)
 PAPER_KP_BY_FREQUENCY_HZ = {1.0: 15.0, 5.0: 125.0, 10.0: 175.0}  # Sec. 4.2
+# why table1 and loop-margins take no Kp (an override or --kp): one text for both refusals
+_PAPER_KP = "it uses the paper's Kp per sine frequency (15 at 1 Hz, 125 at 5 Hz, 175 at 10 Hz; Sec. 4.2)"
+_MARGINS_KP = "it measures the paper's Kp 15, 125 and 175 (Sec. 4.2)"
 
 
 def paper_kp(frequency_hz: float) -> float:
@@ -85,8 +88,7 @@ def _run_all(configs: list[Scenario], options: Options) -> list[SweepOutcome]:
 def table1(*, quick: bool = False, overrides: dict | None = None, seed: int = 0, kp: float | None = None,
            **options: Any) -> ExperimentResult:
     """Table 1: sines 0.5-5 mm at 1-10 Hz, RMSE/MAXE after 1 s, coil vs coil + e-coil (Sec. 4.2, Figs. 9-10)."""
-    _fixed_kp(kp, "table1", "it uses the paper's Kp per frequency (15 at 1 Hz, 125 at 5 Hz, 175 at 10 Hz; Sec. 4.2); "
-              "for another Kp run 'twin run sine --kp ...'")
+    _fixed_kp(kp, "table1", f"{_PAPER_KP}; for another Kp run 'twin run sine --kp ...'")
     duration = 2.0 if quick else 5.0
     ov = _overrides(overrides)
     configs = [Scenario(Sine(amplitude=a, frequency=f), duration, ecoil=ec, seed=seed, kp=paper_kp(f),
@@ -352,8 +354,7 @@ def _reference_label(traj) -> str:
 def loop_margins(*, quick: bool = False, overrides: dict | None = None, seed: int = 0, kp: float | None = None,
                  **_: Any) -> ExperimentResult:
     """Margins measured on the twin (and of the analytic loop) for the PID gains of Sec. 4.2."""
-    _fixed_kp(kp, "loop-margins", "it measures the paper's Kp 15, 125 and 175 (Sec. 4.2); for another Kp run "
-              "'twin analyze loop --kp ...'")
+    _fixed_kp(kp, "loop-margins", f"{_MARGINS_KP}; for another Kp run 'twin analyze loop --kp ...'")
     from twin.sim.api import Twin
     from twin.studies.loop_analysis import analyze_loop
     twin = Twin(**(overrides or {}))
@@ -389,7 +390,6 @@ EXPERIMENTS: dict[str, Callable[..., ExperimentResult]] = {
     "monte-carlo": monte_carlo, "sensitivity": sensitivity,
 }
 _OPEN_LOOP = "it runs open loop (a force sweep through DAC1): no controller gain acts"
-_PAPER_KP = "it uses the paper's Kp per sine frequency (15 at 1 Hz, 125 at 5 Hz, 175 at 10 Hz; Sec. 4.2)"
 # the parameters an experiment sets itself run by run, or never uses: an override of them changes nothing there
 FIXED_PARAMETERS: dict[str, dict[str, str]] = {
     "identify": {f"control.{k}": _OPEN_LOOP for k in ("kp", "ki", "kd", "derivative_filter_per_s", "pid_form",
@@ -398,7 +398,7 @@ FIXED_PARAMETERS: dict[str, dict[str, str]] = {
     "table1": {"control.kp": _PAPER_KP},
     "gain-sweep": {"control.gain_A": "it sweeps A from 1 to 100 (Sec. 4.4)"},
     "ablation": {"control.force_to_current": "it runs the force-to-current block on and off (Sec. 3.2)"},
-    "loop-margins": {"control.kp": "it measures the paper's Kp 15, 125 and 175 (Sec. 4.2)"},
+    "loop-margins": {"control.kp": _MARGINS_KP},
 }
 
 
