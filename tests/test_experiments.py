@@ -62,6 +62,7 @@ def test_experiments_return_rows_of_the_documented_shape(report):
     assert all(row["error_band_m"] > 0 for row in r["step"]["rows"])
     assert {"ecoil", "resolution_m", "rmse_m"} <= set(r["resolution"]["rows"][0])
     assert [row["gain"] for row in r["gain-sweep"]["rows"]] == ex.GAINS_A
+    assert all(lo <= row["rmse_m"] <= hi for row in r["gain-sweep"]["rows"] for lo, hi in [row["rmse_range_m"]])
     assert {"ecoil", "rmse_m", "maxe_m"} <= set(r["random-path"]["rows"][0])
     assert [row["force_to_current"] for row in r["ablation"]["rows"]] == [True, False]
 

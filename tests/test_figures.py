@@ -63,8 +63,9 @@ def test_resolution_and_gain_sweep_figures_mark_the_paper(tmp_path):
     legend = [t.get_text() for ax in draw_figures("resolution", res)["fig12_resolution"].axes
               for t in ax.get_legend().get_texts()]
     assert "reference, 10 nm steps" in legend and "reference, 50 nm steps" in legend
-    sweep = ex.ExperimentResult("gain-sweep", {"rows": [{"gain": a, "rmse_m": 1e-8 * (1 + 1 / a), "maxe_m": 3e-8}
-                                                        for a in ex.GAINS_A], "note": ""})
+    sweep = ex.ExperimentResult("gain-sweep", {"rows": [{"gain": a, "rmse_m": 1e-8 * (1 + 1 / a), "maxe_m": 3e-8,
+                                                         "rmse_range_m": [1e-8, 2e-8]} for a in ex.GAINS_A],
+                                               "code_phases": 4, "note": ""})
     ax = draw_figures("gain-sweep", sweep)["fig13_gain_sweep"].axes[0]
     verticals = {float(line.get_xdata()[0]) for line in ax.get_lines() if len(set(line.get_xdata())) == 1}
     assert {43.4, 47.0} <= verticals  # Eq. 3's A and the paper's chosen, "verified" A (Sec. 2.3, 5.1)

@@ -16,7 +16,8 @@ Closed-loop runs go through ``twin.sweep`` (a process pool by default). Definiti
   about its stair's mean (second half of each dwell) is below half a step: adjacent stairs are then
   distinguishable, as a reader of Fig. 12 judges. ``resolution_m`` is the smallest height tried that is
   resolved at at least half of the DAC1 code's phases (staircases from ``code_phase_offsets``).
-- gain-sweep: RMSE of the 10 nm staircase for each A, with R2 = A RF (docs/design.md, D5).
+- gain-sweep: RMSE of the 10 nm staircase for each A, with R2 = A RF (docs/design.md, D5), the median over
+  the DAC1 code's phases.
 - random-path: a seeded band-limited path (2 mm peak, 2 Hz), RMSE/MAXE after its 0.5 s fade-in + 0.5 s.
 - ablation: the 2.5 mm 1 Hz sine with the electronic coil, force-to-current block on and off (Fig. 6b).
 """
@@ -237,15 +238,28 @@ def resolution(*, quick: bool = False, overrides: dict | None = None, seed: int 
 
 def gain_sweep(*, quick: bool = False, overrides: dict | None = None, seed: int = 0, kp: float | None = None,
                **options: Any) -> ExperimentResult:
-    """Amplification factor A from 1 to 100: RMSE of the 10 nm staircase (Sec. 4.4, Fig. 13)."""
-    st = _stairs(10e-9, quick)
-    configs = [Scenario(st, _stairs_duration(st), ecoil=True, seed=seed, kp=kp, gain_A=a, transient_s=st.start,
-                         overrides=_overrides(overrides), label=f"A = {a:g}") for a in GAINS_A]
+    """Amplification factor A from 1 to 100: RMSE of the 10 nm staircase (Sec. 4.4, Fig. 13).
+
+    Each A's RMSE and MAXE are the median over staircases whose bases spread the holding force over one DAC1
+    code (``code_phase_offsets``), as for the resolution; ``rmse_range_m`` gives their min-max."""
+    offsets = code_phase_offsets(quick, overrides)
+    ov = _overrides(overrides)
+    configs = []
+    for a in GAINS_A:
+        for j, offset in enumerate(offsets):
+            st = _stairs(10e-9, quick, offset)
+            configs.append(Scenario(st, _stairs_duration(st), ecoil=True, seed=seed, kp=kp, gain_A=a,
+                                    transient_s=st.start, overrides=ov, label=_phase_label(f"A = {a:g}", j)))
     rows = []
-    result = ExperimentResult("gain-sweep", {"rows": rows, "note": "R2 = A * RF for every A (docs/design.md, D5)"})
-    for cfg, out in zip(configs, _run_all(configs, options)):
-        rows.append({"gain": cfg.gain_A, "rmse_m": out.result.rmse, "maxe_m": out.result.maxe})
-        result.keep(cfg.label, out.result, trace=False)
+    result = ExperimentResult("gain-sweep", {"rows": rows, "code_phases": len(offsets),
+                                             "note": "R2 = A * RF for every A (docs/design.md, D5)"})
+    outcomes = _run_all(configs, options)
+    for a in GAINS_A:
+        runs = [(cfg, out) for cfg, out in zip(configs, outcomes) if cfg.gain_A == a]
+        rmse = [out.result.rmse for _, out in runs]
+        rows.append({"gain": a, "rmse_m": float(np.median(rmse)), "rmse_range_m": [min(rmse), max(rmse)],
+                     "maxe_m": float(np.median([out.result.maxe for _, out in runs]))})
+        result.keep(runs[0][0].label, runs[0][1].result, trace=False)
     return result
 
 

@@ -142,14 +142,17 @@ def _gain_sweep(result: ExperimentResult, caption: str) -> tuple[str, object]:
     best = int(np.argmin(rmse))
     fig = new_figure((7, 4.6))
     ax = fig.subplots()
-    ax.semilogx(gains, rmse, "o-", color="C1", label="twin: RMSE of the 10 nm staircase")
+    low, high = np.array([r["rmse_range_m"] for r in rows]).T * 1e9
+    ax.fill_between(gains, low, high, color="C1", alpha=0.2, lw=0,
+                    label=f"twin: range over {result.data['code_phases']} DAC1 code phases")
+    ax.semilogx(gains, rmse, "o-", color="C1", label="twin: RMSE of the 10 nm staircase (median)")
     ax.plot(gains[best], rmse[best], "s", ms=10, mfc="none", color="C3", label=f"twin's lowest: A = {gains[best]:g}")
     ax.axvline(43.4, color="0.4", ls=":", lw=1, label="Eq. 3: A = 12.6 / 0.29 = 43.4 (Sec. 2.3)")
     ax.axvline(47, color="k", ls="--", lw=1, label="paper's A = 47, \"verified experimentally\" optimal (Sec. 2.3, 5.1)")
     ax.axhline(10, color="0.5", ls="-.", lw=0.8, label="one step, 10 nm")
     ax.set_xlabel("amplification factor A")
     ax.set_ylabel("RMSE (nm)")
-    ax.set_ylim(0, 1.1 * max(rmse.max(), 10))
+    ax.set_ylim(0, 1.1 * max(high.max(), 10))
     ax.legend(fontsize=7, loc="upper right")
     _finish(fig, "Fig. 13: RMSE of 10 nm tracking vs A (the paper's values are withheld)", caption)
     return "fig13_gain_sweep", fig

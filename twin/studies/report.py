@@ -160,8 +160,15 @@ def _resolution(d: dict) -> list[str]:
 
 def _gain_sweep(d: dict) -> list[str]:
     best = min(d["rows"], key=lambda r: r["rmse_m"])
-    return _table(["A", "twin RMSE (nm)", "paper"], [[f"{r['gain']:g}", _nm(r["rmse_m"]), "withheld"] for r in d["rows"]]) + [
-        f"Lowest RMSE at A = {best['gain']:g}. {d['note']}.", "", "![gain sweep](fig13_gain_sweep.png)", ""]
+    low, high = best["rmse_range_m"]
+    alike = [f"{r['gain']:g}" for r in d["rows"] if r is not best and low <= r["rmse_m"] <= high]
+    return _table(["A", "twin RMSE (nm)", "range over code phases (nm)", "paper"],
+                  [[f"{r['gain']:g}", _nm(r["rmse_m"]), "-".join(_nm(v) for v in r["rmse_range_m"]), "withheld"]
+                   for r in d["rows"]]) + [
+        f"RMSE: the median over {d['code_phases']} staircases whose bases spread the holding force over one DAC1 "
+        f"code. Lowest at A = {best['gain']:g} ({_nm(best['rmse_m'])} nm); the medians at A = "
+        f"{', '.join(alike) or 'none'} lie inside its range over the code phases ({_nm(low)}-{_nm(high)} nm), so "
+        f"this study cannot tell them from it. {d['note']}.", "", "![gain sweep](fig13_gain_sweep.png)", ""]
 
 
 def _random_path(d: dict) -> list[str]:
