@@ -18,7 +18,8 @@ import math
 import numpy as np
 import pytest
 
-from twin import Sine
+from twin import Sine, Twin
+from twin.plant.mechanics import derive_chain
 from twin.plant.model import _matrices, tendon_jacobian
 
 
@@ -73,3 +74,34 @@ def test_sine_error_at_the_reference_frequency_is_the_closed_form_loop(twin, fre
     expected = linear_error_rms_m(twin, amplitude, frequency_hz, kp)
     assert simulated == pytest.approx(expected, rel=0.02)
     assert result.rmse == pytest.approx(simulated, rel=0.1)  # the error is the fundamental, as in the paper
+
+
+
+def _low_frequency_mass_kg(twin) -> float:
+    """The mass a force on the coil sees below the first mode: the static shape's kinetic mass (Rayleigh)."""
+    mass, stiff, _ = _matrices(twin.model)
+    jac = tendon_jacobian(twin.model)
+    shape = np.linalg.solve(stiff, jac)
+    shape /= jac @ shape
+    return float(shape @ mass @ shape)
+
+
+def test_no_plant_force_gain_gives_both_the_identified_mass_and_the_10_hz_row(twin):
+    """docs/design.md, D11: a plant force g times the controller's table makes the paper's identification return
+    the plant's m, c, k divided by g. With the plant's c and k scaled by g, so that the identified c and k stay
+    the paper's, the identified mass is m_eff / g, and the 10 Hz row's error falls as g cancels the feedforward's
+    missing mass. Over g = 1 ... 1.1, every g that brings the identified mass within 3 % of 0.085 kg (the issue's
+    bound) leaves the 10 Hz coil-only RMSE below 0.8 of the paper's 1.28 um (the issue's lower bound), and
+    every g that meets the row misses the mass."""
+    chain = derive_chain(twin.params.mechanics)
+    expected = chain.head_mass_kg + twin.params.mechanics.intermediate_travel_ratio ** 2 * chain.intermediate_mass_kg
+    assert _low_frequency_mass_kg(twin) == pytest.approx(expected, rel=1e-3)
+    flexures = twin.params.mechanics.stiffness_N_per_m
+    mass_ok, row_ok = [], []
+    for g in np.linspace(1.0, 1.1, 11):
+        plant = Twin(**{"disturbances.d4.offset": g - 1, "mechanics.damping_N_s_per_m": g * 9.243,
+                        "mechanics.wire_stiffness_N_per_m": g * 1691 - flexures})
+        mass_ok.append(abs(_low_frequency_mass_kg(plant) / g / 0.085 - 1) <= 0.03)
+        row_ok.append(linear_error_rms_m(plant, 0.5e-3, 10.0, 175.0) / 1.28e-6 >= 0.8)
+    assert any(mass_ok) and any(row_ok)
+    assert not any(m and r for m, r in zip(mass_ok, row_ok))
