@@ -22,7 +22,8 @@ def test_code_phases_spread_one_dac1_code_in_whole_encoder_counts():
     assert set(np.round(np.array(quick) / COUNT_M)) <= set(np.round(np.array(full) / COUNT_M))
     # an 18-bit DAC1 has a code four times smaller: the offsets follow the run's parameters
     fine = code_phase_offsets(False, {"dac.bits": 18})
-    assert fine[-1] == pytest.approx(round(CODE_M / 4 * 7 / 8 / COUNT_M) * COUNT_M, abs=1e-15)
+    last = (CODE_PHASES - 1) / CODE_PHASES
+    assert fine[-1] == pytest.approx(round(CODE_M / 4 * last / COUNT_M) * COUNT_M, abs=1e-15)
 
 
 def test_staircase_base_shifts_every_stair():

@@ -38,9 +38,6 @@ from twin import resources
 from twin.params import TwinParams
 from twin.sim.api import Twin
 from twin.sim.loop import RunDiverged
-from twin.sim.scenario import Scenario
-from twin.sim.sweep import sweep
-from twin.sim.trajectories import Sine
 from twin.studies import experiments as ex
 from twin.studies.loop_analysis import analyze_loop
 
@@ -120,16 +117,10 @@ def fit_asymmetry(ov: dict, tmp: Path) -> float:
 
 
 def _table1_rows(ov: dict, rows: list[tuple[float, float]], quick: bool) -> list[tuple[str, float, float]]:
-    duration = 2.0 if quick else 5.0
-    configs = [Scenario(Sine(amplitude=a, frequency=f), duration, ecoil=False, kp=ex.paper_kp(f), transient_s=1.0,
-                        overrides=ov) for a, f in rows]
     out = []
-    for (a, f), outcome in zip(rows, sweep(configs)):
-        if not outcome.ok:
-            raise RuntimeError(f"table1 {a * 1e3:g} mm {f:g} Hz: {outcome.error}")
-        rmse, maxe = ex.PAPER_TABLE1_COIL_ONLY_UM[(a, f)]
-        tag = f"table1 {a * 1e3:g} mm {f:g} Hz coil"
-        out += [(tag + " RMSE", outcome.result.rmse, rmse * 1e-6), (tag + " MAXE", outcome.result.maxe, maxe * 1e-6)]
+    for row in ex.table1(quick=quick, overrides=ov, rows=rows, ecoil=(False,)).data["rows"]:
+        tag = f"table1 {row['amplitude_m'] * 1e3:g} mm {row['frequency_hz']:g} Hz coil"
+        out += [(tag + " RMSE", row["rmse_m"], row["paper_rmse_m"]), (tag + " MAXE", row["maxe_m"], row["paper_maxe_m"])]
     return out
 
 

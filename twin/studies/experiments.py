@@ -7,7 +7,8 @@ where the experiment lets it vary (table1 and identify refuse it, saying why).
 Closed-loop runs go through ``twin.sweep`` (a process pool by default). Definitions:
 
 - table1: RMSE/MAXE of e = y - r after the first second (the integrator's start-up), paper gains
-  (Kp 15 / 125 / 175 at 1 / 5 / 10 Hz), with and without the electronic coil.
+  (Kp 15 / 125 / 175 at 1 / 5 / 10 Hz), with and without the electronic coil; the median over sines whose
+  amplitudes spread the turning points' force over one DAC1 code (``code_phase_offsets``).
 - step: the 5 mm step as a 0.0625 m/s ramp; ``error_band_m`` is the half-width that holds 99 % of the
   error samples from 0.5 s after the ramp to the end (the "main error band" of Fig. 11), the median over
   steps whose ends spread the holding force over one DAC1 code (``code_phase_offsets``).
@@ -47,7 +48,7 @@ PAPER = {"step_band_m": {False: 50e-9, True: 10e-9}, "resolution_m": {False: 50e
          "ablation_rmse_m": {True: 0.104e-6, False: 3.775e-6}, "ablation_maxe_m": {True: 0.2937e-6, False: 10.37e-6}}
 
 
-CODE_PHASES, CODE_PHASES_QUICK = 8, 4  # standstill runs per metric, spread over one DAC1 code (code_phase_offsets)
+CODE_PHASES, CODE_PHASES_QUICK = 16, 4  # runs per metric, spread over one DAC1 code (code_phase_offsets)
 PAPER_KP_BY_FREQUENCY_HZ = {1.0: 15.0, 5.0: 125.0, 10.0: 175.0}  # Sec. 4.2
 # why table1 and loop-margins take no Kp (an override or --kp): one text for both refusals
 _PAPER_KP = "it uses the paper's Kp per sine frequency (15 at 1 Hz, 125 at 5 Hz, 175 at 10 Hz; Sec. 4.2)"
@@ -87,25 +88,37 @@ def _run_all(configs: list[Scenario], options: Options) -> list[SweepOutcome]:
 
 
 def table1(*, quick: bool = False, overrides: dict | None = None, seed: int = 0, kp: float | None = None,
+           rows: list[tuple[float, float]] | None = None, ecoil: tuple[bool, ...] = (False, True),
            **options: Any) -> ExperimentResult:
-    """Table 1: sines 0.5-5 mm at 1-10 Hz, RMSE/MAXE after 1 s, coil vs coil + e-coil (Sec. 4.2, Figs. 9-10)."""
+    """Table 1: sines 0.5-5 mm at 1-10 Hz, RMSE/MAXE after 1 s, coil vs coil + e-coil (Sec. 4.2, Figs. 9-10).
+
+    Each number is the median over sines whose amplitudes, reduced by whole encoder counts, spread the turning
+    points' force over one DAC1 code (``code_phase_offsets``); ``rmse_range_m`` and ``maxe_range_m`` give their
+    min-max. ``rows`` ((amplitude m, frequency Hz), default all six) and ``ecoil`` pick a part of the table."""
     _fixed_kp(kp, "table1", f"{_PAPER_KP}; for another Kp run 'twin run sine --kp ...'")
     duration = 2.0 if quick else 5.0
     ov = _overrides(overrides)
-    configs = [Scenario(Sine(amplitude=a, frequency=f), duration, ecoil=ec, seed=seed, kp=paper_kp(f),
-                         transient_s=1.0, overrides=ov,
-                         label=f"{a * 1e3:g} mm {f:g} Hz {'coil+ecoil' if ec else 'coil'}")
-               for a, f in TABLE1_ROWS for ec in (False, True)]
-    rows = []
-    result = ExperimentResult("table1", {"rows": rows, "duration_s": duration, "window_start_s": 1.0})
-    for cfg, out in zip(configs, _run_all(configs, options)):
-        tr = cfg.trajectory
-        paper = PAPER_TABLE1_COIL_ONLY_UM[(tr.amplitude, tr.frequency)]
-        rows.append({"amplitude_m": tr.amplitude, "frequency_hz": tr.frequency, "ecoil": cfg.ecoil, "kp": cfg.kp,
-                     "rmse_m": out.result.rmse, "maxe_m": out.result.maxe,
-                     "paper_rmse_m": None if cfg.ecoil else paper[0] * 1e-6,
-                     "paper_maxe_m": None if cfg.ecoil else paper[1] * 1e-6})
-        result.keep(cfg.label, out.result)
+    offsets = code_phase_offsets(quick, overrides)
+    configs = [Scenario(Sine(amplitude=a - offset, frequency=f), duration, ecoil=ec, seed=seed, kp=paper_kp(f),
+                        transient_s=1.0, overrides=ov,
+                        label=_phase_label(f"{a * 1e3:g} mm {f:g} Hz {'coil+ecoil' if ec else 'coil'}", j))
+               for a, f in (rows or TABLE1_ROWS) for ec in ecoil for j, offset in enumerate(offsets)]
+    table = []
+    result = ExperimentResult("table1", {"rows": table, "duration_s": duration, "window_start_s": 1.0,
+                                         "code_phases": len(offsets)})
+    outcomes = _run_all(configs, options)
+    for i in range(0, len(configs), len(offsets)):
+        cfg, first = configs[i], outcomes[i].result
+        runs = [out.result for out in outcomes[i:i + len(offsets)]]
+        rmse, maxe = [r.rmse for r in runs], [r.maxe for r in runs]
+        a, f = cfg.trajectory.amplitude, cfg.trajectory.frequency
+        paper = PAPER_TABLE1_COIL_ONLY_UM[(a, f)]
+        table.append({"amplitude_m": a, "frequency_hz": f, "ecoil": cfg.ecoil, "kp": cfg.kp,
+                      "rmse_m": float(np.median(rmse)), "maxe_m": float(np.median(maxe)),
+                      "rmse_range_m": [min(rmse), max(rmse)], "maxe_range_m": [min(maxe), max(maxe)],
+                      "paper_rmse_m": None if cfg.ecoil else paper[0] * 1e-6,
+                      "paper_maxe_m": None if cfg.ecoil else paper[1] * 1e-6})
+        result.keep(cfg.label, first)
     return result
 
 
@@ -120,10 +133,12 @@ def code_phase_offsets(quick: bool, overrides: dict | None = None) -> list[float
 
     At standstill the coil-only loop dithers between the two DAC1 codes around the force it needs, and the
     dither's pattern, so the error band and the stairs' scatter, depends on where that force falls between
-    two codes: a nuisance the paper's single run sampled once. One code is Eq. 2's step with the controller's
-    k and average Kf (20 V / 2^16 x 0.4217 A/V x 13.5 N/A / 1691 N/m = 1.03 um with the paper's values); each
-    offset is a whole number of encoder counts, so that the reference stays on the encoder's grid. The
-    standstill metrics take the median over these offsets (docs/design.md, Experiments and metrics).
+    two codes: a nuisance the paper's single run sampled once. A sine's MAXE, set where the quantization's
+    pattern peaks, is as much a single draw (one run's 0.5 mm 1 Hz MAXE lies anywhere in -13 % ... +27 % of the
+    median). One code is Eq. 2's step with the controller's k and average Kf (20 V / 2^16 x 0.4217 A/V x
+    13.5 N/A / 1691 N/m = 1.03 um with the paper's values); each offset is a whole number of encoder counts, so
+    that the reference stays on the encoder's grid. Table 1, the step, the resolution and the gain sweep take
+    the median over these offsets (docs/design.md, Experiments and metrics).
     """
     p = TwinParams.default().with_overrides(overrides)
     code_m = min_open_loop_step(p.control.model_stiffness_N_per_m, p.control.average_N_per_A,

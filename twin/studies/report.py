@@ -133,8 +133,15 @@ def _table1(d: dict) -> list[str]:
     header = ["stroke (mm)", "f (Hz)", "Kp", "RMSE coil (um) twin", "paper", "ratio", "MAXE coil (um) twin", "paper",
               "ratio", "coil set", "RMSE coil+e-coil (um) twin", "paper", "MAXE coil+e-coil (um) twin", "paper",
               "e-coil set"]
-    return _table(header, rows) + [f"RMSE/MAXE over [{d['window_start_s']:g}, {d['duration_s']:g}] s.", "",
-                                   "![Table 1 errors](fig9_10_table1.png)", ""]
+    spread = "; ".join(
+        f"{r['amplitude_m'] * 1e3:g} mm {r['frequency_hz']:g} Hz {r['maxe_range_m'][0] / r['paper_maxe_m']:.2f}-"
+        f"{r['maxe_range_m'][1] / r['paper_maxe_m']:.2f}" for r in d["rows"] if not r["ecoil"])
+    return _table(header, rows) + [
+        f"RMSE/MAXE over [{d['window_start_s']:g}, {d['duration_s']:g}] s, each the median over {d['code_phases']} "
+        "sines whose amplitudes, a whole number of encoder counts apart, spread the turning points' force over one "
+        "DAC1 code (docs/design.md, Experiments and metrics); the figure shows the first of them. A single run's "
+        f"coil-only MAXE over the paper's ranges over these sines as: {spread}.", "",
+        "![Table 1 errors](fig9_10_table1.png)", ""]
 
 
 def _step(d: dict) -> list[str]:
