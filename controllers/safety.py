@@ -11,8 +11,10 @@ this order, each with a one-line reason:
 - ``DAC1 at its end code``: DAC1 held at code_min or code_max for ``dac_end_s`` (the main coil's command
   cannot follow; DAC2 is left out: the e-coil's end code only limits its 1/A share, and it saturates in the
   paper's own 10 Hz sine and 5 mm step);
-- ``frozen count``: the count has not changed for ``frozen_count_s`` while the reference moved more than
-  ``frozen_reference_m`` (an encoder that stopped counting without raising its alarm).
+- ``frozen count``: the count has not changed for ``frozen_count_s`` while the reference stood more than
+  ``frozen_reference_m`` from where it was at the last count (an encoder that stopped counting without raising
+  its alarm). The time counts from when the reference left that band, not from the last count: a stage that
+  rests quietly on one count and then starts a ramp is not frozen.
 
 On a trip the layer latches: from then on it writes ``zero_codes`` (the codes of zero coil current on DAC1
 and DAC2) whatever the controller asks, and ``trip`` says when and why. ``reset()`` re-arms it.
@@ -78,8 +80,8 @@ class SafetyMonitor:
         self._speed = 0.0
         self._end_run = 0
         self._count: int | None = None
-        self._count_since = 0
         self._reference_at_count = 0.0
+        self._away_since: int | None = None  # first sample of the reference beyond the band since the last count
 
     def check(self, encoder_count: int, alarm: bool, reference_m: float, codes: tuple[int, int]) -> tuple[int, int]:
         """The codes to write this sample: ``codes``, or ``zero_codes`` once tripped."""
@@ -92,11 +94,13 @@ class SafetyMonitor:
             self._speed = max(abs(reference_m - self._previous_reference) / ts, self._speed * self._decay)
         self._previous_reference = reference_m
         if encoder_count != self._count:
-            self._count, self._count_since, self._reference_at_count = encoder_count, k, reference_m
+            self._count, self._reference_at_count, self._away_since = encoder_count, reference_m, None
         self._end_run = self._end_run + 1 if codes[0] in (lim.dac_code_min, lim.dac_code_max) else 0
         error = encoder_count * lim.encoder_resolution_m - reference_m
         allowed = lim.tracking_error_m + lim.tracking_error_lag_s * self._speed
         moved = abs(reference_m - self._reference_at_count)
+        if moved > lim.frozen_reference_m and self._away_since is None:
+            self._away_since = k
         reason = None
         if alarm:
             reason = "encoder alarm: the read head lost the scale's signal"
@@ -104,9 +108,9 @@ class SafetyMonitor:
             reason = f"tracking error {error * 1e6:.3g} um beyond the limit {allowed * 1e6:.3g} um"
         elif self._end_run >= self._dac_end_samples:
             reason = f"DAC1 at its end code {codes[0]} for {self._end_run * ts * 1e3:.0f} ms"
-        elif k - self._count_since >= self._frozen_samples and moved > lim.frozen_reference_m:
-            reason = (f"frozen count: no count for {(k - self._count_since) * ts * 1e3:.0f} ms while the reference "
-                      f"moved {moved * 1e6:.3g} um")
+        elif self._away_since is not None and k - self._away_since >= self._frozen_samples:
+            reason = (f"frozen count: no count for {(k - self._away_since) * ts * 1e3:.0f} ms while the reference "
+                      f"stood more than {lim.frozen_reference_m * 1e6:.3g} um away (now {moved * 1e6:.3g} um)")
         if reason is None:
             return codes
         self.trip = SafetyTrip(k * ts, reason)

@@ -142,7 +142,8 @@ def test_safety_trips_on_a_frozen_count_and_a_dac_at_its_end_and_latches():
         codes = m.check(0, False, k * 20e-9, (5, 6))
         if m.trip:
             break
-    assert m.trip.reason.startswith("frozen count") and m.trip.t_s == pytest.approx(0.010)
+    # the reference leaves the 100 nm band at k = 6 (120 nm); 10 samples later the count is frozen
+    assert m.trip.reason.startswith("frozen count") and m.trip.t_s == pytest.approx(0.016)
     assert codes == (-39, 0) and m.check(0, False, 0.0, (5, 6)) == (-39, 0)  # latched
     m.reset()
     for k in range(30):
@@ -150,6 +151,17 @@ def test_safety_trips_on_a_frozen_count_and_a_dac_at_its_end_and_latches():
         if m.trip:
             break
     assert m.trip.reason.startswith("DAC1 at its end code") and m.trip.t_s == pytest.approx(0.019)
+
+
+def test_a_stage_resting_on_one_count_may_start_a_ramp():
+    """1 s at rest on one count, then the 0.0625 m/s ramp of Sec. 4.3 (62.5 um per sample): the count moves
+    2 samples later, well inside the 10 ms a frozen encoder is given."""
+    m = SafetyMonitor(_limits(tracking_error_m=1.0))
+    for k in range(1000):
+        m.check(0, False, 0.0, (5, 6))
+    for k in range(1, 12):
+        m.check(0 if k <= 2 else 6250 * (k - 2), False, k * 62.5e-6, (5, 6))
+    assert m.trip is None
 
 
 def test_faults_and_the_trip_are_streamed_to_rerun_as_events(twin, tmp_path):
