@@ -1,4 +1,5 @@
-"""The tools around a run: trace files (.npz/.csv/.parquet), to_pandas(), result.plot() and `twin plot`."""
+"""The tools around a run: trace files (.npz/.csv/.parquet), to_pandas(), result.plot(), `twin plot` and the
+wall-clock pacing of `twin run --realtime`."""
 import json
 from dataclasses import fields
 
@@ -8,6 +9,7 @@ import pytest
 from conftest import run_cli
 from controllers.errors import ConfigError
 from twin import Sine, Trace
+from twin.sim.pacing import WallClockPace
 
 
 @pytest.fixture(scope="module")
@@ -108,3 +110,24 @@ def test_compare_cli(tmp_path):
     assert bad.returncode == 2 and "--trajectory must be one of sine, step, staircase, random" in bad.stderr
     same = run_cli("compare", "default", "default")
     assert same.returncode == 2 and "two different parameter sets" in same.stderr
+
+
+def test_realtime_pacing_holds_each_batch_until_the_wall_clock_catches_up(result):
+    """The loop hands over 1000 samples per simulated second, each after 0.05 s of computing: at 1x the pacer
+    waits 0.999 s after the first batch (its samples span 0 ... 0.999 s) and 0.95 s after each later one; at 2x,
+    half of the simulated time."""
+    for speed, first, later in ((1.0, 0.999, 0.95), (2.0, 0.4995, 0.45)):
+        now, waits = [0.0], []
+
+        def sleep(s):
+            waits.append(s)
+            now[0] += s
+
+        pace = WallClockPace(speed=speed, clock=lambda: now[0], sleep=sleep)
+        trace = Trace(**{f.name: np.zeros(3000) for f in fields(Trace)} | {"t_s": np.arange(3000) * 1e-3})
+        for k in range(3):
+            now[0] += 0.05 if k else 0.0
+            pace.on_samples(trace, 1000 * k, 1000 * (k + 1), [])
+        assert waits == pytest.approx([first, later, later])
+    with pytest.raises(ConfigError, match="pace speed"):
+        WallClockPace(speed=0.0)

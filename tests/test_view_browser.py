@@ -159,17 +159,17 @@ def test_saved_run_in_the_web_viewer(browser, tmp_path):
 
 
 def test_live_run_grows_in_the_web_viewer(browser, tmp_path):
-    """A 60 s run streams with --connect into the open page, and its plots grow: screenshots from the run's
-    start until the view settles show the plots drawn, and changing. On 2 loaded cores the twin (about 5x
-    faster than real time) outruns the software-rendered viewer, which then draws the stream as it catches up
-    (its "latency" counter shows it), mostly after the run's process has exited."""
+    """A 40 s run paced to the wall clock (--realtime) streams with --connect into the open page, and its plots
+    grow: screenshots from the run's start until the view settles show the plots drawn, and changing. Unpaced,
+    the twin (about 5x faster than real time on 2 loaded cores) can finish before the software-rendered viewer
+    draws its first frame, which then shows the whole run at once."""
     server, url, proxy = serve_web()
     run = None
     try:
         page = Page(browser, url, tmp_path, "live")
         page.page.wait_for_timeout(5000)  # the page and its wasm load before the run starts
-        run = subprocess.Popen([sys.executable, "-m", "twin", "run", "sine", "--duration", "60s", "--connect",
-                                "--url", proxy, "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+        run = subprocess.Popen([sys.executable, "-m", "twin", "run", "sine", "--duration", "40s", "--realtime",
+                                "--connect", "--url", proxy, "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                text=True)
         drawn, previous = [], None
         deadline = time.monotonic() + SETTLE_TIMEOUT_S

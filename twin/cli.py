@@ -187,7 +187,7 @@ def _cmd_run(args: argparse.Namespace) -> None:
         with run_stream(target, "run open-loop", tw.params, tw.model, peak_m=abs(expected),
                         settings=settings) as observers:
             trace, events = tw.run_open_loop(args.current, duration=args.duration, seed=args.seed,
-                                             progress=progress, observers=observers)
+                                             progress=progress, observers=observers + _pace(args))
         payload = {"current_A": args.current, "duration_s": args.duration,
                    "final_position_m": float(trace.true_position_m[-1]),
                    "final_measured_m": float(trace.measured_m[-1]),
@@ -205,7 +205,7 @@ def _cmd_run(args: argparse.Namespace) -> None:
         settings = {**traj.describe(), "duration": scenario.duration, "electronic coil": scenario.ecoil,
                     "seed": scenario.seed, "Kp": scenario.kp, "Ki": scenario.ki, "Kd": scenario.kd, "A": scenario.gain_A}
         with run_stream(target, f"run {traj.name}", params, tw.model, peak_m=peak, settings=settings) as observers:
-            result = tw.run(scenario, progress=progress, observers=observers)
+            result = tw.run(scenario, progress=progress, observers=observers + _pace(args))
         trace = result.trace
         payload = result.to_json()
         text = (f"{traj.name}: RMSE {result.rmse * 1e6:.4f} um, MAXE {result.maxe * 1e6:.4f} um over "
@@ -283,6 +283,12 @@ def _out_folder(path: str, option: str = "--out") -> Path:
     for q in missing:  # deepest first
         q.rmdir()
     return p
+
+
+def _pace(args: argparse.Namespace) -> tuple:
+    """The wall-clock pacer ``--realtime`` asks for, after the stream so that each batch is sent before the wait."""
+    from twin.sim.pacing import WallClockPace
+    return (WallClockPace(),) if args.realtime else ()
 
 
 def _rerun_target(args: argparse.Namespace):
@@ -554,6 +560,9 @@ def build_parser() -> argparse.ArgumentParser:
                        ".npz, .csv or .parquet (read back by 'twin plot' or twin.Trace.load)")
         _add_common(p)
         _add_rerun(p)
+        p.add_argument("--realtime", action="store_true",
+                       help="pace the run to the wall clock, one simulated second per second, to watch it live "
+                            "(the results are the same)")
         if name == "scenario":
             p.add_argument("path", help="TOML file with [trajectory], [run], [controller], [parameters] tables")
             continue
