@@ -14,15 +14,16 @@ controller carries the identified model (0.085 kg, 9.243 N s/m, 1691 N/m) and th
   RMSE without the force-to-current block);
 - on the rest of the fit set (Table 1's 1 Hz coil-only rows, the 50 / 10 nm resolution, the ablation, the
   identification's fit %): the derivative filter N and the wires' Dahl hysteresis, on a grid, minimizing
-  the mean squared log-ratio twin / paper; each N with its best hysteresis, and of the N within ``COST_TIE``
-  of the lowest cost the one with the most phase margin at the paper's Kp 175 coil-only (measured on the twin,
-  ``analyze_loop``).
+  the mean squared log-ratio twin / paper, first with the quick experiments; the grid points within
+  ``SHORTLIST`` of the lowest quick cost are measured again with the full-length ones, and on those costs each N
+  takes its best hysteresis, and of the N within ``COST_TIE`` of the lowest cost the one with the most phase
+  margin at the paper's Kp 175 coil-only is kept (measured on the twin, ``analyze_loop``).
 
 The validation set (Table 1's 5 and 10 Hz coil-only rows, the step band) is never looked at here until the
 end, where every target is measured once with the full-length experiments and written, fit and validation
 apart, to ``calibration.json``; the withheld results (the e-coil columns) are predictions and never enter.
 It writes force_constant.csv, calibrated.toml and calibration.json into the data folder ``assets/`` (or
-``out_dir``). Run: ``twin calibrate`` or ``make calibrate`` (about two and a half minutes on 2 cores).
+``out_dir``). Run: ``twin calibrate`` or ``make calibrate`` (about five minutes on 2 cores).
 """
 from __future__ import annotations
 
@@ -58,6 +59,11 @@ HYSTERESIS_GRID = [0.0, 0.1e-3, 0.25e-3, 0.5e-3, 1e-3]
 # margin: the paper ran that loop on the real stage. It is the loop of the 10 Hz validation row, whose number the
 # choice never reads.
 COST_TIE = 0.10
+# assumed: the grid's short runs (quick experiments: 2 s sines, 4 code phases) shortlist the grid points whose
+# cost is within this fraction of the lowest; the shortlist is re-measured with the full-length experiments (the
+# numbers the report shows), and the choice is made on those. The same point's quick and full-length costs
+# differed by up to 25 %.
+SHORTLIST = 0.25
 FIT_ROWS = [(a, f) for a, f in ex.TABLE1_ROWS if f == 1.0]
 VALIDATION_ROWS = [(a, f) for a, f in ex.TABLE1_ROWS if f != 1.0]
 
@@ -203,7 +209,13 @@ def _calibrate(out_dir: Path, tmp: Path, log: Callable[[str], None]) -> dict:
             c = cost(fit_targets(_trial(ov, n, hyst)))
             say(f"N = {n:g} 1/s, wire hysteresis {hyst * 1e3:g} mN: fit cost {c:.4f}")
             grid.append((c, n, hyst))
-    best = _most_robust_filter(grid, ov, say)
+    lowest = min(c for c, _, _ in grid)
+    full = []
+    for c, n, hyst in sorted(g for g in grid if g[0] <= lowest * (1 + SHORTLIST)):
+        full.append((cost(fit_targets(_trial(ov, n, hyst), quick=False)), n, hyst))
+        say(f"shortlisted N = {n:g} 1/s, wire hysteresis {hyst * 1e3:g} mN (quick cost {c:.4f}): full-length fit "
+            f"cost {full[-1][0]:.4f}")
+    best = _most_robust_filter(full, ov, say)
     ov["control.derivative_filter_per_s"], ov["mechanics.wire_hysteresis_N"] = best
     gap = fit_asymmetry(ov, tmp)
     ov["coil.force_table"] = table_path(gap, tmp)

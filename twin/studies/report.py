@@ -161,7 +161,11 @@ def _resolution(d: dict) -> list[str]:
                     _ratio(r["resolution_m"], r["paper_resolution_m"]), FITTED, _nm(r["rmse_m"])]
                    for r in d["rows"]]) + [
         f"A height counts as resolved when at least half of {d['code_phases']} staircases, whose bases spread the "
-        "holding force over one DAC1 code, resolve it; the RMSE and the figure are the first staircase's.", "",
+        "holding force over one DAC1 code, resolve it; the RMSE and the figure are the first staircase's. "
+        "Staircases resolved, by height: " + "; ".join(_config(r) + " " + ", ".join(
+            f"{_nm(h['step_height_m'])} nm {round(h['resolved_fraction'] * d['code_phases'])}" for h in d["heights"]
+            if h["ecoil"] == r["ecoil"] and h["step_height_m"] <= 100e-9) for r in d["rows"])
+        + f" (of {d['code_phases']}).", "",
         "![resolution](fig12_resolution.png)", ""]
 
 
