@@ -13,8 +13,8 @@ this order, each with a one-line reason:
   paper's own 10 Hz sine and 5 mm step);
 - ``frozen count``: the count has not changed for ``frozen_count_s`` while the reference stood more than
   ``frozen_reference_m`` from where it was at the last count (an encoder that stopped counting without raising
-  its alarm). The time counts from when the reference left that band, not from the last count: a stage that
-  rests quietly on one count and then starts a ramp is not frozen.
+  its alarm). The time counts from when the reference left that band (and restarts if it comes back), not from
+  the last count: a stage that rests quietly on one count and then starts a ramp is not frozen.
 
 On a trip the layer latches: from then on it writes ``zero_codes`` (the codes of zero coil current on DAC1
 and DAC2) whatever the controller asks, and ``trip`` says when and why. ``reset()`` re-arms it.
@@ -81,7 +81,7 @@ class SafetyMonitor:
         self._end_run = 0
         self._count: int | None = None
         self._reference_at_count = 0.0
-        self._away_since: int | None = None  # first sample of the reference beyond the band since the last count
+        self._away_since: int | None = None  # first sample of the reference's stay beyond the band
 
     def check(self, encoder_count: int, alarm: bool, reference_m: float, codes: tuple[int, int]) -> tuple[int, int]:
         """The codes to write this sample: ``codes``, or ``zero_codes`` once tripped."""
@@ -99,7 +99,9 @@ class SafetyMonitor:
         error = encoder_count * lim.encoder_resolution_m - reference_m
         allowed = lim.tracking_error_m + lim.tracking_error_lag_s * self._speed
         moved = abs(reference_m - self._reference_at_count)
-        if moved > lim.frozen_reference_m and self._away_since is None:
+        if moved <= lim.frozen_reference_m:
+            self._away_since = None
+        elif self._away_since is None:
             self._away_since = k
         reason = None
         if alarm:

@@ -52,3 +52,10 @@ def test_filter_tie_break_keeps_the_margin_and_skips_a_diverging_loop(monkeypatc
     assert sorted(n for n, *_ in seen) == [100.0, 200.0]  # 300 is not tied: its loop is never measured
     assert all(kp == 175.0 and not ecoil for *_, kp, ecoil in seen)
     assert math.isclose(dict((n, h) for n, h, *_ in seen)[100.0], 0.5e-3)
+
+
+def test_shortlist_keeps_the_grid_points_within_its_fraction_of_the_lowest_cost():
+    grid = [(0.030, 200.0, 0.5e-3), (0.020, 300.0, 0.5e-3), (0.0334, 150.0, 0.25e-3), (0.0333, 100.0, 0.5e-3)]
+    assert calibration.shortlist(grid, 2 / 3) == [(0.020, 300.0, 0.5e-3), (0.030, 200.0, 0.5e-3),
+                                                  (0.0333, 100.0, 0.5e-3)]
+    assert calibration.shortlist(grid, 0.0) == [(0.020, 300.0, 0.5e-3)]

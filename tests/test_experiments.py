@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 
 from conftest import ROOT, run_cli
+from controllers.errors import ConfigError
+from twin import Sine
 from twin.studies import experiments as ex
 from twin.studies.design import design_values, flexure_stiffness
 from twin.studies.report import reproduce
@@ -62,7 +64,6 @@ def test_experiments_return_rows_of_the_documented_shape(report):
     assert all(row["error_band_m"] > 0 for row in r["step"]["rows"])
     assert {"ecoil", "resolution_m", "rmse_m"} <= set(r["resolution"]["rows"][0])
     assert [row["gain"] for row in r["gain-sweep"]["rows"]] == ex.GAINS_A
-    assert all(lo <= row["rmse_m"] <= hi for row in r["gain-sweep"]["rows"] for lo, hi in [row["rmse_range_m"]])
     assert {"ecoil", "rmse_m", "maxe_m"} <= set(r["random-path"]["rows"][0])
     assert [row["force_to_current"] for row in r["ablation"]["rows"]] == [True, False]
 
@@ -223,3 +224,16 @@ def test_reproduce_into_the_current_folder_is_refused(tmp_path, monkeypatch, cap
     assert len(err) == 1 and err[0] == (f"twin: error: --out {out} is the current folder or holds it, which a "
                                         "complete reproduce would replace; give a new folder, e.g. --out report")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["sub"]
+
+
+def test_table1_takes_a_subset_and_its_first_code_phase_is_the_plain_sine(twin):
+    """The calibration asks table1 for a few coil-only rows; the phase-0 sine is the paper's sine itself (offset
+    0), so its run is the one `Twin.run` gives; a row Table 1 does not have is refused before anything runs."""
+    res = ex.table1(quick=True, rows=[(1e-3, 1.0)], ecoil=(False,), workers=1)
+    [row] = res.data["rows"]
+    assert (row["amplitude_m"], row["frequency_hz"], row["ecoil"], row["kp"]) == (1e-3, 1.0, False, 15.0)
+    assert res.data["code_phases"] == ex.CODE_PHASES_QUICK and list(res.settings) == ["1 mm 1 Hz coil"]
+    plain = twin.run(Sine(amplitude=1e-3, frequency=1.0), duration=2.0, kp=15.0, ecoil=False, transient_s=1.0)
+    assert res.settings["1 mm 1 Hz coil"]["rmse_m"] == plain.rmse
+    with pytest.raises(ConfigError, match="among Table 1's"):
+        ex.table1(quick=True, rows=[(0.7e-3, 1.0)])

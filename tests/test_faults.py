@@ -138,12 +138,12 @@ def _limits(**kw):
 
 def test_safety_trips_on_a_frozen_count_and_a_dac_at_its_end_and_latches():
     m = SafetyMonitor(_limits())
-    for k in range(30):  # the reference moves 20 nm per sample; the count never changes and no alarm
-        codes = m.check(0, False, k * 20e-9, (5, 6))
+    for k in range(30):  # the reference moves 25 nm per sample; the count never changes and no alarm
+        codes = m.check(0, False, k * 25e-9, (5, 6))
         if m.trip:
             break
-    # the reference leaves the 100 nm band at k = 6 (120 nm); 10 samples later the count is frozen
-    assert m.trip.reason.startswith("frozen count") and m.trip.t_s == pytest.approx(0.016)
+    # the reference leaves the 100 nm band at k = 5 (125 nm); 10 samples later the count is frozen
+    assert m.trip.reason.startswith("frozen count") and m.trip.t_s == pytest.approx(0.015)
     assert codes == (-39, 0) and m.check(0, False, 0.0, (5, 6)) == (-39, 0)  # latched
     m.reset()
     for k in range(30):
@@ -161,6 +161,10 @@ def test_a_stage_resting_on_one_count_may_start_a_ramp():
         m.check(0, False, 0.0, (5, 6))
     for k in range(1, 12):
         m.check(0 if k <= 2 else 6250 * (k - 2), False, k * 62.5e-6, (5, 6))
+    assert m.trip is None
+    m.reset()  # a reference that leaves the band and comes back (a dither of 150 nm) restarts the wait
+    for k in range(40):
+        m.check(0, False, 150e-9 if k % 8 < 6 else 0.0, (5, 6))
     assert m.trip is None
 
 

@@ -112,7 +112,7 @@ def test_compare_cli(tmp_path):
     assert same.returncode == 2 and "two different parameter sets" in same.stderr
 
 
-def test_realtime_pacing_holds_each_batch_until_the_wall_clock_catches_up(result):
+def test_realtime_pacing_holds_each_batch_until_the_wall_clock_catches_up():
     """The loop hands over 1000 samples per simulated second, each after 0.05 s of computing: at 1x the pacer
     waits 0.999 s after the first batch (its samples span 0 ... 0.999 s) and 0.95 s after each later one; at 2x,
     half of the simulated time."""

@@ -3,8 +3,9 @@
 The twin runs several times faster than the stage it simulates, so a live view (``twin run ... --connect``)
 would receive a long run at once. ``WallClockPace`` is a loop observer (``twin.sim.loop.Observer``): each time
 the loop hands over samples (every simulated second), it sleeps until the wall time since the first hand-over
-has caught up with the simulated time since then, divided by ``speed``. It changes nothing in the run's
-physics or results, only when its samples reach the other observers (which come before it in the tuple).
+has caught up with the simulated time from the first handed-over sample to the last, divided by ``speed``. It
+changes nothing in the run's physics or results, only when its samples reach the other observers (which come
+before it in the tuple).
 """
 from __future__ import annotations
 

@@ -17,7 +17,9 @@ controller carries the identified model (0.085 kg, 9.243 N s/m, 1691 N/m) and th
   the mean squared log-ratio twin / paper, first with the quick experiments; the grid points within
   ``SHORTLIST`` of the lowest quick cost are measured again with the full-length ones, and on those costs each N
   takes its best hysteresis, and of the N within ``COST_TIE`` of the lowest cost the one with the most phase
-  margin at the paper's Kp 175 coil-only is kept (measured on the twin, ``analyze_loop``).
+  margin at the paper's Kp 175 coil-only is kept (measured on the twin, ``analyze_loop``). The grid runs on the
+  asymmetry bisected before it (N = 150, no hysteresis); the asymmetry is bisected again on the chosen values.
+  ``calibration.json`` keeps the grid's and the shortlist's costs.
 
 The validation set (Table 1's 5 and 10 Hz coil-only rows, the step band) is never looked at here until the
 end, where every target is measured once with the full-length experiments and written, fit and validation
@@ -62,8 +64,9 @@ COST_TIE = 0.10
 # assumed: the grid's short runs (quick experiments: 2 s sines, 4 code phases) shortlist the grid points whose
 # cost is within this fraction of the lowest; the shortlist is re-measured with the full-length experiments (the
 # numbers the report shows), and the choice is made on those. The same point's quick and full-length costs
-# differed by up to 25 %.
-SHORTLIST = 0.25
+# differed by up to 25 %; with two points off by that much in opposite directions, (1 + 0.25) / (1 - 0.25) - 1
+# = 2/3 keeps every point that could be the best at full length.
+SHORTLIST = 2 / 3
 FIT_ROWS = [(a, f) for a, f in ex.TABLE1_ROWS if f == 1.0]
 VALIDATION_ROWS = [(a, f) for a, f in ex.TABLE1_ROWS if f != 1.0]
 
@@ -171,6 +174,12 @@ def _trial(ov: dict, n: float, hysteresis: float) -> dict:
     return {**ov, "control.derivative_filter_per_s": n, "mechanics.wire_hysteresis_N": hysteresis}
 
 
+def shortlist(grid: list[tuple[float, float, float]], fraction: float = SHORTLIST) -> list[tuple[float, float, float]]:
+    """The grid's (cost, N, hysteresis) within ``fraction`` of the lowest cost, lowest first."""
+    lowest = min(c for c, _, _ in grid)
+    return sorted(g for g in grid if g[0] <= lowest * (1 + fraction))
+
+
 def _most_robust_filter(grid: list[tuple[float, float, float]], ov: dict, say: Callable[[str], None]) -> tuple:
     """(N, hysteresis) from the grid's (cost, N, hysteresis): each N with its lowest-cost hysteresis; of the N
     within ``COST_TIE`` of the lowest cost, the one whose paper Kp 175 coil-only loop has the most phase margin
@@ -200,18 +209,17 @@ def _calibrate(out_dir: Path, tmp: Path, log: Callable[[str], None]) -> dict:
           "disturbances.d3.level": 0.0, "disturbances.d5.level": 0.0,
           "coil.force_table": table_path(0.08, tmp)}
     ov.update(identification_fit(ov, say))
-    gap = fit_asymmetry(ov, tmp)
-    ov["coil.force_table"] = table_path(gap, tmp)
-    say(f"asymmetry: half-gap {gap:.4f}")
+    grid_gap = fit_asymmetry(ov, tmp)
+    ov["coil.force_table"] = table_path(grid_gap, tmp)
+    say(f"asymmetry: half-gap {grid_gap:.4f} (the grid's; bisected again on the chosen values)")
     grid = []
     for n in N_GRID:
         for hyst in HYSTERESIS_GRID:
             c = cost(fit_targets(_trial(ov, n, hyst)))
             say(f"N = {n:g} 1/s, wire hysteresis {hyst * 1e3:g} mN: fit cost {c:.4f}")
             grid.append((c, n, hyst))
-    lowest = min(c for c, _, _ in grid)
     full = []
-    for c, n, hyst in sorted(g for g in grid if g[0] <= lowest * (1 + SHORTLIST)):
+    for c, n, hyst in shortlist(grid):
         full.append((cost(fit_targets(_trial(ov, n, hyst), quick=False)), n, hyst))
         say(f"shortlisted N = {n:g} 1/s, wire hysteresis {hyst * 1e3:g} mN (quick cost {c:.4f}): full-length fit "
             f"cost {full[-1][0]:.4f}")
@@ -250,7 +258,10 @@ def _calibrate(out_dir: Path, tmp: Path, log: Callable[[str], None]) -> dict:
     def rows(targets):
         return [{"target": name, "twin": t, "paper": p, "ratio": t / p} for name, t, p in targets]
 
-    report = {"values": written, "half_gap_fraction": gap, "bounds": BOUNDS, "at_bounds": at_bounds,
+    grids = {"quick_grid": [{"N_per_s": n, "wire_hysteresis_N": h, "fit_cost": c} for c, n, h in grid],
+             "full_length_shortlist": [{"N_per_s": n, "wire_hysteresis_N": h, "fit_cost": c} for c, n, h in full],
+             "grid_half_gap_fraction": grid_gap}
+    report = {"values": written, "half_gap_fraction": gap, "bounds": BOUNDS, "at_bounds": at_bounds, **grids,
               "fit_cost_mean_sq_log_ratio": cost(fit), "validation_cost_mean_sq_log_ratio": cost(validation),
               "fit_targets": rows(fit), "validation_targets": rows(validation)}
     (out_dir / "calibration.json").write_text(json.dumps(report, indent=1) + "\n")

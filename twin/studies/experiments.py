@@ -29,7 +29,7 @@ from typing import Any, Callable
 import numpy as np
 
 from controllers.errors import ConfigError
-from twin.sim.api import Twin
+from twin.sim.api import RunResult, Twin
 from twin.sim.loop import Trace
 from twin.params import TwinParams
 from twin.sim.scenario import Scenario
@@ -96,30 +96,54 @@ def table1(*, quick: bool = False, overrides: dict | None = None, seed: int = 0,
     points' force over one DAC1 code (``code_phase_offsets``); ``rmse_range_m`` and ``maxe_range_m`` give their
     min-max. ``rows`` ((amplitude m, frequency Hz), default all six) and ``ecoil`` pick a part of the table."""
     _fixed_kp(kp, "table1", f"{_PAPER_KP}; for another Kp run 'twin run sine --kp ...'")
+    rows = TABLE1_ROWS if rows is None else list(rows)
+    unknown = [row for row in rows if row not in PAPER_TABLE1_COIL_ONLY_UM]
+    if unknown or not rows:
+        raise ConfigError(f"table1 rows must be among Table 1's (amplitude m, frequency Hz) {TABLE1_ROWS}, got "
+                          f"{unknown or 'none'}")
     duration = 2.0 if quick else 5.0
     ov = _overrides(overrides)
     offsets = code_phase_offsets(quick, overrides)
-    configs = [Scenario(Sine(amplitude=a - offset, frequency=f), duration, ecoil=ec, seed=seed, kp=paper_kp(f),
+
+    def sine(row: tuple[float, float, bool], j: int, offset: float) -> Scenario:
+        a, f, ec = row
+        return Scenario(Sine(amplitude=a - offset, frequency=f), duration, ecoil=ec, seed=seed, kp=paper_kp(f),
                         transient_s=1.0, overrides=ov,
                         label=_phase_label(f"{a * 1e3:g} mm {f:g} Hz {'coil+ecoil' if ec else 'coil'}", j))
-               for a, f in (rows or TABLE1_ROWS) for ec in ecoil for j, offset in enumerate(offsets)]
+
     table = []
     result = ExperimentResult("table1", {"rows": table, "duration_s": duration, "window_start_s": 1.0,
                                          "code_phases": len(offsets)})
-    outcomes = _run_all(configs, options)
-    for i in range(0, len(configs), len(offsets)):
-        cfg, first = configs[i], outcomes[i].result
-        runs = [out.result for out in outcomes[i:i + len(offsets)]]
-        rmse, maxe = [r.rmse for r in runs], [r.maxe for r in runs]
-        a, f = cfg.trajectory.amplitude, cfg.trajectory.frequency
+    for (a, f, ec), runs in _over_phases([(a, f, ec) for a, f in rows for ec in ecoil], sine, offsets, options):
+        rmse, rmse_range = _median_range([r.rmse for _, r in runs])
+        maxe, maxe_range = _median_range([r.maxe for _, r in runs])
         paper = PAPER_TABLE1_COIL_ONLY_UM[(a, f)]
-        table.append({"amplitude_m": a, "frequency_hz": f, "ecoil": cfg.ecoil, "kp": cfg.kp,
-                      "rmse_m": float(np.median(rmse)), "maxe_m": float(np.median(maxe)),
-                      "rmse_range_m": [min(rmse), max(rmse)], "maxe_range_m": [min(maxe), max(maxe)],
-                      "paper_rmse_m": None if cfg.ecoil else paper[0] * 1e-6,
-                      "paper_maxe_m": None if cfg.ecoil else paper[1] * 1e-6})
-        result.keep(cfg.label, first)
+        table.append({"amplitude_m": a, "frequency_hz": f, "ecoil": ec, "kp": runs[0][0].kp,
+                      "rmse_m": rmse, "maxe_m": maxe, "rmse_range_m": rmse_range, "maxe_range_m": maxe_range,
+                      "paper_rmse_m": None if ec else paper[0] * 1e-6,
+                      "paper_maxe_m": None if ec else paper[1] * 1e-6})
+        result.keep(*_first(runs))
     return result
+
+
+def _over_phases(items: list, scenario: Callable[[Any, int, float], Scenario], offsets: list[float],
+                 options: Options) -> list[tuple[Any, list[tuple[Scenario, RunResult]]]]:
+    """Run ``scenario(item, phase, offset)`` for every item at every code phase (one sweep); each item with its
+    (scenario, result) pairs, phase 0 first."""
+    configs = [scenario(item, j, offset) for item in items for j, offset in enumerate(offsets)]
+    outcomes = _run_all(configs, options)
+    n = len(offsets)
+    return [(item, [(configs[i * n + j], outcomes[i * n + j].result) for j in range(n)])
+            for i, item in enumerate(items)]
+
+
+def _median_range(values: list[float]) -> tuple[float, list[float]]:
+    return float(np.median(values)), [min(values), max(values)]
+
+
+def _first(runs: list[tuple[Scenario, RunResult]]) -> tuple[str, RunResult]:
+    """The phase-0 run, which the figures show: (label, result)."""
+    return runs[0][0].label, runs[0][1]
 
 
 def error_band(trace: Trace, start_s: float, fraction: float = 0.99) -> float:
@@ -160,24 +184,24 @@ def step(*, quick: bool = False, overrides: dict | None = None, seed: int = 0, k
     duration = 1.5 if quick else 3.0
     offsets = code_phase_offsets(quick, overrides)
     settle = Step().ramp_end_s + 0.5  # the paper's 5 mm at 0.0625 m/s; the offsets shorten it by < 1 um
-    configs = [Scenario(Step(height=Step().height - offset), duration, ecoil=ec, seed=seed, kp=kp,
-                        transient_s=settle, overrides=_overrides(overrides),
+    ov = _overrides(overrides)
+
+    def ramp(ec: bool, j: int, offset: float) -> Scenario:
+        return Scenario(Step(height=Step().height - offset), duration, ecoil=ec, seed=seed, kp=kp,
+                        transient_s=settle, overrides=ov,
                         label=_phase_label(f"step {'coil+ecoil' if ec else 'coil'}", j))
-               for ec in (False, True) for j, offset in enumerate(offsets)]
+
     rows = []
     result = ExperimentResult("step", {"rows": rows, "settled_from_s": settle, "duration_s": duration,
                                        "code_phases": len(offsets)})
-    outcomes = _run_all(configs, options)
-    for ec in (False, True):
-        runs = [(cfg, out) for cfg, out in zip(configs, outcomes) if cfg.ecoil == ec]
-        bands = [error_band(out.result.trace, settle) for _, out in runs]
-        first = runs[0][1].result
-        rows.append({"ecoil": ec, "error_band_m": float(np.median(bands)),
-                     "error_band_range_m": [min(bands), max(bands)],
+    for ec, runs in _over_phases([False, True], ramp, offsets, options):
+        band, band_range = _median_range([error_band(r.trace, settle) for _, r in runs])
+        label, first = _first(runs)
+        rows.append({"ecoil": ec, "error_band_m": band, "error_band_range_m": band_range,
                      "rmse_m": first.rmse, "maxe_m": first.maxe,
                      "paper_error_band_m": PAPER["step_band_m"][ec],
                      "overspeed_samples": sum(e.samples for e in first.events if e.kind == "encoder_overspeed")})
-        result.keep(runs[0][0].label, first)
+        result.keep(label, first)
     return result
 
 
@@ -212,41 +236,39 @@ def resolution(*, quick: bool = False, overrides: dict | None = None, seed: int 
                **options: Any) -> ExperimentResult:
     """Resolution: the smallest staircase step resolved, 10-200 nm, coil vs coil + e-coil (Sec. 4.4, Fig. 12).
 
-    A height counts as resolved when it is at at least half of the DAC1 code's phases (``code_phase_offsets``)."""
+    A height counts as resolved when it is at at least half of the DAC1 code's phases (``code_phase_offsets``);
+    the RMSE of each height is the median over them."""
     heights = [h for h in RESOLUTION_HEIGHTS_M if not quick or h in (10e-9, 20e-9, 30e-9, 50e-9, 70e-9, 100e-9, 200e-9)]
     offsets = code_phase_offsets(quick, overrides)
     ov = _overrides(overrides)
-    configs = []
-    for ec in (False, True):
-        for h in heights:
-            for j, offset in enumerate(offsets):
-                st = _stairs(h, quick, offset)
-                configs.append(Scenario(st, _stairs_duration(st), ecoil=ec, seed=seed, kp=kp, transient_s=st.start,
-                                        overrides=ov,
-                                        label=_phase_label(f"{h * 1e9:g} nm {'coil+ecoil' if ec else 'coil'}", j)))
-    outcomes = _run_all(configs, options)
+
+    def staircase(item: tuple[bool, float], j: int, offset: float) -> Scenario:
+        ec, h = item
+        st = _stairs(h, quick, offset)
+        return Scenario(st, _stairs_duration(st), ecoil=ec, seed=seed, kp=kp, transient_s=st.start, overrides=ov,
+                        label=_phase_label(f"{h * 1e9:g} nm {'coil+ecoil' if ec else 'coil'}", j))
+
     rows, per_height = [], []
     result = ExperimentResult("resolution", {"rows": rows, "heights": per_height, "code_phases": len(offsets)})
+    resolved: dict[bool, float | None] = {False: None, True: None}
+    ten_nm_rmse: dict[bool, float] = {}
+    for (ec, h), runs in _over_phases([(ec, h) for ec in (False, True) for h in heights], staircase, offsets,
+                                      options):
+        judged = [staircase_resolved(r.trace, cfg.trajectory) for cfg, r in runs]
+        fraction = sum(ok for ok, _, _ in judged) / len(judged)
+        rmse = float(np.median([r.rmse for _, r in runs]))
+        per_height.append({"ecoil": ec, "step_height_m": h, "resolved": fraction >= 0.5,
+                           "resolved_fraction": fraction,
+                           "rise_error_fraction": float(np.median([r for _, r, _ in judged])),
+                           "scatter_fraction": float(np.median([q for _, _, q in judged])), "rmse_m": rmse})
+        if fraction >= 0.5 and resolved[ec] is None:
+            resolved[ec] = h
+        if h == 10e-9:
+            ten_nm_rmse[ec] = rmse
+        if h in (10e-9, 50e-9):
+            result.keep(f"{h * 1e9:g} nm {'coil+ecoil' if ec else 'coil'}", runs[0][1])
     for ec in (False, True):
-        resolved, ten_nm_rmse = None, None
-        for h in heights:
-            runs = [(cfg, out) for cfg, out in zip(configs, outcomes)
-                    if cfg.ecoil == ec and cfg.trajectory.step_height == h]
-            judged = [staircase_resolved(out.result.trace, cfg.trajectory) for cfg, out in runs]
-            fraction = sum(ok for ok, _, _ in judged) / len(judged)
-            first = runs[0][1].result
-            per_height.append({"ecoil": ec, "step_height_m": h, "resolved": fraction >= 0.5,
-                               "resolved_fraction": fraction,
-                               "rise_error_fraction": float(np.median([r for _, r, _ in judged])),
-                               "scatter_fraction": float(np.median([q for _, _, q in judged])),
-                               "rmse_m": first.rmse})
-            if fraction >= 0.5 and resolved is None:
-                resolved = h
-            if h == 10e-9:
-                ten_nm_rmse = first.rmse
-            if h in (10e-9, 50e-9):
-                result.keep(f"{h * 1e9:g} nm {'coil+ecoil' if ec else 'coil'}", first)
-        rows.append({"ecoil": ec, "resolution_m": resolved, "rmse_m": ten_nm_rmse,
+        rows.append({"ecoil": ec, "resolution_m": resolved[ec], "rmse_m": ten_nm_rmse[ec],
                      "paper_resolution_m": PAPER["resolution_m"][ec]})
     return result
 
@@ -259,22 +281,20 @@ def gain_sweep(*, quick: bool = False, overrides: dict | None = None, seed: int 
     code (``code_phase_offsets``), as for the resolution; ``rmse_range_m`` gives their min-max."""
     offsets = code_phase_offsets(quick, overrides)
     ov = _overrides(overrides)
-    configs = []
-    for a in GAINS_A:
-        for j, offset in enumerate(offsets):
-            st = _stairs(10e-9, quick, offset)
-            configs.append(Scenario(st, _stairs_duration(st), ecoil=True, seed=seed, kp=kp, gain_A=a,
-                                    transient_s=st.start, overrides=ov, label=_phase_label(f"A = {a:g}", j)))
+
+    def staircase(a: float, j: int, offset: float) -> Scenario:
+        st = _stairs(10e-9, quick, offset)
+        return Scenario(st, _stairs_duration(st), ecoil=True, seed=seed, kp=kp, gain_A=a, transient_s=st.start,
+                        overrides=ov, label=_phase_label(f"A = {a:g}", j))
+
     rows = []
     result = ExperimentResult("gain-sweep", {"rows": rows, "code_phases": len(offsets),
                                              "note": "R2 = A * RF for every A (docs/design.md, D5)"})
-    outcomes = _run_all(configs, options)
-    for a in GAINS_A:
-        runs = [(cfg, out) for cfg, out in zip(configs, outcomes) if cfg.gain_A == a]
-        rmse = [out.result.rmse for _, out in runs]
-        rows.append({"gain": a, "rmse_m": float(np.median(rmse)), "rmse_range_m": [min(rmse), max(rmse)],
-                     "maxe_m": float(np.median([out.result.maxe for _, out in runs]))})
-        result.keep(runs[0][0].label, runs[0][1].result, trace=False)
+    for a, runs in _over_phases(GAINS_A, staircase, offsets, options):
+        rmse, rmse_range = _median_range([r.rmse for _, r in runs])
+        rows.append({"gain": a, "rmse_m": rmse, "rmse_range_m": rmse_range,
+                     "maxe_m": _median_range([r.maxe for _, r in runs])[0]})
+        result.keep(*_first(runs), trace=False)
     return result
 
 
@@ -384,7 +404,7 @@ def loop_margins(*, quick: bool = False, overrides: dict | None = None, seed: in
                  **_: Any) -> ExperimentResult:
     """Margins measured on the twin (and of the analytic loop) for the PID gains of Sec. 4.2."""
     _fixed_kp(kp, "loop-margins", f"{_MARGINS_KP}; for another Kp run 'twin analyze loop --kp ...'")
-    from twin.sim.api import Twin
+    from twin.sim.api import RunResult, Twin
     from twin.studies.loop_analysis import analyze_loop
     twin = Twin(**(overrides or {}))
     rows = []

@@ -72,7 +72,8 @@ def _table1(result: ExperimentResult, caption: str) -> tuple[str, object]:
         right.legend(fontsize=6.5, loc="upper right", ncol=3)
     axes[-1][0].set_xlabel("t (s)")
     axes[-1][1].set_xlabel("t (s)")
-    _finish(fig, "Figs. 9-10: tracking error of the Table 1 sines, coil (blue) vs coil + e-coil (orange)", caption)
+    _finish(fig, "Figs. 9-10: tracking error of the Table 1 sines, coil (blue) vs coil + e-coil (orange); the first "
+                 f"of {data['code_phases']} code phases (the table's numbers are their medians)", caption)
     return "fig9_10_table1", fig
 
 
@@ -131,7 +132,8 @@ def _resolution(result: ExperimentResult, caption: str) -> tuple[str, object]:
         ax.set_ylabel("position (nm)")
         ax.legend(fontsize=7, loc="upper left", ncol=2)
     axes[-1].set_xlabel("t (s)")
-    _finish(fig, "Fig. 12: resolution (staircases of 10 nm and 50 nm steps)", caption)
+    _finish(fig, "Fig. 12: resolution (staircases of 10 nm and 50 nm steps, the first of "
+                 f"{result.data['code_phases']} code phases)", caption)
     return "fig12_resolution", fig
 
 

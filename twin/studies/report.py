@@ -139,8 +139,8 @@ def _table1(d: dict) -> list[str]:
     return _table(header, rows) + [
         f"RMSE/MAXE over [{d['window_start_s']:g}, {d['duration_s']:g}] s, each the median over {d['code_phases']} "
         "sines whose amplitudes, a whole number of encoder counts apart, spread the turning points' force over one "
-        "DAC1 code (docs/design.md, Experiments and metrics); the figure shows the first of them. A single run's "
-        f"coil-only MAXE over the paper's ranges over these sines as: {spread}.", "",
+        "DAC1 code (docs/design.md, Experiments and metrics); the figure shows the first of them. Coil-only MAXE "
+        f"of a single run over the paper's, min-max over these sines: {spread}.", "",
         "![Table 1 errors](fig9_10_table1.png)", ""]
 
 
@@ -161,7 +161,7 @@ def _resolution(d: dict) -> list[str]:
                     _ratio(r["resolution_m"], r["paper_resolution_m"]), FITTED, _nm(r["rmse_m"])]
                    for r in d["rows"]]) + [
         f"A height counts as resolved when at least half of {d['code_phases']} staircases, whose bases spread the "
-        "holding force over one DAC1 code, resolve it; the RMSE and the figure are the first staircase's. "
+        "holding force over one DAC1 code, resolve it; the RMSE is their median, the figure the first staircase. "
         "Staircases resolved, by height: " + "; ".join(_config(r) + " " + ", ".join(
             f"{_nm(h['step_height_m'])} nm {round(h['resolved_fraction'] * d['code_phases'])}" for h in d["heights"]
             if h["ecoil"] == r["ecoil"] and h["step_height_m"] <= 100e-9) for r in d["rows"])
