@@ -161,7 +161,7 @@ def test_saved_run_in_the_web_viewer(browser, tmp_path):
 def test_live_run_grows_in_the_web_viewer(browser, tmp_path):
     """A 40 s run paced to the wall clock (--realtime) streams with --connect into the open page, and its plots
     grow: screenshots from the run's start until the view settles show the plots drawn, and changing. Unpaced,
-    the twin (about 5x faster than real time on 2 loaded cores) can finish before the software-rendered viewer
+    the twin (tens of times faster than real time) can finish before the software-rendered viewer
     draws its first frame, which then shows the whole run at once."""
     server, url, proxy = serve_web()
     run = None
