@@ -32,7 +32,7 @@ from twin.plant.coil_current import CoilCurrentSteps, stepped_in_c
 from twin.hardware.electronics import CurrentDriveModel, Dac, DriveLag, SummingAmplifierModel
 from twin.hardware.encoder import EncoderModel
 from twin.hardware.faults import Fault, FaultSchedule
-from twin.plant.model import StagePhysics
+from twin.plant.model import StagePhysics, physics_steps_per_sample
 from twin.plant.wire import DahlHysteresis
 from twin.params import TwinParams
 
@@ -84,10 +84,7 @@ class StageHardware:
         self.params = params
         self.rng = np.random.default_rng(seed)
         ts = params.control.sample_time_s
-        self.substeps = int(round(ts / model.opt.timestep))
-        if self.substeps < 1 or abs(self.substeps * model.opt.timestep - ts) > 1e-12:
-            raise ConfigError(f"mechanics.physics_timestep_s ({model.opt.timestep:g} s) must divide the controller "
-                              f"period {ts:g} s")
+        self.substeps = physics_steps_per_sample(ts, model.opt.timestep)
         self.sample_time_s = ts
         model = copy.copy(model)
         d4 = params.disturbances.d4

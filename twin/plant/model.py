@@ -46,6 +46,15 @@ def _mujoco_warning(message: str) -> None:
 mujoco.set_mju_user_warning(_mujoco_warning)
 
 
+def physics_steps_per_sample(sample_time_s: float, timestep_s: float) -> int:
+    """MuJoCo steps per controller sample; the physics step must divide the controller period."""
+    steps = int(round(sample_time_s / timestep_s))
+    if steps < 1 or abs(steps * timestep_s - sample_time_s) > 1e-12:
+        raise ConfigError(f"mechanics.physics_timestep_s ({timestep_s:g} s) must divide the controller "
+                          f"period {sample_time_s:g} s")
+    return steps
+
+
 def build_stepping_model(params: TwinParams, table: ForceConstantTable, *, path: Path | None = None
                          ) -> mujoco.MjModel:
     """The lean, damper-compensated model that runs are stepped on (module docstring)."""
@@ -98,7 +107,7 @@ def build_model(params: TwinParams, table: ForceConstantTable, *, path: Path | N
     numeric.size = len(data)
     numeric.data = data
     # room for the drive lag's weights and each sample's state, read by coil_current.c (filled by StageHardware)
-    substeps = max(1, round(params.control.sample_time_s / mech.physics_timestep_s))
+    substeps = physics_steps_per_sample(params.control.sample_time_s, mech.physics_timestep_s)
     spec.add_numeric(name=coil_current.NUMERIC_NAME, size=coil_current.numeric_size(substeps))
     spec.nuserdata = coil_current.STATE_SIZE
     try:

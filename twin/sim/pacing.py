@@ -1,6 +1,6 @@
 """Pacing a run to the wall clock, to watch it live: one simulated second per second of wall time.
 
-The twin runs several times faster than the stage it simulates, so a live view (``twin run ... --connect``)
+The twin runs tens of times faster than the stage it simulates, so a live view (``twin run ... --connect``)
 would receive a long run at once. ``WallClockPace`` is a loop observer (``twin.sim.loop.Observer``): each time
 the loop hands over samples (every simulated second), it sleeps until the wall time since the first hand-over
 has caught up with the simulated time from the first handed-over sample to the last, divided by ``speed``. It

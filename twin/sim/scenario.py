@@ -123,7 +123,8 @@ class Scenario:
                    gain_A=_number(ctrl, "gain_A"), force_to_current=bools.get("force_to_current"),
                    transient_s=(parse_quantity(run["transient"], "time", name="transient")
                                 if "transient" in run else None),
-                   overrides=anchor_paths(flatten_overrides(data.get("parameters", {})), path.parent), label=str(run.get("label", "")),
+                   overrides=anchor_paths(flatten_overrides(data.get("parameters", {})), path.parent),
+                   label=str(run.get("label", "")),
                    controller=ctrl.get("kind"), iterations=ctrl.get("iterations"),
                    faults=_fault_list(run.get("faults", []), path), safety=bools.get("safety"))
 
