@@ -12,7 +12,7 @@ from controllers.errors import ConfigError
 from twin import Sine
 from twin.studies import experiments as ex
 from twin.studies.design import design_values, flexure_stiffness
-from twin.studies.report import reproduce
+from twin.studies.report import reproduce, write_experiment
 
 
 @pytest.fixture(scope="module")
@@ -226,10 +226,15 @@ def test_reproduce_into_the_current_folder_is_refused(tmp_path, monkeypatch, cap
     assert sorted(p.name for p in tmp_path.iterdir()) == ["sub"]
 
 
-def test_table1_takes_a_subset_and_its_first_code_phase_is_the_plain_sine(twin):
+def test_table1_takes_a_subset_and_its_first_code_phase_is_the_plain_sine(twin, tmp_path):
     """The calibration asks table1 for a few coil-only rows; the phase-0 sine is the paper's sine itself (offset
-    0), so its run is the one `Twin.run` gives; a row Table 1 does not have is refused before anything runs."""
+    0), so its run is the one `Twin.run` gives; a row Table 1 does not have is refused before anything runs. A
+    subset still writes its section and figure, with the column it did not run marked so."""
     res = ex.table1(quick=True, rows=[(1e-3, 1.0)], ecoil=(False,), workers=1)
+    written = write_experiment(res, tmp_path)
+    assert {p.name for p in written} >= {"table1.md", "fig9_10_table1.png"}
+    [line] = [ln for ln in (tmp_path / "table1.md").read_text().splitlines() if ln.startswith("| 1 | 1 | 15 |")]
+    assert line.count("not run") == 5 and "| 0.166 |" in line and "| 0.555 |" in line  # the paper's 1 mm 1 Hz row
     [row] = res.data["rows"]
     assert (row["amplitude_m"], row["frequency_hz"], row["ecoil"], row["kp"]) == (1e-3, 1.0, False, 15.0)
     assert res.data["code_phases"] == ex.CODE_PHASES_QUICK and list(res.settings) == ["1 mm 1 Hz coil"]

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from twin.sim.loop import Trace
-from twin.studies.experiments import ExperimentResult
+from twin.studies.experiments import PAPER_TABLE1_COIL_ONLY_UM, ExperimentResult
 from twin.viz.plots import error_scale, new_figure, save_figure, settings_caption
 
 GRID = {"lw": 0.4, "alpha": 0.6}
@@ -46,7 +46,7 @@ def _table1(result: ExperimentResult, caption: str) -> tuple[str, object]:
     rows = {}
     for label, st in result.settings.items():
         rows.setdefault((st["trajectory"]["amplitude"], st["trajectory"]["frequency"]), []).append(label)
-    paper = {(r["amplitude_m"], r["frequency_hz"]): r["paper_maxe_m"] for r in data["rows"] if not r["ecoil"]}
+    paper = {row: maxe_um * 1e-6 for row, (_, maxe_um) in PAPER_TABLE1_COIL_ONLY_UM.items()}
     fig = new_figure((11.5, 2.05 * len(rows) + 1.0))
     axes = fig.subplots(len(rows), 2, gridspec_kw={"width_ratios": [1, 2.4]}, squeeze=False)
     for (left, right), ((amp, freq), labels) in zip(axes, rows.items()):

@@ -123,13 +123,20 @@ def _identify(d: dict) -> list[str]:
 
 
 def _table1(d: dict) -> list[str]:
+    by_row: dict[tuple[float, float], dict[bool, dict]] = {}
+    for r in d["rows"]:
+        by_row.setdefault((r["amplitude_m"], r["frequency_hz"]), {})[r["ecoil"]] = r
     rows = []
-    for coil, both in zip(d["rows"][0::2], d["rows"][1::2]):
-        rows.append([f"{coil['amplitude_m'] * 1e3:g}", f"{coil['frequency_hz']:g}", f"{coil['kp']:g}",
-                     _um(coil["rmse_m"]), _um(coil["paper_rmse_m"]), _ratio(coil["rmse_m"], coil["paper_rmse_m"]),
-                     _um(coil["maxe_m"]), _um(coil["paper_maxe_m"]), _ratio(coil["maxe_m"], coil["paper_maxe_m"]),
-                     _table1_status(coil), _um(both["rmse_m"]), "withheld", _um(both["maxe_m"]), "withheld",
-                     _table1_status(both)])
+    for (a, f), runs in by_row.items():
+        coil, both = runs.get(False), runs.get(True)
+        kp = (coil or both)["kp"]
+        coil_cells = (["not run"] * 7 if coil is None else
+                      [_um(coil["rmse_m"]), _um(coil["paper_rmse_m"]), _ratio(coil["rmse_m"], coil["paper_rmse_m"]),
+                       _um(coil["maxe_m"]), _um(coil["paper_maxe_m"]), _ratio(coil["maxe_m"], coil["paper_maxe_m"]),
+                       _table1_status(coil)])
+        both_cells = (["not run"] * 5 if both is None else
+                      [_um(both["rmse_m"]), "withheld", _um(both["maxe_m"]), "withheld", _table1_status(both)])
+        rows.append([f"{a * 1e3:g}", f"{f:g}", f"{kp:g}", *coil_cells, *both_cells])
     header = ["stroke (mm)", "f (Hz)", "Kp", "RMSE coil (um) twin", "paper", "ratio", "MAXE coil (um) twin", "paper",
               "ratio", "coil set", "RMSE coil+e-coil (um) twin", "paper", "MAXE coil+e-coil (um) twin", "paper",
               "e-coil set"]
@@ -139,8 +146,9 @@ def _table1(d: dict) -> list[str]:
     return _table(header, rows) + [
         f"RMSE/MAXE over [{d['window_start_s']:g}, {d['duration_s']:g}] s, each the median over {d['code_phases']} "
         "sines whose amplitudes, a whole number of encoder counts apart, spread the turning points' force over one "
-        "DAC1 code (docs/design.md, Experiments and metrics); the figure shows the first of them. Coil-only MAXE "
-        f"of a single run over the paper's, min-max over these sines: {spread}.", "",
+        "DAC1 code (docs/design.md, Experiments and metrics); the figure shows the first of them."
+        + (f" Coil-only MAXE of a single run over the paper's, min-max over these sines: {spread}." if spread else ""),
+        "",
         "![Table 1 errors](fig9_10_table1.png)", ""]
 
 
