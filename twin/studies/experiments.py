@@ -48,7 +48,10 @@ PAPER = {"step_band_m": {False: 50e-9, True: 10e-9}, "resolution_m": {False: 50e
          "ablation_rmse_m": {True: 0.104e-6, False: 3.775e-6}, "ablation_maxe_m": {True: 0.2937e-6, False: 10.37e-6}}
 
 
-CODE_PHASES, CODE_PHASES_QUICK = 16, 4  # runs per metric, spread over one DAC1 code (code_phase_offsets)
+# runs per metric, spread over one DAC1 code (code_phase_offsets). 64 because a median over 16 still moved by up
+# to 5 % (a MAXE) or a whole height (the coil resolution) between two interleaved sets of 16 phases at one
+# physics step; over 64, every metric is within 2 % of its value at a 1e-5 s step (docs/design.md, D12).
+CODE_PHASES, CODE_PHASES_QUICK = 64, 4
 PAPER_KP_BY_FREQUENCY_HZ = {1.0: 15.0, 5.0: 125.0, 10.0: 175.0}  # Sec. 4.2
 # why table1 and loop-margins take no Kp (an override or --kp): one text for both refusals
 _PAPER_KP = "it uses the paper's Kp per sine frequency (15 at 1 Hz, 125 at 5 Hz, 175 at 10 Hz; Sec. 4.2)"
@@ -491,12 +494,13 @@ def summary_lines(result: ExperimentResult) -> list[str]:
                 f"  ({v['note']})" for k, v in d["values"].items()]
     lines = []
     for row in d["rows"]:
-        lines.append(", ".join(f"{k} {_fmt(k, v)}" for k, v in row.items()
+        lines.append(", ".join(_fmt(k, v) for k, v in row.items()
                                if v is not None and not isinstance(v, (list, dict))))
     return lines
 
 
 def _fmt(key: str, value: Any) -> str:
+    """``key value`` for the summary: a length key (``rmse_m``) loses its ``_m`` and is printed in um."""
     if isinstance(value, float) and key.endswith("_m"):
-        return f"{value * 1e6:.4f} um"
-    return f"{value:g}" if isinstance(value, float) else str(value)
+        return f"{key.removesuffix('_m')} {value * 1e6:.4f} um"
+    return f"{key} {value:g}" if isinstance(value, float) else f"{key} {value}"
