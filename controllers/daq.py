@@ -11,6 +11,9 @@ from dataclasses import dataclass, field
 
 from controllers.errors import check_range
 
+BITS = (2, 24)  # the resolutions and ranges a DAC may be given (also the parameter set's limits)
+HALF_RANGE_V = (1e-3, 100.0)
+
 
 @dataclass(frozen=True)
 class DacScale:
@@ -24,8 +27,8 @@ class DacScale:
     code_max: int = field(init=False)
 
     def __post_init__(self) -> None:
-        check_range("dac bits", self.bits, 2, 24, hint="a real DAC has 8 to 20 bits")
-        check_range("dac half_range_V", self.half_range_V, 1e-3, 100.0, unit="V")
+        check_range("dac bits", self.bits, *BITS, hint="a real DAC has 8 to 20 bits")
+        check_range("dac half_range_V", self.half_range_V, *HALF_RANGE_V, unit="V")
         object.__setattr__(self, "lsb_V", 2.0 * self.half_range_V / 2 ** self.bits)
         object.__setattr__(self, "code_min", -(2 ** (self.bits - 1)))
         object.__setattr__(self, "code_max", 2 ** (self.bits - 1) - 1)

@@ -38,6 +38,13 @@ def check_positive(name: str, value: float, *, unit: str = "", hint: str = "") -
     return v
 
 
+def check_choice(name: str, value: object, choices: tuple) -> object:
+    """Return ``value`` if it is one of ``choices``, else raise ``ConfigError``."""
+    if value not in choices:
+        raise ConfigError(f"{name} must be one of {choices}, got {value!r}")
+    return value
+
+
 def read_text(path: str | Path, kind: str, *, hint: str = "") -> str:
     """A user's text file (a CSV table, a TOML file) as a string: UTF-8, a leading byte-order mark dropped
     (spreadsheets write one); a missing file or other bytes are a ``ConfigError`` naming the file."""

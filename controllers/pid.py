@@ -19,9 +19,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from controllers.errors import ConfigError
+from controllers.errors import ConfigError, check_choice, check_range
 
 FORMS = ("printed", "parallel")
+# Far above any stable loop of this stage (Kp 175, Ki 11500 at most in the paper), yet low enough that the
+# printed form's Kp Ki and Kp Kd times a stroke-sized error stay far from float overflow, which would reach the
+# DACs as a NaN voltage.
+MAX_GAIN = 1e6
+
+
+def check_gain(name: str, value: float) -> float:
+    """Return ``value`` as float if it is a gain in [0, ``MAX_GAIN``], else raise ``ConfigError`` naming it."""
+    return check_range(name, value, 0.0, MAX_GAIN, hint="gains are >= 0 (the sign convention keeps them positive) "
+                                                      "and bounded far above any stable loop")
 
 
 @dataclass(frozen=True)
@@ -35,13 +45,9 @@ class PIDGains:
     form: str
 
     def __post_init__(self) -> None:
-        if self.form not in FORMS:
-            raise ConfigError(f"PID form must be one of {FORMS}, got {self.form!r}")
+        check_choice("PID form", self.form, FORMS)
         for name in ("kp", "ki", "kd", "derivative_filter_per_s"):
-            v = getattr(self, name)
-            if not (v >= 0 and v < float("inf")):
-                raise ConfigError(f"PID gain {name} must be finite and >= 0 (the sign convention keeps "
-                                  f"gains positive), got {v!r}")
+            check_gain(f"PID gain {name}", getattr(self, name))
 
     def effective(self) -> tuple[float, float, float]:
         """(P, Ki', Kd') of the difference equations."""

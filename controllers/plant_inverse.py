@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from controllers.errors import ConfigError, check_positive
+from controllers.errors import ConfigError, check_choice, check_positive
 
 SCHEMES = ("backward", "central")
 
@@ -46,8 +46,7 @@ class PlantInverse:
 
     def __post_init__(self) -> None:
         check_positive("sample_time_s", self.sample_time_s, unit="s")
-        if self.scheme not in SCHEMES:
-            raise ConfigError(f"derivative scheme must be one of {SCHEMES}, got {self.scheme!r}")
+        check_choice("derivative scheme", self.scheme, SCHEMES)
 
     def reset(self) -> None:
         self.previous = None

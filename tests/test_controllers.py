@@ -286,6 +286,9 @@ def test_table_arrays_are_stored_as_floats():
     assert {table.position_m.dtype, table.push_N_per_A.dtype, table.pull_N_per_A.dtype} == {np.dtype(float)}
 
 
+GAIN_HINT = "gains are >= 0 (the sign convention keeps them positive) and bounded far above any stable loop"
+
+
 @pytest.mark.parametrize("build, message", [
     (lambda: DacScale(30, 10.0), "dac bits must be in [2, 24], got 30; a real DAC has 8 to 20 bits"),
     (lambda: DacScale(16, 0.0), "dac half_range_V must be in [0.001, 100] V, got 0 V"),
@@ -304,10 +307,9 @@ def test_table_arrays_are_stored_as_floats():
                                                 "amplification, 1 to 100 in Sec. 4.4"),
     (lambda: paper_config(encoder_resolution_m=0.0), "encoder_resolution_m must be positive and finite, got 0 m"),
     (lambda: PIDGains(1.0, 0.0, 0.0, 100.0, "ideal"), "PID form must be one of ('printed', 'parallel'), got 'ideal'"),
-    (lambda: PIDGains(1.0, float("nan"), 0.0, 100.0, "printed"), "PID gain ki must be finite and >= 0 (the sign convention keeps gains "
-                                           "positive), got nan"),
-    (lambda: PIDGains(float("inf"), 0.0, 0.0, 100.0, "printed"), "PID gain kp must be finite and >= 0 (the sign convention keeps gains "
-                                          "positive), got inf"),
+    (lambda: PIDGains(1.0, float("nan"), 0.0, 100.0, "printed"), "PID gain ki must be in [0, 1e+06], got nan; " + GAIN_HINT),
+    (lambda: PIDGains(float("inf"), 0.0, 0.0, 100.0, "printed"), "PID gain kp must be in [0, 1e+06], got inf; " + GAIN_HINT),
+    (lambda: PIDGains(1e308, 0.0, 0.0, 100.0, "printed"), "PID gain kp must be in [0, 1e+06], got 1e+308; " + GAIN_HINT),
     (lambda: PID(PIDGains(1.0, 0.0, 1.0, 2000.0, "printed"), TS), "derivative filter N*Ts must be < 2 "
                                                                                 "for a stable filter, got N=2000 1/s with Ts=0.001 s"),
 ])

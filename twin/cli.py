@@ -21,14 +21,24 @@ from controllers.errors import ConfigError
 from twin.units import parse_quantity
 
 
-def _q(dimension: str, name: str):
-    def parse(text: str) -> float:
+def _checked(check, type_name: str):
+    """An argparse type from a parser that raises ConfigError: argparse then names the option and exits 2."""
+    def parse(text: str):
         try:
-            return parse_quantity(text, dimension, name=name)
+            return check(text)
         except ConfigError as exc:
             raise argparse.ArgumentTypeError(str(exc)) from None
-    parse.__name__ = dimension
+    parse.__name__ = type_name
     return parse
+
+
+def _q(dimension: str, name: str):
+    return _checked(lambda text: parse_quantity(text, dimension, name=name), dimension)
+
+
+def _gain(name: str):
+    from controllers.pid import check_gain
+    return _checked(lambda text: check_gain(name, text), "gain")
 
 
 def _whole(name: str, low: int):
@@ -44,12 +54,12 @@ def _whole(name: str, low: int):
     return parse
 
 
-def _fault(text: str):
+def _parse_fault(text: str):
     from twin.hardware.faults import parse_fault
-    try:
-        return parse_fault(text)
-    except ConfigError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
+    return parse_fault(text)
+
+
+_fault = _checked(_parse_fault, "fault")
 
 
 def _fault_kinds() -> list[str]:
@@ -572,10 +582,10 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--current", type=_q("current", "--current"), required=True, help="coil current, e.g. 0.1A")
             continue
         p.add_argument("--no-ecoil", dest="ecoil", action="store_false", help="coil only (no electronic coil)")
-        p.add_argument("--kp", type=float, help=f"PID Kp (default {paper.kp:g}; the paper used 125 at 5 Hz, "
+        p.add_argument("--kp", type=_gain("--kp"), help=f"PID Kp (default {paper.kp:g}; the paper used 125 at 5 Hz, "
                                                  "175 at 10 Hz)")
-        p.add_argument("--ki", type=float, help=f"PID Ki (default {paper.ki:g})")
-        p.add_argument("--kd", type=float, help=f"PID Kd (default {paper.kd:g})")
+        p.add_argument("--ki", type=_gain("--ki"), help=f"PID Ki (default {paper.ki:g})")
+        p.add_argument("--kd", type=_gain("--kd"), help=f"PID Kd (default {paper.kd:g})")
         p.add_argument("--gain-a", type=float, help=f"electronic-coil amplification A (default {paper.gain_A:g})")
         p.add_argument("--no-force-to-current", action="store_true",
                        help=f"use the average {paper.average_N_per_A:g} N/A (Fig. 6b ablation)")
@@ -624,7 +634,7 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--quick", action="store_true", help="shorter runs (same physics)")
     _add_seed(exp, "every run's noise", "; monte-carlo and sensitivity draw their stages with it too, so there it "
               "always matters")
-    exp.add_argument("--kp", type=float, default=None, help="PID Kp of every closed-loop run (default 15; "
+    exp.add_argument("--kp", type=_gain("--kp"), default=None, help="PID Kp of every closed-loop run (default 15; "
                      "table1 and loop-margins keep the paper's Kp per frequency and identify runs open loop: they "
                      "refuse it; phase-lag's sines keep the paper's Kp, its random path takes it)")
     exp.add_argument("--out", metavar="DIR", help="also write NAME.json, NAME.md and the figures to DIR")
@@ -656,7 +666,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     ana = sub.add_parser("analyze", help="measure the loop on the twin: L, S, T and margins (beyond the paper)")
     ana.add_argument("what", choices=["loop"])
-    ana.add_argument("--kp", type=float, default=None, help="PID Kp (default 15)")
+    ana.add_argument("--kp", type=_gain("--kp"), default=None, help="PID Kp (default 15)")
     ana.add_argument("--no-ecoil", dest="ecoil", action="store_false", help="coil only")
     ana.add_argument("--quick", action="store_true", help="10 excitation periods instead of 30")
     ana.add_argument("--out", metavar="DIR", help="write loop.json and loop.png (Bode and Nyquist) here")

@@ -15,7 +15,10 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Iterator
 
-from controllers.errors import ConfigError, check_positive, check_range, read_text
+from controllers.daq import BITS, HALF_RANGE_V
+from controllers.errors import ConfigError, check_choice, check_positive, check_range, read_text
+from controllers.pid import FORMS, check_gain
+from controllers.plant_inverse import SCHEMES
 from twin import resources
 
 CALIBRATED = "calibrated: assets/calibrated.toml, written by `twin calibrate`"
@@ -145,7 +148,8 @@ class Dacs:
     dnl_lsb: float = _v(0.0, "option: rms differential nonlinearity per code, LSB; off by default")
 
     def __post_init__(self) -> None:
-        check_range("dac.bits", self.bits, 2, 24)
+        check_range("dac.bits", self.bits, *BITS)
+        check_range("dac.half_range_V", self.half_range_V, *HALF_RANGE_V, unit="V")
         check_range("dac.inl_lsb", self.inl_lsb, 0.0, 16.0, unit="LSB")
         check_range("dac.dnl_lsb", self.dnl_lsb, 0.0, 4.0, unit="LSB")
 
@@ -190,9 +194,6 @@ class Disturbance:
     level: float = 0.0
     offset: float = 0.0
 
-    def __post_init__(self) -> None:
-        check_range("disturbance level", self.level, 0.0, 1e3)
-
 
 @dataclass(frozen=True)
 class Disturbances:
@@ -207,6 +208,14 @@ class Disturbances:
     d5: Disturbance = _v(Disturbance(), f"environmental force on the head (N rms); {CALIBRATED}")
     d6: Disturbance = _v(Disturbance(), "DAC2 output noise (V rms) beyond its quantization; none known")
     d7: Disturbance = _v(Disturbance(), "U3 summer output noise and offset (V); none: offset-trimmed (Sec. 2.3)")
+
+    def __post_init__(self) -> None:  # here, not in Disturbance, so that an error names which of d1-d7
+        for f in fields(self):
+            check_range(f"disturbances.{f.name}.level", getattr(self, f.name).level, 0.0, 1e3)
+        # a force-constant error: at -1 the coil would push nothing; +-50 % is far beyond the 7 % unit-to-unit
+        # spread of Sec. 3.2 (assets/tolerances.toml)
+        check_range("disturbances.d4.offset", self.d4.offset, -0.5, 0.5,
+                    hint="it is the plant's relative force-constant error, +-50 % at most")
 
     @property
     def force_gain(self) -> float:
@@ -240,6 +249,21 @@ class Control:
 
     def __post_init__(self) -> None:
         check_range("control.sample_time_s", self.sample_time_s, 1e-5, 0.1, unit="s", hint="the paper's loop runs at 1 ms")
+        for name in ("kp", "ki", "kd", "derivative_filter_per_s", "ecoil_kp", "ecoil_ki"):
+            check_gain(f"control.{name}", getattr(self, name))
+        if self.kd > 0 and not self.derivative_filter_per_s * self.sample_time_s < 2.0:
+            raise ConfigError(f"control.derivative_filter_per_s must be below 2 / control.sample_time_s = "
+                              f"{2.0 / self.sample_time_s:g} 1/s for a stable derivative filter, got "
+                              f"{self.derivative_filter_per_s:g} 1/s")
+        check_choice("control.pid_form", self.pid_form, FORMS)
+        check_choice("control.feedforward_scheme", self.feedforward_scheme, SCHEMES)
+        check_positive("control.gain_A", self.gain_A, hint="A is the e-coil's amplification, 1 to 100 in Sec. 4.4")
+        check_positive("control.average_N_per_A", self.average_N_per_A, unit="N/A")
+        check_positive("control.model_mass_kg", self.model_mass_kg, unit="kg")
+        check_range("control.model_damping_N_s_per_m", self.model_damping_N_s_per_m, 0.0, 1e4, unit="N s/m")
+        check_positive("control.model_stiffness_N_per_m", self.model_stiffness_N_per_m, unit="N/m")
+        if self.transconductance_A_per_V is not None:
+            check_positive("control.transconductance_A_per_V", self.transconductance_A_per_V, unit="A/V")
 
 
 @dataclass(frozen=True)
