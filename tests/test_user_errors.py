@@ -148,7 +148,7 @@ BAD = [
     (["run", "file", "{tmp}/at3mm.csv"], ["starts at 3 mm", "--ramp-in"]),
     (["run", "sine", "--amplitude", "6mm"], ["6 mm", "+-5 mm stroke"]),
     (["run", "sine", "--frequency", "-1Hz"], ["frequency must be positive", "got -1"]),
-    (["run", "sine", "--duration", "0s"], ["duration must be in [1e-06, 3600] s, got 0 s"]),
+    (["run", "sine", "--duration", "0s"], ["duration must be in [0.001, 3600] s, got 0 s"]),
     (["run", "sine", "--amplitude", "nanmm"], ["not a number"]),
     (["run", "sine", "--kp", "-3"], ["kp", "-3"]),
     (["run", "spiral"], ["invalid choice: 'spiral'"]),

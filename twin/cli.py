@@ -185,6 +185,7 @@ def _cmd_run(args: argparse.Namespace) -> None:
     from twin.progress import Progress
     from twin.viz.streaming import run_stream
     from twin.sim.loop import check_trace_path
+    from twin.sim.scenario import check_duration
     if args.save_trace:
         check_trace_path(args.save_trace)  # before the run, not after it
         _check_writable(args.save_trace, "--save-trace")
@@ -209,6 +210,7 @@ def _cmd_run(args: argparse.Namespace) -> None:
     else:
         scenario = _scenario(args)
         traj, params = scenario.trajectory, tw.variant(scenario.overrides).params
+        check_duration(scenario.duration, params.control.sample_time_s)
         traj.validate(scenario.duration, stroke_m=params.mechanics.stroke_m,  # before a viewer opens
                       max_speed_m_per_s=params.encoder.max_speed_m_per_s, sample_time_s=params.control.sample_time_s)
         peak = float(np.max(np.abs(traj.position(np.arange(0.0, scenario.duration, 1e-3)))))
@@ -563,6 +565,7 @@ def build_parser() -> argparse.ArgumentParser:
         "scenario": "a whole run (trajectory, duration, gains, seed, parameters) from a TOML file",
     }
     from twin.params import Control
+    from twin.sim.trajectories import RandomPath, Sine, Staircase, Step
     paper = Control()
     for name, help_text in specs.items():
         p = traj.add_parser(name, help=help_text, description=help_text)
@@ -606,23 +609,33 @@ def build_parser() -> argparse.ArgumentParser:
                        help="the controller's safety layer (default: on when a --fault is given)")
         p.add_argument("--ramp-in", type=_q("time", "--ramp-in"), default=0.0,
                        help="blend the reference in from rest over this time (quintic, jerk-limited), e.g. 0.2s; "
-                            "needed for references starting more than 1 mm away from 0 (default: none)")
+                            "needed for references starting more than 1 mm away from 0 (default 0: none; a "
+                            "negative time is refused)")
         if name == "sine":
-            p.add_argument("--amplitude", type=_q("length", "--amplitude"), default=0.5e-3, help="default 0.5mm")
-            p.add_argument("--frequency", type=_q("frequency", "--frequency"), default=1.0, help="default 1Hz")
-            p.add_argument("--offset", type=_q("length", "--offset"), default=0.0, help="default 0")
+            p.add_argument("--amplitude", type=_q("length", "--amplitude"), default=Sine.amplitude,
+                           help="default 0.5mm (as in a scenario file)")
+            p.add_argument("--frequency", type=_q("frequency", "--frequency"), default=Sine.frequency,
+                           help="default 1Hz (as in a scenario file)")
+            p.add_argument("--offset", type=_q("length", "--offset"), default=Sine.offset, help="default 0")
         elif name == "step":
-            p.add_argument("--height", type=_q("length", "--height"), default=5e-3, help="default 5mm")
-            p.add_argument("--speed", type=_q("speed", "--speed"), default=0.0625, help="ramp speed, default 0.0625m/s")
-            p.add_argument("--start", type=_q("time", "--start"), default=0.1, help="default 0.1s")
+            p.add_argument("--height", type=_q("length", "--height"), default=Step.height, help="default 5mm")
+            p.add_argument("--speed", type=_q("speed", "--speed"), default=Step.speed,
+                           help="ramp speed, default 0.0625m/s")
+            p.add_argument("--start", type=_q("time", "--start"), default=Step.start, help="default 0.1s")
         elif name == "staircase":
-            p.add_argument("--step-height", type=_q("length", "--step-height"), default=10e-9, help="default 10nm")
-            p.add_argument("--dwell", type=_q("time", "--dwell"), default=0.2, help="default 0.2s")
-            p.add_argument("--steps", type=_whole("--steps", 1), default=5, help="steps up (then as many down), default 5")
+            p.add_argument("--step-height", type=_q("length", "--step-height"), default=Staircase.step_height,
+                           help="default 10nm")
+            p.add_argument("--dwell", type=_q("time", "--dwell"), default=Staircase.dwell, help="default 0.2s")
+            p.add_argument("--steps", type=_whole("--steps", 1), default=Staircase.steps,
+                           help="steps up (then as many down), default 5")
         elif name == "random":
-            p.add_argument("--amplitude", type=_q("length", "--amplitude"), default=1e-3, help="peak, default 1mm")
-            p.add_argument("--bandwidth", type=_q("frequency", "--bandwidth"), default=2.0, help="default 2Hz")
-            p.add_argument("--path-seed", type=_whole("--path-seed", 0), default=0, help="seed of the path (default 0)")
+            p.add_argument("--amplitude", type=_q("length", "--amplitude"), default=RandomPath.amplitude,
+                           help="scale: the path's peak over its first 60 s (the default 3 s path reaches 0.89 "
+                                "of it, a run past 60 s may exceed it), default 1mm")
+            p.add_argument("--bandwidth", type=_q("frequency", "--bandwidth"), default=RandomPath.bandwidth,
+                           help="highest frequency of the path, below the loop's Nyquist frequency, default 2Hz")
+            p.add_argument("--path-seed", type=_whole("--path-seed", 0), default=RandomPath.seed,
+                           help="seed of the path (default 0)")
         elif name == "file":
             p.add_argument("path", help="CSV file with header time_s,position_m")
     run.set_defaults(func=_cmd_run)

@@ -38,7 +38,7 @@ from twin.hardware.stage_hardware import Event, StageHardware
 from twin.sim.loop import LOST_TRACKING_M, Metrics, Observer, Trace, metrics, run_closed_loop
 from twin.plant.model import build_model, build_stepping_model
 from twin.params import TwinParams
-from twin.sim.scenario import Scenario
+from twin.sim.scenario import Scenario, check_duration
 from twin.sim.trajectories import Trajectory
 
 DEFAULT_TRANSIENT_S = 1.0  # s excluded from the metrics: the integrator's start-up (the 1 Hz sines' first period)
@@ -216,7 +216,7 @@ class Twin:
     def _run(self, sc: Scenario, observers: tuple[Observer, ...],
              progress: Callable[[float], None] | None) -> RunResult:
         ts = self.params.control.sample_time_s
-        check_range("duration", sc.duration, ts, 3600.0, unit="s", hint="give a duration of at least one sample")
+        check_duration(sc.duration, ts)
         trajectory = sc.trajectory
         trajectory.validate(sc.duration, stroke_m=self.params.mechanics.stroke_m,
                             max_speed_m_per_s=self.params.encoder.max_speed_m_per_s, sample_time_s=ts)
@@ -290,7 +290,7 @@ class Twin:
                       observers: tuple[Observer, ...] = ()) -> tuple[Trace, list[Event]]:
         """Drive a constant current, or one current per sample (A, shape (n,)), through DAC1; no feedback."""
         ts = self.params.control.sample_time_s
-        check_range("duration", duration, ts, 3600.0, unit="s")
+        check_duration(duration, ts)
         n = int(math.floor(duration / ts + 1e-9))
         config = self.controller_config(ecoil=False)
         currents = np.broadcast_to(np.asarray(current_A, dtype=float), (n,)) if np.ndim(current_A) == 0 \

@@ -10,8 +10,8 @@ what ``Twin.run`` takes and what a sweep ships to its workers. ``None`` means "t
 TOML form (numbers in SI units, or strings with a unit suffix as on the command line)::
 
     [trajectory]
-    kind = "sine"            # sine | step | staircase | random | file
-    amplitude = "0.5mm"
+    kind = "sine"            # sine | step | staircase | random | file (a file needs path = "ref.csv")
+    amplitude = "0.5mm"      # a sine's defaults, as for twin run sine: 0.5mm, 1Hz
     frequency = "10Hz"
 
     [run]
@@ -29,11 +29,12 @@ TOML form (numbers in SI units, or strings with a unit suffix as on the command 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import MISSING, dataclass, fields
 from pathlib import Path
 from typing import Any
 
 from controllers.errors import ConfigError, check_range
+from controllers.pid import check_gain
 from twin.hardware.faults import Fault, faults_from
 from twin.params import anchor_path, anchor_paths, flatten_overrides, parse_bool, read_toml
 from twin.sim.trajectories import FileReference, RandomPath, Sine, Staircase, Step, Trajectory
@@ -45,6 +46,14 @@ TRAJECTORIES: dict[str, type[Trajectory]] = {"sine": Sine, "step": Step, "stairc
 _DIMENSIONS = {"amplitude": "length", "offset": "length", "height": "length", "step_height": "length",
                "frequency": "frequency", "bandwidth": "frequency", "speed": "speed", "start": "time",
                "dwell": "time", "fade": "time"}
+
+MAX_DURATION_S = 3600.0
+
+
+def check_duration(duration_s: float, sample_time_s: float) -> float:
+    """A run's length, from one sample of the loop to an hour: the one range every run is held to."""
+    return check_range("duration", duration_s, sample_time_s, MAX_DURATION_S, unit="s",
+                       hint="give e.g. --duration 3s (duration = \"3s\" in a scenario file)")
 
 
 @dataclass(frozen=True)
@@ -72,7 +81,9 @@ class Scenario:
         if not isinstance(self.trajectory, Trajectory):
             raise ConfigError(f"trajectory must be a twin trajectory (Sine, Step, ...), got "
                               f"{type(self.trajectory).__name__}")
-        check_range("duration", self.duration, 1e-6, 3600.0, unit="s", hint="give e.g. duration = 3.0")
+        if isinstance(self.duration, bool) or not isinstance(self.duration, (int, float)) \
+                or not math.isfinite(self.duration):
+            raise ConfigError(f"duration must be a number of seconds, got {self.duration!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ConfigError(f"seed must be a non-negative integer, got {self.seed!r}")
         for name in ("ecoil", "force_to_current"):
@@ -81,11 +92,17 @@ class Scenario:
                 raise ConfigError(f"{name} must be true or false, got {value!r}")
         for name in ("kp", "ki", "kd", "gain_A", "transient_s"):
             value = getattr(self, name)
-            if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+            if value is None:
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ConfigError(f"{name} must be a number, got {value!r}")
+            if name in ("kp", "ki", "kd"):
+                check_gain(name, value)
+            elif not (math.isfinite(value) and value >= 0):
                 raise ConfigError(f"{name} must be a finite number >= 0, got {value!r}")
         object.__setattr__(self, "faults", faults_from(self.faults))
         late = [f for f in self.faults if f.start_s >= self.duration]
-        if late:
+        if late and self.duration > 0:  # else the run refuses the duration itself (check_duration)
             raise ConfigError(f"fault {late[0].kind} starts at {late[0].start_s:g} s, not before the run's end "
                               f"({self.duration:g} s)")
         if self.safety is not None and not isinstance(self.safety, bool):
@@ -116,17 +133,22 @@ class Scenario:
         seed = run.get("seed", 0)
         if isinstance(seed, bool) or not isinstance(seed, int):
             raise ConfigError(f"{path}: seed must be a non-negative integer, got {seed!r}")
-        return cls(trajectory_from_table(dict(data.get("trajectory", {})), where=str(path), folder=path.parent),
-                   parse_quantity(run["duration"], "time", name="duration"),
-                   ecoil=bools.get("ecoil", True), seed=seed,
-                   kp=_number(ctrl, "kp"), ki=_number(ctrl, "ki"), kd=_number(ctrl, "kd"),
-                   gain_A=_number(ctrl, "gain_A"), force_to_current=bools.get("force_to_current"),
-                   transient_s=(parse_quantity(run["transient"], "time", name="transient")
-                                if "transient" in run else None),
-                   overrides=anchor_paths(flatten_overrides(data.get("parameters", {})), path.parent),
-                   label=str(run.get("label", "")),
-                   controller=ctrl.get("kind"), iterations=ctrl.get("iterations"),
-                   faults=_fault_list(run.get("faults", []), path), safety=bools.get("safety"))
+        try:
+            return cls(trajectory_from_table(dict(data.get("trajectory", {})), where=str(path), folder=path.parent),
+                       parse_quantity(run["duration"], "time", name="duration"),
+                       ecoil=bools.get("ecoil", True), seed=seed,
+                       kp=_number(ctrl, "kp"), ki=_number(ctrl, "ki"), kd=_number(ctrl, "kd"),
+                       gain_A=_number(ctrl, "gain_A"), force_to_current=bools.get("force_to_current"),
+                       transient_s=(parse_quantity(run["transient"], "time", name="transient")
+                                    if "transient" in run else None),
+                       overrides=anchor_paths(flatten_overrides(data.get("parameters", {})), path.parent),
+                       label=str(run.get("label", "")),
+                       controller=ctrl.get("kind"), iterations=ctrl.get("iterations"),
+                       faults=_fault_list(run.get("faults", []), path), safety=bools.get("safety"))
+        except ConfigError as exc:  # name the file, once
+            if str(exc).startswith(f"{path}:"):
+                raise
+            raise ConfigError(f"{path}: {exc}") from None
 
     @property
     def safety_on(self) -> bool:
@@ -162,6 +184,11 @@ def trajectory_from_table(table: dict[str, Any], *, where: str = "trajectory", f
     if set(table) - accepted:
         raise ConfigError(f"{where}: unknown key(s) {sorted(set(table) - accepted)} for a {kind}; "
                           f"allowed: {sorted(accepted)}")
+    missing = [f.name for f in fields(cls) if f.init and f.default is MISSING and f.name not in table]
+    if missing:
+        raise ConfigError(f"{where}: [trajectory] {' and '.join(missing)} {'is' if len(missing) == 1 else 'are'} "
+                          f"required for kind = {kind!r}" + (", e.g. path = \"ref.csv\" (columns time_s,position_m)"
+                                                             if missing == ["path"] else ""))
     values = {}
     for key, value in table.items():
         if key == "path":

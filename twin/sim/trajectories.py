@@ -5,7 +5,7 @@ both from the parameter set (``mechanics.stroke_m``, ``encoder.max_speed_m_per_s
 A trajectory is a frozen dataclass with ``position(t)`` (vectorized over a numpy array of times, s)
 and ``validate(duration_s, stroke_m=..., max_speed_m_per_s=..., sample_time_s=...)``, which raises
 ``ConfigError`` naming the offending parameter; it also refuses what the sampled loop cannot represent (a sine
-at or above Nyquist, a stair shorter than a sample).
+or a random path's bandwidth at or above Nyquist, a stair shorter than a sample).
 ``trajectory.with_ramp_in(seconds)`` gives any of them a smooth start from rest (``RampIn``), for
 references that start away from the stage's rest position r = 0 (a sine with an offset, a CSV at 3 mm).
 """
@@ -34,8 +34,9 @@ class Trajectory:
         raise NotImplementedError
 
     def with_ramp_in(self, duration_s: float) -> "Trajectory":
-        """This trajectory blended in from rest over ``duration_s`` seconds (see ``RampIn``); 0 keeps it as is."""
-        return RampIn(self, duration_s) if duration_s > 0 else self
+        """This trajectory blended in from rest over ``duration_s`` seconds (see ``RampIn``); 0 keeps it as is, a
+        negative time is refused."""
+        return self if duration_s == 0 else RampIn(self, duration_s)
 
     def _speed_hint(self, duration_s: float, max_speed_m_per_s: float) -> str:
         return "reduce amplitude or frequency"
@@ -63,10 +64,11 @@ class Trajectory:
 
 @dataclass(frozen=True)
 class Sine(Trajectory):
-    """r = offset + amplitude * sin(2 pi f t): starts at the offset, as the paper's Figs. 9-10."""
+    """r = offset + amplitude * sin(2 pi f t): starts at the offset, as the paper's Figs. 9-10. The defaults
+    (0.5 mm, 1 Hz) are Table 1's first row, and those of ``twin run sine`` and a scenario file."""
 
-    amplitude: float
-    frequency: float
+    amplitude: float = 0.5e-3
+    frequency: float = 1.0
     offset: float = 0.0
     name: str = field(default="sine", init=False)
 
@@ -84,11 +86,7 @@ class Sine(Trajectory):
         if speed > max_speed_m_per_s * (1 + 1e-6):
             raise ConfigError(f"{self.name}: the reference moves at up to {speed:.4g} m/s (2 pi f A), faster than "
                               f"the encoder's {max_speed_m_per_s:g} m/s; reduce amplitude or frequency")
-        nyquist = 0.5 / sample_time_s
-        if self.frequency >= nyquist:
-            raise ConfigError(f"{self.name}: {self.frequency:g} Hz is at or above the {_rate(sample_time_s)} loop's "
-                              f"Nyquist frequency {nyquist:g} Hz; the loop cannot represent it (give --frequency "
-                              f"below {nyquist:g}Hz)")
+        _check_below_nyquist(self.name, self.frequency, sample_time_s, "--frequency")
         super().validate(duration_s, stroke_m=stroke_m, max_speed_m_per_s=max_speed_m_per_s,
                          sample_time_s=sample_time_s)
 
@@ -158,7 +156,9 @@ class Staircase(Trajectory):
 @dataclass(frozen=True)
 class RandomPath(Trajectory):
     """A seeded band-limited random path: ``components`` sines below ``bandwidth`` Hz with random phases
-    and 1/f amplitudes, scaled to a peak of ``amplitude`` and faded in over the first ``fade`` seconds."""
+    and 1/f amplitudes, faded in over the first ``fade`` seconds. ``amplitude`` is a scale: the unfaded path's
+    peak over its first 60 s; a shorter run's peak stays below it (the default 3 s path reaches 0.89 of it), a
+    longer one's may exceed it."""
 
     amplitude: float = 1e-3
     bandwidth: float = 2.0
@@ -171,6 +171,12 @@ class RandomPath(Trajectory):
         check_range("amplitude", self.amplitude, 0.0, 1.0, unit="m")
         check_positive("bandwidth", self.bandwidth, unit="Hz")
         check_range("components", self.components, 1, 1000)
+
+    def validate(self, duration_s: float, *, stroke_m: float, max_speed_m_per_s: float,
+                 sample_time_s: float = LOOP_SAMPLE_S) -> None:
+        _check_below_nyquist(self.name, self.bandwidth, sample_time_s, "--bandwidth")
+        super().validate(duration_s, stroke_m=stroke_m, max_speed_m_per_s=max_speed_m_per_s,
+                         sample_time_s=sample_time_s)
 
     def _terms(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         rng = np.random.default_rng(self.seed)
@@ -206,6 +212,15 @@ class FileReference(Trajectory):
         return {"name": self.name, "path": self.path}
 
 
+def _check_below_nyquist(name: str, frequency_hz: float, sample_time_s: float, option: str) -> None:
+    """Refuse a frequency at or above the sampled loop's Nyquist frequency, which the loop cannot represent."""
+    nyquist = 0.5 / sample_time_s
+    if frequency_hz >= nyquist:
+        raise ConfigError(f"{name}: {frequency_hz:g} Hz is at or above the {_rate(sample_time_s)} loop's "
+                          f"Nyquist frequency {nyquist:g} Hz; the loop cannot represent it (give {option} "
+                          f"below {nyquist:g}Hz)")
+
+
 def _rate(sample_time_s: float) -> str:
     """The loop's rate as a reader says it: '1 kHz' for 1 ms."""
     return f"{1e-3 / sample_time_s:g} kHz"
@@ -230,7 +245,7 @@ class RampIn(Trajectory):
     def __post_init__(self) -> None:
         if not isinstance(self.trajectory, Trajectory):
             raise ConfigError(f"ramp-in needs a trajectory, got {type(self.trajectory).__name__}")
-        check_positive("ramp-in", self.duration, unit="s", hint="give e.g. --ramp-in 0.2s")
+        check_positive("ramp-in", self.duration, unit="s", hint="give e.g. --ramp-in 0.2s, or 0 for none")
 
     @property
     def name(self) -> str:  # type: ignore[override]
