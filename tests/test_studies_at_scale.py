@@ -99,7 +99,7 @@ def test_bad_study_input_on_the_command_line(tmp_path):
     assert out.returncode == 2 and "unknown tolerance name(s) ['coil.turns_x']" in out.stderr
     assert "mechanics.stiffness_N_per_m" in out.stderr and "Traceback" not in out.stderr
     out = run_cli("experiment", "table1", "--runs", "3")
-    assert out.returncode == 2 and "--runs apply to the studies" in out.stderr
+    assert out.returncode == 2 and "--runs applies to monte-carlo only, not table1" in out.stderr
 
 
 def test_monte_carlo_summaries_percentiles_yield_and_failures(tmp_path):

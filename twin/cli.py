@@ -80,9 +80,12 @@ def parse_set(items: list[str] | None) -> dict[str, Any]:
 
 
 def overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
-    """Parameter overrides of ``--params FILE.toml`` then ``--set KEY=VALUE`` (later wins), as dotted keys."""
+    """Parameter overrides of each ``--params FILE.toml`` in order, then ``--set KEY=VALUE`` (later wins), as
+    dotted keys."""
     from twin.params import toml_overrides
-    overrides = toml_overrides(args.params) if getattr(args, "params", None) else {}
+    overrides: dict[str, Any] = {}
+    for path in getattr(args, "params", None) or []:
+        overrides.update(toml_overrides(path))
     overrides.update(parse_set(getattr(args, "set", None)))
     return overrides
 
@@ -237,7 +240,9 @@ def _cmd_run(args: argparse.Namespace) -> None:
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--params", metavar="TOML", help="parameter file overriding the defaults")
+    p.add_argument("--params", action="append", metavar="TOML",
+                   help="parameter file overriding the defaults (repeatable: applied in order, a later file's "
+                        "value wins; --set comes last)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override one parameter, e.g. --set control.kd=0.5 (repeatable; see 'twin model info')")
     _add_output(p)
@@ -248,8 +253,10 @@ def _add_output(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
 
-def _add_seed(p: argparse.ArgumentParser, what: str, more: str = "") -> None:
-    p.add_argument("--seed", type=_whole("--seed", 0), default=0, help=SEED_HELP.format(what=what) + more)
+def _add_seed(p: argparse.ArgumentParser, what: str, more: str = "",
+              example: str = "--set disturbances.d5.level=1e-4") -> None:
+    p.add_argument("--seed", type=_whole("--seed", 0), default=0,
+                   help=SEED_HELP.format(what=what, example=example) + more)
 
 
 def _add_workers(p: argparse.ArgumentParser) -> None:
@@ -318,8 +325,10 @@ def _rerun_target(args: argparse.Namespace):
                        stdout=bool(args.stdout), headless=bool(args.headless), magnify=args.magnify)
 
 
-STUDY_OPTIONS = ("runs", "samples", "tolerances", "sampler", "spec_rmse", "spec_maxe", "keep_traces", "method",
-                 "metric", "study_trajectory")
+_MC, _SENSITIVITY = ("monte-carlo",), ("sensitivity",)
+STUDY_OPTIONS = {"runs": _MC, "samples": _SENSITIVITY, "tolerances": _MC + _SENSITIVITY, "sampler": _MC,
+                 "spec_rmse": _MC, "spec_maxe": _MC, "keep_traces": _MC, "method": _SENSITIVITY,
+                 "metric": _SENSITIVITY, "study_trajectory": _MC + _SENSITIVITY}  # option: the studies taking it
 
 
 def _executor(args: argparse.Namespace):
@@ -332,14 +341,13 @@ def _executor(args: argparse.Namespace):
 
 
 def _study_options(args: argparse.Namespace) -> dict[str, Any]:
-    """The options of monte-carlo and sensitivity that were given; other experiments refuse them."""
-    from twin.studies.experiments import STUDIES
+    """The options of monte-carlo and sensitivity that were given; an experiment an option does not apply to
+    refuses it."""
     given = {k: getattr(args, k) for k in STUDY_OPTIONS if getattr(args, k) is not None and getattr(args, k) is not False}
-    if args.name not in STUDIES:
-        if given:
-            flags = ", ".join("--" + k.replace("study_", "").replace("_", "-") for k in given)
-            raise ConfigError(f"{flags} apply to the studies {' and '.join(STUDIES)}, not {args.name}")
-        return {}
+    for key in given:
+        if args.name not in STUDY_OPTIONS[key]:
+            raise ConfigError(f"--{key.replace('study_', '').replace('_', '-')} applies to "
+                              f"{' and '.join(STUDY_OPTIONS[key])} only, not {args.name}")
     if args.keep_traces and not args.out:
         raise ConfigError("--keep-traces writes every run's trace to the --out folder; give --out DIR")
     names = {"spec_rmse": "spec_rmse_m", "spec_maxe": "spec_maxe_m", "study_trajectory": "trajectories"}
@@ -352,7 +360,8 @@ def _cmd_experiment(args: argparse.Namespace) -> None:
     from twin.studies.experiments import EXPERIMENTS, STUDIES, SWEEPING, experiment_list, fixed_overrides, why_fixed
     from twin.viz.streaming import recording, stream_results
     if args.list:
-        print("\n".join(experiment_list()))
+        lines = experiment_list()
+        _emit(args, {"experiments": dict(line.split(None, 1) for line in lines)}, "\n".join(lines))
         return
     if args.name is None:
         raise ConfigError("give an experiment NAME (one of " + ", ".join(sorted(EXPERIMENTS)) + ") or --list")
@@ -465,19 +474,32 @@ def _cmd_reproduce(args: argparse.Namespace) -> None:
 def _cmd_plot(args: argparse.Namespace) -> None:
     from twin.sim.loop import Trace
     from twin.viz.plots import check_figure_path, plot_run, save_figure
-    out = None if args.show else check_figure_path(args.out or Path(args.trace).with_suffix(".png"))
+    out = None if args.show and not args.out else check_figure_path(args.out or Path(args.trace).with_suffix(".png"))
     if out is not None:
         _check_writable(str(out), "--out")
+    if args.show:
+        _check_display()
     trace, settings = Trace.load(args.trace)
     fig = plot_run(trace, settings, on_screen=args.show)
+    if out is not None:
+        save_figure(fig, out)
+        print(f"wrote {out}", file=sys.stderr)
+        if args.json:
+            print(json.dumps({"figure": str(out)}))
     if args.show:
         import matplotlib.pyplot as plt
         plt.show()
-        return
-    save_figure(fig, out)
-    print(f"wrote {out}", file=sys.stderr)
-    if args.json:
-        print(json.dumps({"figure": str(out)}))
+
+
+def _check_display() -> None:
+    """Refuse ``--show`` where matplotlib has no screen to draw on (no display: its backend is a file writer)."""
+    import matplotlib.pyplot as plt
+    canvas = plt.figure().canvas
+    plt.close(canvas.figure)
+    if canvas.required_interactive_framework is None:
+        raise ConfigError(f"--show needs a display, but matplotlib draws with the non-interactive "
+                          f"{plt.get_backend()} backend (no display?); drop --show to write the figure to a file "
+                          "(--out FIG), or set MPLBACKEND to a GUI backend")
 
 
 def _cmd_compare(args: argparse.Namespace) -> None:
@@ -514,6 +536,16 @@ def _cmd_calibrate(args: argparse.Namespace) -> None:
 class _Parser(argparse.ArgumentParser):
     """argparse with the twin's one-line errors (``twin: error: ...``, exit 2) instead of a usage block."""
 
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.set_defaults(_parser=self)  # the innermost (sub)command's parser wins: it names its own --help
+
+    def parse_args(self, args: Sequence[str] | None = None, namespace: argparse.Namespace | None = None):
+        parsed, extra = self.parse_known_args(args, namespace)
+        if extra:
+            parsed._parser.error(f"unrecognized arguments: {' '.join(extra)}")
+        return parsed
+
     def error(self, message: str):
         where = self.prog.removeprefix("twin").strip()
         self.exit(2, f"twin: error: {where + ': ' if where else ''}{message} (see {self.prog} --help)\n")
@@ -521,7 +553,7 @@ class _Parser(argparse.ArgumentParser):
 
 SEED_HELP = ("seed of {what} (default 0); it matters only once something is random: every noise level "
              "(disturbances.d1-d7.level), dac.dnl_lsb and summing.resistor_tolerance are 0 by default, so set one, "
-             "e.g. --set disturbances.d5.level=1e-4")
+             "e.g. {example}")
 _NEGATIVE = re.compile(r"^-(\d|\.\d)")
 
 
@@ -643,7 +675,8 @@ def build_parser() -> argparse.ArgumentParser:
     from twin.studies.experiments import EXPERIMENTS
     exp = sub.add_parser("experiment", help="run one of the paper's experiments ('twin experiment --list')")
     exp.add_argument("name", nargs="?", choices=sorted(EXPERIMENTS), help="the experiment (see --list)")
-    exp.add_argument("--list", action="store_true", help="one line per experiment, then exit")
+    exp.add_argument("--list", action="store_true", help="one line per experiment (--json: one object, name: "
+                     "description), then exit")
     exp.add_argument("--quick", action="store_true", help="shorter runs (same physics)")
     _add_seed(exp, "every run's noise", "; monte-carlo and sensitivity draw their stages with it too, so there it "
               "always matters")
@@ -687,7 +720,8 @@ def build_parser() -> argparse.ArgumentParser:
     ana.set_defaults(func=_cmd_analyze)
 
     des = sub.add_parser("design", help="the design equations of Sec. 2.1-2.3 next to the paper's values")
-    des.add_argument("--json", action="store_true")
+    des.add_argument("--json", action="store_true", help="print one JSON object on stdout: each quantity's twin "
+                     "value, the paper's, its unit and a note")
     des.set_defaults(func=_cmd_design)
 
     rep = sub.add_parser("reproduce", help="run every experiment and write report.md, results.json and figures")
@@ -715,8 +749,8 @@ def build_parser() -> argparse.ArgumentParser:
                           "(default: sine and staircase)")
     cmp.add_argument("--duration", type=_q("time", "--duration"), default=None,
                      help="run length (default: each preset's own; needed for a CSV)")
-    _add_seed(cmp, "every run's noise")
-    cmp.add_argument("--kp", type=float, default=None, help="PID Kp of every run (default: the parameter set's)")
+    _add_seed(cmp, "every run's noise", example="in A.toml or B.toml: [disturbances.d5] level = 1e-4")
+    cmp.add_argument("--kp", type=_gain("--kp"), default=None, help="PID Kp of every run (default: the parameter set's)")
     _add_workers(cmp)
     cmp.add_argument("--out", metavar="DIR", default="out/compare", help="output folder (default out/compare)")
     cmp.add_argument("--svg", action="store_true", help="the figure as SVG too")
@@ -729,8 +763,9 @@ def build_parser() -> argparse.ArgumentParser:
                                       "scale), coil current and DAC codes, captioned with the run's settings.")
     plot.add_argument("trace", metavar="RUN", help="trace file (.npz, .csv or .parquet)")
     plot.add_argument("--out", metavar="FIG", help="figure file, .png or .svg (default: RUN with .png)")
-    plot.add_argument("--show", action="store_true", help="draw on screen instead of writing a file")
-    plot.add_argument("--json", action="store_true", help="print the figure's path as JSON")
+    plot.add_argument("--show", action="store_true", help="draw on screen (needs a display) instead of writing a "
+                      "file; with --out, write FIG too")
+    plot.add_argument("--json", action="store_true", help="print the figure's path as JSON (when one is written)")
     plot.set_defaults(func=_cmd_plot)
 
     view = sub.add_parser("view", help="open a saved recording (.rrd) in the Rerun viewer",
@@ -743,9 +778,14 @@ def build_parser() -> argparse.ArgumentParser:
     view.set_defaults(func=_cmd_view)
 
     cal = sub.add_parser("calibrate", help="re-run the one global calibration of the unknowns (minutes)",
-                         description="Calibrate the derivative filter N, the force-constant asymmetry and the "
-                                     "noise levels d3, d5 on the paper's visible data (docs/design.md, "
-                                     "Calibration protocol).")
+                         description="Calibrate, once and globally, what the paper leaves open: the wires' "
+                                     "stiffness and the plant's damping (on the identification's k and c), the "
+                                     "force table's push/pull asymmetry (on the ablation), the derivative filter N "
+                                     "and the wires' hysteresis (a grid on Table 1's 1 Hz coil-only rows, the "
+                                     "resolution, the ablation and the identification); then measure the validation "
+                                     "set (Table 1's 5 and 10 Hz coil-only rows, the step band). Writes "
+                                     "force_constant.csv, calibrated.toml and calibration.json; about five minutes "
+                                     "on 2 cores (docs/design.md, Calibration protocol).")
     cal.add_argument("--out", metavar="DIR", help="write the calibration files here (default: the data folder)")
     cal.set_defaults(func=_cmd_calibrate)
     return parser
