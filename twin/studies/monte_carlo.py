@@ -41,12 +41,15 @@ SPEC_RMSE_M = 0.1e-6  # the issue's example spec: 0.1 um RMSE
 METHODS = ("sobol", "morris")
 METRICS = ("rmse", "maxe")
 MORRIS_LEVELS = 4
+# Morris' sigma is the spread of a parameter's elementary effects over the trajectories: one has no spread
+MIN_SAMPLES = {"sobol": 1, "morris": 2}
 
 
-def _count(name: str, value: Any, default: int) -> int:
+def _count(name: str, value: Any, default: int, low: int = 1, hint: str = "") -> int:
     value = default if value is None else value
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 1 <= value <= MAX_RUNS:
-        raise ConfigError(f"{name} must be an integer in [1, {MAX_RUNS}], got {value!r}")
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not low <= value <= MAX_RUNS:
+        raise ConfigError(f"{name} must be an integer in [{low}, {MAX_RUNS}], got {value!r}"
+                          + (f"; {hint}" if hint else ""))
     return int(value)
 
 
@@ -146,7 +149,9 @@ def sensitivity(*, method: str = "sobol", samples: int | None = None, trajectori
         raise ConfigError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
     if metric not in METRICS:
         raise ConfigError(f"--metric must be one of {', '.join(METRICS)}, got {metric!r}")
-    samples = _count("--samples", samples, DEFAULT_SAMPLES[(method, quick)])
+    samples = _count("--samples", samples, DEFAULT_SAMPLES[(method, quick)], MIN_SAMPLES[method],
+                     hint="Morris' sigma is the spread of each effect over the N trajectories" if method == "morris"
+                     else "")
     names = _trajectories(trajectories)
     if len(names) != 1:
         raise ConfigError(f"sensitivity analyses one trajectory at a time, got {names}")
