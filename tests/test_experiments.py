@@ -242,3 +242,13 @@ def test_table1_takes_a_subset_and_its_first_code_phase_is_the_plain_sine(twin, 
     assert res.settings["1 mm 1 Hz coil"]["rmse_m"] == plain.rmse
     with pytest.raises(ConfigError, match="among Table 1's"):
         ex.table1(quick=True, rows=[(0.7e-3, 1.0)])
+
+
+def test_reproduce_svg_writes_every_figure_as_svg_too(tmp_path, monkeypatch):
+    from twin.studies import report
+    monkeypatch.setattr(report, "ORDER", ["phase-lag"])  # it draws the one figure written apart from the others
+    out = tmp_path / "r"
+    report.reproduce(out, quick=True, workers=1, progress_enabled=False, svg=True)
+    pngs = {p.stem for p in out.glob("*.png")}
+    assert "fig_phase_lag_ilc" in pngs and {p.stem for p in out.glob("*.svg")} == pngs
+    assert (out / "fig_phase_lag_ilc.svg").read_text().lstrip().startswith("<?xml")

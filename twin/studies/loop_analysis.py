@@ -25,6 +25,7 @@ from scipy.signal import csd
 
 from controllers import StageController
 from controllers.loop_model import LoopModel
+from twin.viz.plots import save_figure
 
 LINES_HZ = (1, 200)  # excited lines, 1 Hz apart: the 1 s period's grid up to past the flexures' 117 Hz mode
 EXCITATION_RMS_N = 0.1  # assumed: moves the stage by ~1 um, 100 encoder counts, far inside the stroke
@@ -162,14 +163,13 @@ def write_loop_figure(data: dict[str, Any], path: Path) -> None:
     a3.set_title("Nyquist", fontsize=9)
     a3.legend(fontsize=7)
     fig.suptitle(f"loop at the plant input: Kp {data['kp']:g}, e-coil {'on' if data['ecoil'] else 'off'}")
-    tmp = path.with_name(path.name + ".tmp.png")
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    tmp.replace(path)
+    save_figure(fig, path)
     plt.close(fig)
 
 
 def write_convergence_figure(phase_lag: dict[str, Any], path: Path) -> None:
-    """RMSE per ILC trial for each reference of the phase-lag experiment, with the PID and ZPETC levels, as PNG."""
+    """RMSE per ILC trial for each reference of the phase-lag experiment, with the PID and ZPETC levels, as PNG or
+    SVG (by the suffix of ``path``)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -181,7 +181,5 @@ def write_convergence_figure(phase_lag: dict[str, Any], path: Path) -> None:
     ax.set_ylabel("RMSE (nm)")
     ax.set_title("ILC convergence, e-coil on (trial 1 is the PID with DAC1 rounding on DAC2)", fontsize=9)
     ax.legend(fontsize=7)
-    tmp = path.with_name(path.name + ".tmp.png")
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    tmp.replace(path)
+    save_figure(fig, path)
     plt.close(fig)

@@ -375,7 +375,8 @@ def reproduce(out_dir: Path, *, quick: bool, workers: int | None = None, executo
             results[name] = result.data
             write_figures(name, result, staging, svg=svg)
             if name == "phase-lag":
-                write_convergence_figure(result.data, staging / "fig_phase_lag_ilc.png")
+                for suffix in (".png", ".svg") if svg else (".png",):
+                    write_convergence_figure(result.data, staging / f"fig_phase_lag_ilc{suffix}")
             flush()
             if on_result is not None:
                 on_result(result)
