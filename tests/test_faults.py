@@ -187,3 +187,13 @@ def test_faults_and_the_trip_are_streamed_to_rerun_as_events(twin, tmp_path):
             assert {n for n in batch.schema.names if ":" not in n and not n.startswith("rerun.")} == {"sim_time"}
     assert any("fault_encoder-dropout at 0.500 s" in t for t in texts), texts
     assert any("safety_trip at 0.500 s: encoder alarm" in t for t in texts), texts
+
+
+@pytest.mark.parametrize("ecoil, trip_ms", [(False, 17), (True, 28)])
+def test_dac1_stuck_at_1_3_s_trips_as_the_readme_says(twin, ecoil, trip_ms):
+    """README's numbers for its own command (twin run sine --duration 2.5s --fault dac1-stuck@1.3s); they depend
+    on where the sine is when DAC1 freezes (at 0.5 s: 14 and 20 ms)."""
+    r = _run(twin, "dac1-stuck@1.3s", duration=2.5, ecoil=ecoil)
+    assert r.safety_trip is not None and round((r.safety_trip.t_s - 1.3) * 1e3) == trip_ms
+    early = _run(twin, "dac1-stuck@0.5s", duration=2.5, ecoil=ecoil)
+    assert round((early.safety_trip.t_s - 0.5) * 1e3) == {False: 14, True: 20}[ecoil]
