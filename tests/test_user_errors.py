@@ -2,6 +2,7 @@
 the CLI's bad-input cases end to end, and the inputs that must give a correct result instead."""
 import json
 import math
+import os
 import subprocess
 import sys
 
@@ -83,6 +84,11 @@ def inputs(tmp_path, monkeypatch):
     (tmp_path / "at3mm.csv").write_text("time_s,position_m\n0,0.003\n1,0.003\n")
     (tmp_path / "bad.csv").write_text("time_s,position_m\n0,0\n0.1,abc\n")
     (tmp_path / "b.toml").write_text("[control]\nkd = 0.5\n")
+    sine = '[trajectory]\nkind = "sine"\n[run]\nduration = "0.2s"\n'  # the CLI's default amplitude and frequency
+    (tmp_path / "sine_kp.toml").write_text(sine + "[controller]\nkp = -1\n")
+    (tmp_path / "sine_param.toml").write_text(sine + "[parameters]\ncontrol.ecoil_kp = -1\n")
+    (tmp_path / "sine_fault.toml").write_text(sine.replace("[run]\n", '[run]\nfaults = ["zz"]\n'))
+    (tmp_path / "file_nopath.toml").write_text('[trajectory]\nkind = "file"\n[run]\nduration = "0.2s"\n')
     return tmp_path
 
 
@@ -149,6 +155,42 @@ BAD = [
     (["run", "sine", "--amplitude", "6mm"], ["6 mm", "+-5 mm stroke"]),
     (["run", "sine", "--frequency", "-1Hz"], ["frequency must be positive", "got -1"]),
     (["run", "sine", "--duration", "0s"], ["duration must be in [0.001, 3600] s, got 0 s"]),
+    (["run", "sine", "--duration", "0.5ms"], ["duration must be in [0.001, 3600] s, got 0.0005 s"]),  # one range
+    (["run", "open-loop", "--current", "0.1A", "--duration", "0s"], ["duration must be in [0.001, 3600] s"]),
+    (["run", "scenario", "{tmp}/sine_kp.toml"], ["sine_kp.toml: kp must be in [0, 1e+06], got -1"]),
+    (["run", "scenario", "{tmp}/sine_param.toml"], ["control.ecoil_kp must be in [0, 1e+06], got -1"]),
+    (["run", "scenario", "{tmp}/sine_fault.toml"], ["sine_fault.toml: ", "'zz' is not KIND@T"]),
+    (["run", "scenario", "{tmp}/file_nopath.toml"], ["file_nopath.toml: [trajectory] path is required for "
+                                                      "kind = 'file'"]),
+    (["run", "sine", "--kp", "1e308"], ["--kp must be in [0, 1e+06], got 1e+308", "far above any stable loop"]),
+    (["run", "sine", "--ki", "inf"], ["--ki must be in [0, 1e+06], got inf"]),
+    (["run", "sine", "--set", "control.kp=1e308"], ["control.kp must be in [0, 1e+06], got 1e+308"]),
+    (["experiment", "step", "--kp", "1e308"], ["--kp must be in [0, 1e+06], got 1e+308"]),
+    (["run", "sine", "--ramp-in", "-1s"], ["ramp-in must be positive and finite, got -1 s", "or 0 for none"]),
+    (["run", "sine", "--set", "disturbances.d4.offset=-1"], ["disturbances.d4.offset must be in [-0.5, 0.5], got -1",
+                                                             "force-constant error"]),
+    (["run", "sine", "--set", "disturbances.d4.offset=5"], ["disturbances.d4.offset must be in [-0.5, 0.5], got 5"]),
+    (["run", "random", "--bandwidth", "600Hz"], ["600 Hz is at or above", "Nyquist frequency 500 Hz",
+                                                 "give --bandwidth below 500Hz"]),
+    (["experiment", "sensitivity", "--quick", "--method", "morris", "--samples", "1"],
+     ["--samples must be an integer in [2, 100000], got 1", "Morris' sigma"]),
+    (["run", "sine", "--set", "control.ecoil_kp=-1"], ["control.ecoil_kp must be in [0, 1e+06], got -1"]),
+    (["run", "sine", "--set", "control.ecoil_ki=-1"], ["control.ecoil_ki must be in [0, 1e+06], got -1"]),
+    (["run", "sine", "--set", "control.model_mass_kg=-1"], ["control.model_mass_kg must be positive", "got -1 kg"]),
+    (["run", "sine", "--set", "control.model_damping_N_s_per_m=-1"],
+     ["control.model_damping_N_s_per_m must be in [0, 10000] N s/m, got -1"]),
+    (["run", "sine", "--set", "control.transconductance_A_per_V=-1"],
+     ["control.transconductance_A_per_V must be positive", "got -1 A/V"]),
+    (["run", "sine", "--set", "dac.half_range_V=-1"], ["dac.half_range_V must be in [0.001, 100] V, got -1 V"]),
+    (["run", "sine", "--set", "disturbances.d6.level=-1"], ["disturbances.d6.level must be in [0, 1000], got -1"]),
+    (["run", "sine", "--set", "control.pid_form=ideal"], ["control.pid_form must be one of", "'ideal'"]),
+    (["run", "sine", "--set", "control.derivative_filter_per_s=5000"],
+     ["control.derivative_filter_per_s must be below 2 / control.sample_time_s = 2000 1/s", "got 5000"]),
+    (["experiment", "table1", "--keep-traces"], ["--keep-traces applies to monte-carlo only, not table1"]),
+    (["experiment", "sensitivity", "--keep-traces"], ["--keep-traces applies to monte-carlo only, not sensitivity"]),
+    (["experiment", "monte-carlo", "--method", "morris"], ["--method applies to sensitivity only, not monte-carlo"]),
+    (["run", "open-loop", "--current", "0.1A", "--foo"], ["run open-loop: unrecognized arguments: --foo",
+                                                          "(see twin run open-loop --help)"]),
     (["run", "sine", "--amplitude", "nanmm"], ["not a number"]),
     (["run", "sine", "--kp", "-3"], ["kp", "-3"]),
     (["run", "spiral"], ["invalid choice: 'spiral'"]),
@@ -291,12 +333,115 @@ def test_a_mujoco_warning_is_a_divergence_and_leaves_no_log_file(twin, tmp_path,
     assert not list(tmp_path.iterdir())
 
 
+def _help(argv: list[str], capture) -> str:
+    """``twin ARGV --help`` as one line (``capture``: capsys or capfd)."""
+    with pytest.raises(SystemExit):
+        main(argv + ["--help"])
+    return " ".join(capture.readouterr().out.split())
+
+
 def test_seed_help_says_when_it_matters(capsys):
-    for argv in (["run", "sine", "--help"], ["experiment", "--help"], ["reproduce", "--help"]):
-        with pytest.raises(SystemExit):
-            main(argv)
-        text = " ".join(capsys.readouterr().out.split())
-        assert "it matters only once something is random" in text and "disturbances.d5.level=1e-4" in text
+    for argv in (["run", "sine"], ["experiment"], ["reproduce"]):
+        text = _help(argv, capsys)
+        assert "it matters only once something is random" in text and "--set disturbances.d5.level=1e-4" in text
+    text = _help(["compare"], capsys)  # compare takes no --set: its parameter sets are the two files
+    assert "it matters only once something is random" in text and "--set" not in text
+    assert "in A.toml or B.toml: [disturbances.d5] level = 1e-4" in text
+
+
+def test_help_texts_say_what_the_code_does(capsys):
+    calibrate = _help(["calibrate"], capsys)
+    assert "d3, d5" not in calibrate
+    for unknown in ("wires' stiffness", "damping", "push/pull asymmetry", "derivative filter N", "wires' hysteresis"):
+        assert unknown in calibrate
+    assert "print one JSON object on stdout" in _help(["design"], capsys)
+    assert "default 0: none; a negative time is refused" in _help(["run", "sine"], capsys)
+    random = _help(["run", "random"], capsys)
+    assert "peak, default" not in random and "its first 60 s (the default 3 s path reaches 0.89 of it" in random
+    from twin.sim.trajectories import RandomPath
+    path = RandomPath()
+    assert np.max(np.abs(path.position(np.arange(0.0, 3.0, 1e-3)))) / path.amplitude == pytest.approx(0.89, abs=0.005)
+    assert np.max(np.abs(path.position(np.arange(0.0, 60.0, 1e-3)))) == pytest.approx(path.amplitude, rel=1e-3)
+
+
+def test_a_scenario_sine_takes_the_cli_s_defaults(tmp_path):
+    from twin.cli import _trajectory, build_parser
+    from twin.sim.scenario import Scenario
+    from twin.sim.trajectories import Sine
+    (tmp_path / "s.toml").write_text('[trajectory]\nkind = "sine"\n[run]\nduration = "1s"\n')
+    assert Scenario.from_toml(tmp_path / "s.toml").trajectory == Sine() == _trajectory(build_parser().parse_args(
+        ["run", "sine"])) == Sine(amplitude=0.5e-3, frequency=1.0)
+
+
+def test_a_zero_ramp_in_is_none_and_a_negative_one_is_refused():
+    from twin.sim.trajectories import Sine
+    assert Sine().with_ramp_in(0.0) == Sine()
+    with pytest.raises(ConfigError, match="ramp-in must be positive and finite, got -0.1 s"):
+        Sine().with_ramp_in(-0.1)
+
+
+@pytest.mark.filterwarnings("ignore:Inertia matrix is too close to singular")  # MuJoCo, on a 1e300 inertia
+def test_every_parameter_error_names_the_dotted_key():
+    """A value out of range is refused by the parameter set, naming the key as the user typed it; two values are
+    refused later, by the model they make, which the message names instead."""
+    from twin import Twin
+    named_by_the_model = {"mechanics.stiffness_N_per_m", "mechanics.head_inertia_x_kg_m2"}
+    keys = [k for k in KEYS if not k.startswith("disturbances.")]
+    keys += [f"disturbances.d{n}.{field}" for n in range(1, 8) for field in ("level", "offset")]
+    for key in keys:
+        for value in (-1.0, 1e300):
+            try:
+                Twin(**{key: value}).controller_config()
+            except ConfigError as exc:
+                assert key in str(exc) or key in named_by_the_model, (key, value, str(exc))
+
+
+def test_params_files_apply_in_order_then_set(inputs, capfd):
+    (inputs / "first.toml").write_text("[control]\nkd = 0.5\nki = 100\n")
+    (inputs / "second.toml").write_text("[control]\nkd = 0.7\n")
+    code, out, err = _run_main(["model", "info", "--json", "--params", "first.toml", "--params", "second.toml",
+                                "--set", "control.ki=200"], capfd)
+    assert code == 0, err
+    values = {p["key"]: p["value"] for p in json.loads(out)["parameters"]}
+    assert (values["control.kd"], values["control.ki"]) == (0.7, 200.0)
+    assert "repeatable: applied in order" in _help(["run", "sine"], capfd)
+
+
+def test_experiment_list_json_is_one_object(capfd):
+    code, out, err = _run_main(["experiment", "--list", "--json"], capfd)
+    assert code == 0, err
+    data = json.loads(out)
+    assert set(data) == {"experiments"} and data["experiments"]["table1"].startswith("Table 1")
+
+
+def test_experiment_out_may_be_the_current_folder(tmp_path, monkeypatch, capfd):
+    """An experiment adds its few named files to --out, so the current folder is fine (reproduce refuses it: it
+    replaces the whole folder)."""
+    monkeypatch.chdir(tmp_path)
+    code, _, err = _run_main(["experiment", "identify", "--quick", "--quiet", "--out", "."], capfd)
+    assert code == 0, err
+    assert {"identify.json", "identify.md"} <= {p.name for p in tmp_path.iterdir()}
+    code, _, err = _run_main(["reproduce", "--quick", "--quiet", "--out", "."], capfd)
+    assert code == 2 and "--out . is the current folder or holds it, which a complete reproduce would replace" in err
+
+
+def test_plot_show_without_a_display_is_refused_and_with_out_writes_the_file_too(inputs, capfd, monkeypatch):
+    code, _, err = _run_main(["run", "sine", "--duration", "0.05s", "--quiet", "--save-trace", "run.npz"], capfd)
+    assert code == 0, err
+    out = subprocess.run([sys.executable, "-m", "twin", "plot", "run.npz", "--show", "--out", "a.png"],
+                         capture_output=True, text=True, timeout=120, cwd=inputs,
+                         env={**os.environ, "MPLBACKEND": "Agg"})
+    assert out.returncode == 2 and out.stderr.lower().startswith("twin: error: --show needs a display, but "
+                                                                "matplotlib draws with the non-interactive agg backend")
+    assert not (inputs / "a.png").exists()
+    import matplotlib.pyplot as plt
+    import twin.cli
+    shown = []
+    monkeypatch.setattr(twin.cli, "_check_display", lambda: None)  # as with a display
+    monkeypatch.setattr(plt, "show", lambda: shown.append(True))
+    code, _, err = _run_main(["plot", "run.npz", "--show", "--out", "a.png"], capfd)
+    assert code == 0 and err.strip() == "wrote a.png" and shown == [True]
+    assert (inputs / "a.png").read_bytes().startswith(b"\x89PNG")
 
 
 def test_a_second_reproduce_into_the_same_folder_is_refused_while_one_runs(tmp_path, capfd):
