@@ -784,7 +784,7 @@ def build_parser() -> argparse.ArgumentParser:
                                      "and the wires' hysteresis (a grid on Table 1's 1 Hz coil-only rows, the "
                                      "resolution, the ablation and the identification); then measure the validation "
                                      "set (Table 1's 5 and 10 Hz coil-only rows, the step band). Writes "
-                                     "force_constant.csv, calibrated.toml and calibration.json; about five minutes "
+                                     "force_constant.csv, calibrated.toml and calibration.json; about 16 minutes "
                                      "on 2 cores (docs/design.md, Calibration protocol).")
     cal.add_argument("--out", metavar="DIR", help="write the calibration files here (default: the data folder)")
     cal.set_defaults(func=_cmd_calibrate)

@@ -25,7 +25,7 @@ The validation set (Table 1's 5 and 10 Hz coil-only rows, the step band) is neve
 end, where every target is measured once with the full-length experiments and written, fit and validation
 apart, to ``calibration.json``; the withheld results (the e-coil columns) are predictions and never enter.
 It writes force_constant.csv, calibrated.toml and calibration.json into the data folder ``assets/`` (or
-``out_dir``). Run: ``twin calibrate`` or ``make calibrate`` (about five minutes on 2 cores).
+``out_dir``). Run: ``twin calibrate`` or ``make calibrate`` (about a quarter of an hour on 2 cores).
 """
 from __future__ import annotations
 
@@ -64,8 +64,8 @@ COST_TIE = 0.10
 # assumed: the grid's short runs (quick experiments: 2 s sines, 4 code phases) shortlist the grid points whose
 # cost is within this fraction of the lowest; the shortlist is re-measured with the full-length experiments (the
 # numbers the report shows), and the choice is made on those. The same point's quick and full-length costs
-# differed by up to 25 %; with two points off by that much in opposite directions, (1 + 0.25) / (1 - 0.25) - 1
-# = 2/3 keeps every point that could be the best at full length.
+# differed by up to 25 % (-14 % to +26 % with 64 code phases); with two points off by that much in opposite
+# directions, (1 + 0.25) / (1 - 0.25) - 1 = 2/3 keeps every point that could be the best at full length.
 SHORTLIST = 2 / 3
 FIT_ROWS = [(a, f) for a, f in ex.TABLE1_ROWS if f == 1.0]
 VALIDATION_ROWS = [(a, f) for a, f in ex.TABLE1_ROWS if f != 1.0]

@@ -95,9 +95,9 @@ def table1(*, quick: bool = False, overrides: dict | None = None, seed: int = 0,
            **options: Any) -> ExperimentResult:
     """Table 1: sines 0.5-5 mm at 1-10 Hz, RMSE/MAXE after 1 s, coil vs coil + e-coil (Sec. 4.2, Figs. 9-10).
 
-    Each number is the median over sines whose amplitudes, reduced by whole encoder counts, spread the turning
-    points' force over one DAC1 code (``code_phase_offsets``); ``rmse_range_m`` and ``maxe_range_m`` give their
-    min-max. ``rows`` ((amplitude m, frequency Hz), default all six) and ``ecoil`` pick a part of the table."""
+    Each number is taken over sines whose amplitudes, reduced by whole encoder counts, spread the turning
+    points' force over one DAC1 code (``code_phase_offsets``): the RMSE pooled over their windows, the MAXE their
+    median; ``rmse_range_m`` and ``maxe_range_m`` give their min-max. ``rows`` ((amplitude m, frequency Hz), default all six) and ``ecoil`` pick a part of the table."""
     _fixed_kp(kp, "table1", f"{_PAPER_KP}; for another Kp run 'twin run sine --kp ...'")
     rows = TABLE1_ROWS if rows is None else list(rows)
     unknown = [row for row in rows if row not in PAPER_TABLE1_COIL_ONLY_UM]
@@ -118,7 +118,7 @@ def table1(*, quick: bool = False, overrides: dict | None = None, seed: int = 0,
     result = ExperimentResult("table1", {"rows": table, "duration_s": duration, "window_start_s": 1.0,
                                          "code_phases": len(offsets)})
     for (a, f, ec), runs in _over_phases([(a, f, ec) for a, f in rows for ec in ecoil], sine, offsets, options):
-        rmse, rmse_range = _median_range([r.rmse for _, r in runs])
+        rmse, rmse_range = _pooled_range([r.rmse for _, r in runs])
         maxe, maxe_range = _median_range([r.maxe for _, r in runs])
         paper = PAPER_TABLE1_COIL_ONLY_UM[(a, f)]
         table.append({"amplitude_m": a, "frequency_hz": f, "ecoil": ec, "kp": runs[0][0].kp,
@@ -141,7 +141,15 @@ def _over_phases(items: list, scenario: Callable[[Any, int, float], Scenario], o
 
 
 def _median_range(values: list[float]) -> tuple[float, list[float]]:
+    """An extreme-value metric (MAXE, error band) over the code phases: their median, and their min-max."""
     return float(np.median(values)), [min(values), max(values)]
+
+
+def _pooled_range(rmse_values: list[float]) -> tuple[float, list[float]]:
+    """An RMSE over the code phases: the RMSE of all their windows' samples together (the windows are equally
+    long), and their min-max. Unlike a median it uses every phase's value, so a wide spread (a 10 nm staircase's
+    RMSE ranges over a factor 4 at A = 1) still gives a number that a finer physics step leaves alone."""
+    return float(np.sqrt(np.mean(np.square(rmse_values)))), [min(rmse_values), max(rmse_values)]
 
 
 def _first(runs: list[tuple[Scenario, RunResult]]) -> tuple[str, RunResult]:
@@ -240,7 +248,7 @@ def resolution(*, quick: bool = False, overrides: dict | None = None, seed: int 
     """Resolution: the smallest staircase step resolved, 10-200 nm, coil vs coil + e-coil (Sec. 4.4, Fig. 12).
 
     A height counts as resolved when it is at at least half of the DAC1 code's phases (``code_phase_offsets``);
-    the RMSE of each height is the median over them."""
+    the RMSE of each height is pooled over them."""
     heights = [h for h in RESOLUTION_HEIGHTS_M if not quick or h in (10e-9, 20e-9, 30e-9, 50e-9, 70e-9, 100e-9, 200e-9)]
     offsets = code_phase_offsets(quick, overrides)
     ov = _overrides(overrides)
@@ -259,7 +267,7 @@ def resolution(*, quick: bool = False, overrides: dict | None = None, seed: int 
                                       options):
         judged = [staircase_resolved(r.trace, cfg.trajectory) for cfg, r in runs]
         fraction = sum(ok for ok, _, _ in judged) / len(judged)
-        rmse = float(np.median([r.rmse for _, r in runs]))
+        rmse = _pooled_range([r.rmse for _, r in runs])[0]
         per_height.append({"ecoil": ec, "step_height_m": h, "resolved": fraction >= 0.5,
                            "resolved_fraction": fraction,
                            "rise_error_fraction": float(np.median([r for _, r, _ in judged])),
@@ -280,8 +288,8 @@ def gain_sweep(*, quick: bool = False, overrides: dict | None = None, seed: int 
                **options: Any) -> ExperimentResult:
     """Amplification factor A from 1 to 100: RMSE of the 10 nm staircase (Sec. 4.4, Fig. 13).
 
-    Each A's RMSE and MAXE are the median over staircases whose bases spread the holding force over one DAC1
-    code (``code_phase_offsets``), as for the resolution; ``rmse_range_m`` gives their min-max."""
+    Each A's RMSE (pooled) and MAXE (median) are taken over staircases whose bases spread the holding force over
+    one DAC1 code (``code_phase_offsets``), as for the resolution; ``rmse_range_m`` gives their min-max."""
     offsets = code_phase_offsets(quick, overrides)
     ov = _overrides(overrides)
 
@@ -294,7 +302,7 @@ def gain_sweep(*, quick: bool = False, overrides: dict | None = None, seed: int 
     result = ExperimentResult("gain-sweep", {"rows": rows, "code_phases": len(offsets),
                                              "note": "R2 = A * RF for every A (docs/design.md, D5)"})
     for a, runs in _over_phases(GAINS_A, staircase, offsets, options):
-        rmse, rmse_range = _median_range([r.rmse for _, r in runs])
+        rmse, rmse_range = _pooled_range([r.rmse for _, r in runs])
         rows.append({"gain": a, "rmse_m": rmse, "rmse_range_m": rmse_range,
                      "maxe_m": _median_range([r.maxe for _, r in runs])[0]})
         result.keep(*_first(runs), trace=False)

@@ -73,7 +73,7 @@ def _table1(result: ExperimentResult, caption: str) -> tuple[str, object]:
     axes[-1][0].set_xlabel("t (s)")
     axes[-1][1].set_xlabel("t (s)")
     _finish(fig, "Figs. 9-10: tracking error of the Table 1 sines, coil (blue) vs coil + e-coil (orange); the first "
-                 f"of {data['code_phases']} code phases (the table's numbers are their medians)", caption)
+                 f"of {data['code_phases']} code phases (the table's numbers: RMSE pooled, MAXE median)", caption)
     return "fig9_10_table1", fig
 
 
@@ -147,7 +147,7 @@ def _gain_sweep(result: ExperimentResult, caption: str) -> tuple[str, object]:
     low, high = np.array([r["rmse_range_m"] for r in rows]).T * 1e9
     ax.fill_between(gains, low, high, color="C1", alpha=0.2, lw=0,
                     label=f"twin: range over {result.data['code_phases']} DAC1 code phases")
-    ax.semilogx(gains, rmse, "o-", color="C1", label="twin: RMSE of the 10 nm staircase (median)")
+    ax.semilogx(gains, rmse, "o-", color="C1", label="twin: RMSE of the 10 nm staircase (pooled)")
     ax.plot(gains[best], rmse[best], "s", ms=10, mfc="none", color="C3", label=f"twin's lowest: A = {gains[best]:g}")
     ax.axvline(43.4, color="0.4", ls=":", lw=1, label="Eq. 3: A = 12.6 / 0.29 = 43.4 (Sec. 2.3)")
     ax.axvline(47, color="k", ls="--", lw=1, label="paper's A = 47, \"verified experimentally\" optimal (Sec. 2.3, 5.1)")

@@ -144,8 +144,8 @@ def _table1(d: dict) -> list[str]:
         f"{r['amplitude_m'] * 1e3:g} mm {r['frequency_hz']:g} Hz {r['maxe_range_m'][0] / r['paper_maxe_m']:.2f}-"
         f"{r['maxe_range_m'][1] / r['paper_maxe_m']:.2f}" for r in d["rows"] if not r["ecoil"])
     return _table(header, rows) + [
-        f"RMSE/MAXE over [{d['window_start_s']:g}, {d['duration_s']:g}] s, each the median over {d['code_phases']} "
-        "sines whose amplitudes, a whole number of encoder counts apart, spread the turning points' force over one "
+        f"RMSE/MAXE over [{d['window_start_s']:g}, {d['duration_s']:g}] s, over {d['code_phases']} "
+        "sines (the RMSE of all their samples, the median of their MAXE) whose amplitudes, a whole number of encoder counts apart, spread the turning points' force over one "
         "DAC1 code (docs/design.md, Experiments and metrics); the figure shows the first of them."
         + (f" Coil-only MAXE of a single run over the paper's, min-max over these sines: {spread}." if spread else ""),
         "",
@@ -169,7 +169,7 @@ def _resolution(d: dict) -> list[str]:
                     _ratio(r["resolution_m"], r["paper_resolution_m"]), FITTED, _nm(r["rmse_m"])]
                    for r in d["rows"]]) + [
         f"A height counts as resolved when at least half of {d['code_phases']} staircases, whose bases spread the "
-        "holding force over one DAC1 code, resolve it; the RMSE is their median, the figure the first staircase. "
+        "holding force over one DAC1 code, resolve it; the RMSE is pooled over them, the figure the first staircase. "
         "Staircases resolved, by height: " + "; ".join(_config(r) + " " + ", ".join(
             f"{_nm(h['step_height_m'])} nm {round(h['resolved_fraction'] * d['code_phases'])}" for h in d["heights"]
             if h["ecoil"] == r["ecoil"] and h["step_height_m"] <= 100e-9) for r in d["rows"])
@@ -184,8 +184,8 @@ def _gain_sweep(d: dict) -> list[str]:
     return _table(["A", "twin RMSE (nm)", "range over code phases (nm)", "paper"],
                   [[f"{r['gain']:g}", _nm(r["rmse_m"]), "-".join(_nm(v) for v in r["rmse_range_m"]), "withheld"]
                    for r in d["rows"]]) + [
-        f"RMSE: the median over {d['code_phases']} staircases whose bases spread the holding force over one DAC1 "
-        f"code. Lowest at A = {best['gain']:g} ({_nm(best['rmse_m'])} nm); the medians at A = "
+        f"RMSE: of all samples of {d['code_phases']} staircases whose bases spread the holding force over one DAC1 "
+        f"code. Lowest at A = {best['gain']:g} ({_nm(best['rmse_m'])} nm); the values at A = "
         f"{', '.join(alike) or 'none'} lie inside its range over the code phases ({_nm(low)}-{_nm(high)} nm), so "
         f"this study cannot tell them from it. {d['note']}.", "", "![gain sweep](fig13_gain_sweep.png)", ""]
 
