@@ -728,7 +728,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", metavar="DIR", help="output folder (default out/quick or out/full), replaced when the "
                      "new report is complete; meanwhile it is built in DIR.partial")
     rep.add_argument("--quick", action="store_true",
-                     help="shorter runs: about 15 s on 2 cores, against about a minute for the full run")
+                     help="shorter runs: about 15 s on 2 cores, against about 3.5 minutes for the full run")
     _add_workers(rep)
     _add_scheduler(rep)
     _add_seed(rep, "every run's noise")

@@ -49,8 +49,9 @@ PAPER = {"step_band_m": {False: 50e-9, True: 10e-9}, "resolution_m": {False: 50e
 
 
 # runs per metric, spread over one DAC1 code (code_phase_offsets). 64 because a median over 16 still moved by up
-# to 5 % (a MAXE) or a whole height (the coil resolution) between two interleaved sets of 16 phases at one
-# physics step; over 64, every metric is within 2 % of its value at a 1e-5 s step (docs/design.md, D12).
+# to 7.8 % (a MAXE) or a whole height (the coil resolution) between interleaved sets of 16 phases at one
+# physics step; over 64, every metric the report shows is within 2 % of its value at a 1e-5 s step
+# (docs/design.md, D12).
 CODE_PHASES, CODE_PHASES_QUICK = 64, 4
 PAPER_KP_BY_FREQUENCY_HZ = {1.0: 15.0, 5.0: 125.0, 10.0: 175.0}  # Sec. 4.2
 # why table1 and loop-margins take no Kp (an override or --kp): one text for both refusals
