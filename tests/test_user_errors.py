@@ -135,7 +135,8 @@ BAD = [
     (["run", "sine", "--set", "coil.gap_field_T=nan"], ["'coil.gap_field_T' must be a finite number"]),
     (["run", "sine", "--set", "mechanics.stiffness_N_per_m=-5"], ["mechanics.stiffness_N_per_m", "-5"]),
     (["run", "sine", "--set", "mechanics.mode4_hz=1e7"], ["mechanics.mode4_hz must be in [0.001, 3183.1] Hz"]),
-    (["run", "sine", "--set", "mechanics.head_inertia_x_kg_m2=1e-30"], ["could not compile", "mjMINVAL"]),
+    (["run", "sine", "--set", "mechanics.head_inertia_x_kg_m2=1e-30"],
+     ["mechanics.head_inertia_x_kg_m2 must be in [1e-09, 0.1] kg m^2, got 1e-30"]),
     (["run", "sine", "--params", "{tmp}/latin.toml"], ["latin.toml: not UTF-8 text (byte 0xe9"]),
     (["run", "file", "{tmp}/latin.csv"], ["latin.csv: not UTF-8 text (byte 0xe9"]),
     (["run", "sine", "--set", "coil.force_table=latin_kf.csv"], ["latin_kf.csv: not UTF-8 text"]),
@@ -380,12 +381,10 @@ def test_a_zero_ramp_in_is_none_and_a_negative_one_is_refused():
         Sine().with_ramp_in(-0.1)
 
 
-@pytest.mark.filterwarnings("ignore:Inertia matrix is too close to singular")  # MuJoCo, on a 1e300 inertia
 def test_every_parameter_error_names_the_dotted_key():
-    """A value out of range is refused by the parameter set, naming the key as the user typed it; two values are
-    refused later, by the model they make, which the message names instead."""
+    """A value out of range is refused by the parameter set, naming the key as the user typed it, before MuJoCo
+    sees a model built from it."""
     from twin import Twin
-    named_by_the_model = {"mechanics.stiffness_N_per_m", "mechanics.head_inertia_x_kg_m2"}
     keys = [k for k in KEYS if not k.startswith("disturbances.")]
     keys += [f"disturbances.d{n}.{field}" for n in range(1, 8) for field in ("level", "offset")]
     for key in keys:
@@ -393,7 +392,7 @@ def test_every_parameter_error_names_the_dotted_key():
             try:
                 Twin(**{key: value}).controller_config()
             except ConfigError as exc:
-                assert key in str(exc) or key in named_by_the_model, (key, value, str(exc))
+                assert key in str(exc), (key, value, str(exc))
 
 
 def test_params_files_apply_in_order_then_set(inputs, capfd):

@@ -67,15 +67,18 @@ class Mechanics:
         check_range("mechanics.stroke_m", self.stroke_m, 1e-6, 0.1, unit="m")
         check_range("mechanics.end_stop_m", self.end_stop_m, self.stroke_m, 0.2, unit="m",
                     hint="the end stops lie beyond the stroke")
-        check_positive("mechanics.head_mass_kg", self.head_mass_kg, unit="kg", hint="the paper's is 0.089 kg")
+        # upper bounds far beyond any flexure stage the model's one-axis chain describes; past them MuJoCo's
+        # inertia check or the chain's derivation fails with a message about the model instead of the key
+        check_range("mechanics.head_mass_kg", self.head_mass_kg, 1e-4, 10.0, unit="kg", hint="the paper's is 0.089 kg")
         check_range("mechanics.damping_N_s_per_m", self.damping_N_s_per_m, 0.0, 1e4, unit="N s/m")
-        check_positive("mechanics.stiffness_N_per_m", self.stiffness_N_per_m, unit="N/m",
-                       hint="the flexures' measured stiffness is ~1652 N/m")
+        check_range("mechanics.stiffness_N_per_m", self.stiffness_N_per_m, 1.0, 1e6, unit="N/m",
+                    hint="the flexures' measured stiffness is ~1652 N/m")
         check_range("mechanics.wire_stiffness_N_per_m", self.wire_stiffness_N_per_m, 0.0, 1e4, unit="N/m")
         check_range("mechanics.wire_hysteresis_N", self.wire_hysteresis_N, 0.0, 1.0, unit="N")
         check_positive("mechanics.wire_hysteresis_length_m", self.wire_hysteresis_length_m, unit="m")
         for name in ("head_inertia_x_kg_m2", "head_inertia_yz_kg_m2"):
-            check_positive(f"mechanics.{name}", getattr(self, name), unit="kg m^2")
+            check_range(f"mechanics.{name}", getattr(self, name), 1e-9, 1e-1, unit="kg m^2",
+                        hint="the head's are about 1e-5 kg m^2")
         check_range("mechanics.physics_timestep_s", self.physics_timestep_s, 1e-6, 1e-3, unit="s",
                     hint="it must divide the 1 ms controller period")
         stable_hz = 1.0 / (math.pi * self.physics_timestep_s)  # explicit stiffness: omega h < 2
