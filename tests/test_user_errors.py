@@ -160,7 +160,7 @@ BAD = [
     (["run", "open-loop", "--current", "0.1A", "--duration", "0s"], ["duration must be in [0.001, 3600] s"]),
     (["run", "scenario", "{tmp}/sine_kp.toml"], ["sine_kp.toml: kp must be in [0, 1e+06], got -1"]),
     (["run", "scenario", "{tmp}/sine_param.toml"], ["control.ecoil_kp must be in [0, 1e+06], got -1"]),
-    (["run", "scenario", "{tmp}/sine_fault.toml"], ["sine_fault.toml: ", "'zz' is not KIND@T"]),
+    (["run", "scenario", "{tmp}/sine_fault.toml"], ["sine_fault.toml: faults: 'zz' is not KIND@T"]),
     (["run", "scenario", "{tmp}/file_nopath.toml"], ["file_nopath.toml: [trajectory] path is required for "
                                                       "kind = 'file'"]),
     (["run", "sine", "--kp", "1e308"], ["--kp must be in [0, 1e+06], got 1e+308", "far above any stable loop"]),

@@ -98,19 +98,21 @@ class Fault:
         return out
 
 
-def parse_fault(text: str) -> Fault:
-    """A ``Fault`` from its command-line form ``KIND@T[:DURATION][=SIZE]`` (times and sizes with units)."""
+def parse_fault(text: str, where: str = "") -> Fault:
+    """A ``Fault`` from its command-line form ``KIND@T[:DURATION][=SIZE]`` (times and sizes with units); errors
+    begin with ``where`` it was given (a scenario's ``faults``; argparse names ``--fault`` itself)."""
+    prefix = f"{where}: " if where else ""
     match = _FORM.match(str(text))
     if not match:
-        raise ConfigError(f"--fault: {text!r} is not {_SYNTAX}")
+        raise ConfigError(f"{prefix}{text!r} is not {_SYNTAX}")
     kind, start, duration, size = match.groups()
     if kind not in FAULT_KINDS:
-        raise ConfigError(f"--fault: unknown kind {kind!r}; choose one of {', '.join(FAULT_KINDS)}")
+        raise ConfigError(f"{prefix}unknown kind {kind!r}; choose one of {', '.join(FAULT_KINDS)}")
     dimension = FAULT_KINDS[kind].size_dimension
     if size is not None and dimension is not None:
-        size = parse_quantity(size, dimension, name=f"--fault {kind} size")
-    return Fault(kind, parse_quantity(start, "time", name=f"--fault {kind} start"),
-                 None if duration is None else parse_quantity(duration, "time", name=f"--fault {kind} duration"),
+        size = parse_quantity(size, dimension, name=f"{prefix}{kind} size")
+    return Fault(kind, parse_quantity(start, "time", name=f"{prefix}{kind} start"),
+                 None if duration is None else parse_quantity(duration, "time", name=f"{prefix}{kind} duration"),
                  size)  # a size given to a kind without one is refused by Fault
 
 
@@ -121,7 +123,7 @@ def faults_from(items) -> tuple[Fault, ...]:
         if isinstance(item, Fault):
             out.append(item)
         elif isinstance(item, str):
-            out.append(parse_fault(item))
+            out.append(parse_fault(item, where="faults"))
         elif isinstance(item, dict):
             unknown = set(item) - {"kind", "start_s", "duration_s", "size", "unit"}
             if unknown or "kind" not in item or "start_s" not in item:
