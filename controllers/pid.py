@@ -28,6 +28,13 @@ FORMS = ("printed", "parallel")
 MAX_GAIN = 1e6
 
 
+def check_derivative_filter(n_per_s: float, sample_time_s: float, kd: float, *, n_name: str, ts_name: str) -> None:
+    """Refuse a derivative filter that is unstable at this sample time (N Ts >= 2) where a derivative acts."""
+    if kd > 0 and not n_per_s * sample_time_s < 2.0:
+        raise ConfigError(f"{n_name} must be below 2 / {ts_name} = {2.0 / sample_time_s:g} 1/s for a stable "
+                          f"derivative filter, got {n_per_s:g} 1/s")
+
+
 def check_gain(name: str, value: float) -> float:
     """Return ``value`` as float if it is a gain in [0, ``MAX_GAIN``], else raise ``ConfigError`` naming it."""
     return check_range(name, value, 0.0, MAX_GAIN, hint="gains are >= 0 (the sign convention keeps them positive) "
@@ -67,10 +74,9 @@ class PID:
     previous_error: float | None = field(default=None, init=False)
 
     def __post_init__(self) -> None:
+        check_derivative_filter(self.gains.derivative_filter_per_s, self.sample_time_s, self.gains.kd,
+                                n_name="derivative filter N", ts_name="Ts")
         n_ts = self.gains.derivative_filter_per_s * self.sample_time_s
-        if self.gains.kd > 0 and not n_ts < 2.0:
-            raise ConfigError(f"derivative filter N*Ts must be < 2 for a stable filter, got "
-                              f"N={self.gains.derivative_filter_per_s:g} 1/s with Ts={self.sample_time_s:g} s")
         self._p, self._ki, self._kd = self.gains.effective()
         self._decay = 1.0 - n_ts
         self._kdn = self._kd * self.gains.derivative_filter_per_s

@@ -69,7 +69,7 @@ def test_pid_reset_and_bad_gains():
     assert (pid.integral, pid.derivative, pid.previous_error) == (0.0, 0.0, None)
     with pytest.raises(ConfigError, match="kp"):
         PIDGains(-1.0, 0.0, 0.0, 100.0, "printed")
-    with pytest.raises(ConfigError, match="N\\*Ts"):
+    with pytest.raises(ConfigError, match="derivative filter N must be below 2 / Ts = 2000 1/s"):
         PID(PIDGains(1.0, 0.0, 1.0, 3000.0, "printed"), TS)
 
 
@@ -310,8 +310,8 @@ GAIN_HINT = "gains are >= 0 (the sign convention keeps them positive) and bounde
     (lambda: PIDGains(1.0, float("nan"), 0.0, 100.0, "printed"), "PID gain ki must be in [0, 1e+06], got nan; " + GAIN_HINT),
     (lambda: PIDGains(float("inf"), 0.0, 0.0, 100.0, "printed"), "PID gain kp must be in [0, 1e+06], got inf; " + GAIN_HINT),
     (lambda: PIDGains(1e308, 0.0, 0.0, 100.0, "printed"), "PID gain kp must be in [0, 1e+06], got 1e+308; " + GAIN_HINT),
-    (lambda: PID(PIDGains(1.0, 0.0, 1.0, 2000.0, "printed"), TS), "derivative filter N*Ts must be < 2 "
-                                                                                "for a stable filter, got N=2000 1/s with Ts=0.001 s"),
+    (lambda: PID(PIDGains(1.0, 0.0, 1.0, 2000.0, "printed"), TS), "derivative filter N must be below 2 / "
+                                                                                "Ts = 2000 1/s for a stable derivative filter, got 2000 1/s"),
 ])
 def test_bad_controller_settings_name_the_parameter_value_and_range(build, message):
     with pytest.raises(ConfigError, match="^" + re.escape(message) + "$"):

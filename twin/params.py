@@ -17,7 +17,7 @@ from typing import Any, Iterator
 
 from controllers.daq import BITS, HALF_RANGE_V
 from controllers.errors import ConfigError, check_choice, check_positive, check_range, read_text
-from controllers.pid import FORMS, check_gain
+from controllers.pid import FORMS, check_derivative_filter, check_gain
 from controllers.plant_inverse import SCHEMES
 from twin import resources
 
@@ -254,10 +254,8 @@ class Control:
         check_range("control.sample_time_s", self.sample_time_s, 1e-5, 0.1, unit="s", hint="the paper's loop runs at 1 ms")
         for name in ("kp", "ki", "kd", "derivative_filter_per_s", "ecoil_kp", "ecoil_ki"):
             check_gain(f"control.{name}", getattr(self, name))
-        if self.kd > 0 and not self.derivative_filter_per_s * self.sample_time_s < 2.0:
-            raise ConfigError(f"control.derivative_filter_per_s must be below 2 / control.sample_time_s = "
-                              f"{2.0 / self.sample_time_s:g} 1/s for a stable derivative filter, got "
-                              f"{self.derivative_filter_per_s:g} 1/s")
+        check_derivative_filter(self.derivative_filter_per_s, self.sample_time_s, self.kd,
+                                n_name="control.derivative_filter_per_s", ts_name="control.sample_time_s")
         check_choice("control.pid_form", self.pid_form, FORMS)
         check_choice("control.feedforward_scheme", self.feedforward_scheme, SCHEMES)
         check_positive("control.gain_A", self.gain_A, hint="A is the e-coil's amplification, 1 to 100 in Sec. 4.4")

@@ -7,8 +7,9 @@ where the experiment lets it vary (table1 and identify refuse it, saying why).
 Closed-loop runs go through ``twin.sweep`` (a process pool by default). Definitions:
 
 - table1: RMSE/MAXE of e = y - r after the first second (the integrator's start-up), paper gains
-  (Kp 15 / 125 / 175 at 1 / 5 / 10 Hz), with and without the electronic coil; the median over sines whose
-  amplitudes spread the turning points' force over one DAC1 code (``code_phase_offsets``).
+  (Kp 15 / 125 / 175 at 1 / 5 / 10 Hz), with and without the electronic coil; over sines whose amplitudes
+  spread the turning points' force over one DAC1 code (``code_phase_offsets``), the RMSE pooled, the MAXE
+  their median.
 - step: the 5 mm step as a 0.0625 m/s ramp; ``error_band_m`` is the half-width that holds 99 % of the
   error samples from 0.5 s after the ramp to the end (the "main error band" of Fig. 11), the median over
   steps whose ends spread the holding force over one DAC1 code (``code_phase_offsets``).
@@ -17,8 +18,8 @@ Closed-loop runs go through ``twin.sweep`` (a process pool by default). Definiti
   about its stair's mean (second half of each dwell) is below half a step: adjacent stairs are then
   distinguishable, as a reader of Fig. 12 judges. ``resolution_m`` is the smallest height tried that is
   resolved at at least half of the DAC1 code's phases (staircases from ``code_phase_offsets``).
-- gain-sweep: RMSE of the 10 nm staircase for each A, with R2 = A RF (docs/design.md, D5), the median over
-  the DAC1 code's phases.
+- gain-sweep: RMSE of the 10 nm staircase for each A, with R2 = A RF (docs/design.md, D5), pooled over the
+  DAC1 code's phases.
 - random-path: a seeded band-limited path (2 mm peak, 2 Hz), RMSE/MAXE after its 0.5 s fade-in + 0.5 s.
 - ablation: the 2.5 mm 1 Hz sine with the electronic coil, force-to-current block on and off (Fig. 6b).
 """
@@ -98,7 +99,8 @@ def table1(*, quick: bool = False, overrides: dict | None = None, seed: int = 0,
 
     Each number is taken over sines whose amplitudes, reduced by whole encoder counts, spread the turning
     points' force over one DAC1 code (``code_phase_offsets``): the RMSE pooled over their windows, the MAXE their
-    median; ``rmse_range_m`` and ``maxe_range_m`` give their min-max. ``rows`` ((amplitude m, frequency Hz), default all six) and ``ecoil`` pick a part of the table."""
+    median; ``rmse_range_m`` and ``maxe_range_m`` give their min-max. ``rows`` ((amplitude m, frequency Hz),
+    default all six) and ``ecoil`` pick a part of the table."""
     _fixed_kp(kp, "table1", f"{_PAPER_KP}; for another Kp run 'twin run sine --kp ...'")
     rows = TABLE1_ROWS if rows is None else list(rows)
     unknown = [row for row in rows if row not in PAPER_TABLE1_COIL_ONLY_UM]
@@ -173,8 +175,9 @@ def code_phase_offsets(quick: bool, overrides: dict | None = None) -> list[float
     pattern peaks, is as much a single draw (one run's 0.5 mm 1 Hz MAXE lies anywhere in -13 % ... +27 % of the
     median). One code is Eq. 2's step with the controller's k and average Kf (20 V / 2^16 x 0.4217 A/V x
     13.5 N/A / 1691 N/m = 1.03 um with the paper's values); each offset is a whole number of encoder counts, so
-    that the reference stays on the encoder's grid. Table 1, the step, the resolution and the gain sweep take
-    the median over these offsets (docs/design.md, Experiments and metrics).
+    that the reference stays on the encoder's grid. Table 1, the step, the resolution and the gain sweep run at
+    each offset and pool the RMSE, and take the median of the MAXE and the error band (docs/design.md,
+    Experiments and metrics).
     """
     p = TwinParams.default().with_overrides(overrides)
     code_m = min_open_loop_step(p.control.model_stiffness_N_per_m, p.control.average_N_per_A,
@@ -278,7 +281,7 @@ def resolution(*, quick: bool = False, overrides: dict | None = None, seed: int 
         if h == 10e-9:
             ten_nm_rmse[ec] = rmse
         if h in (10e-9, 50e-9):
-            result.keep(f"{h * 1e9:g} nm {'coil+ecoil' if ec else 'coil'}", runs[0][1])
+            result.keep(*_first(runs))
     for ec in (False, True):
         rows.append({"ecoil": ec, "resolution_m": resolved[ec], "rmse_m": ten_nm_rmse[ec],
                      "paper_resolution_m": PAPER["resolution_m"][ec]})
@@ -416,7 +419,6 @@ def loop_margins(*, quick: bool = False, overrides: dict | None = None, seed: in
                  **_: Any) -> ExperimentResult:
     """Margins measured on the twin (and of the analytic loop) for the PID gains of Sec. 4.2."""
     _fixed_kp(kp, "loop-margins", f"{_MARGINS_KP}; for another Kp run 'twin analyze loop --kp ...'")
-    from twin.sim.api import RunResult, Twin
     from twin.studies.loop_analysis import analyze_loop
     twin = Twin(**(overrides or {}))
     rows = []

@@ -144,9 +144,10 @@ def _table1(d: dict) -> list[str]:
         f"{r['amplitude_m'] * 1e3:g} mm {r['frequency_hz']:g} Hz {r['maxe_range_m'][0] / r['paper_maxe_m']:.2f}-"
         f"{r['maxe_range_m'][1] / r['paper_maxe_m']:.2f}" for r in d["rows"] if not r["ecoil"])
     return _table(header, rows) + [
-        f"RMSE/MAXE over [{d['window_start_s']:g}, {d['duration_s']:g}] s, over {d['code_phases']} "
-        "sines (the RMSE of all their samples, the median of their MAXE) whose amplitudes, a whole number of encoder counts apart, spread the turning points' force over one "
-        "DAC1 code (docs/design.md, Experiments and metrics); the figure shows the first of them."
+        f"RMSE/MAXE over [{d['window_start_s']:g}, {d['duration_s']:g}] s, over {d['code_phases']} sines (the RMSE "
+        "of all their samples, the median of their MAXE) whose amplitudes, a whole number of encoder counts apart, "
+        "spread the turning points' force over one DAC1 code (docs/design.md, Experiments and metrics); the figure "
+        "shows the first of them."
         + (f" Coil-only MAXE of a single run over the paper's, min-max over these sines: {spread}." if spread else ""),
         "",
         "![Table 1 errors](fig9_10_table1.png)", ""]
