@@ -94,9 +94,10 @@ def sweep_time(workers: int, executor=None) -> float:
 
 def monte_carlo_rate(runs: int) -> float:
     """Runs per minute of a Monte Carlo study of ``runs`` 3 s runs on 2 workers."""
-    from twin.studies.monte_carlo import monte_carlo
+    from twin.experiments.catalog import Context
+    from twin.experiments.monte_carlo import EXPERIMENT as monte_carlo
     t0 = time.perf_counter()
-    result = monte_carlo(runs=runs, workers=2)
+    result = monte_carlo(Context(workers=2), runs=runs)
     elapsed = time.perf_counter() - t0
     assert result.data["runs"] == runs
     return 60.0 * runs / elapsed

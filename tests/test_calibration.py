@@ -7,7 +7,7 @@ import pytest
 
 from twin.sim.trajectories import Staircase
 from twin.studies import calibration
-from twin.studies.experiments import CODE_PHASES, CODE_PHASES_QUICK, code_phase_offsets
+from twin.experiments.phases import CODE_PHASES, CODE_PHASES_QUICK, code_phase_offsets
 
 CODE_M = 20.0 / 2 ** 16 * 0.4217 * 13.5 / 1691.0  # one DAC1 code of holding position (Eq. 2 with Sec. 3.1, 4.1)
 COUNT_M = 10e-9  # encoder resolution (Sec. 3.3)

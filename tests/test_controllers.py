@@ -276,7 +276,7 @@ def test_open_loop_player_writes_each_current_through_the_drive_inverse_then_hol
 
 
 def test_paper_kp_by_sine_frequency():
-    from twin.studies.experiments import paper_kp
+    from twin.experiments.table1 import paper_kp
     """Sec. 4.2: Kp 15 at 1 Hz, 125 at 5 Hz, 175 at 10 Hz; the next listed frequency's value in between."""
     assert [paper_kp(f) for f in (0.5, 1.0, 1.5, 5.0, 7.0, 10.0, 20.0)] == [15.0, 15.0, 125.0, 125.0, 175.0, 175.0, 175.0]
 

@@ -47,7 +47,7 @@ def test_dac_inl_and_dnl_add():
 
 
 def test_summing_amplifier_eq4_with_A_47():
-    amp = SummingAmplifierModel(SummingAmplifier(), 47.0, np.random.default_rng(0))
+    amp = SummingAmplifierModel(SummingAmplifier(), 47.0 * SummingAmplifier().rf_ohm, np.random.default_rng(0))
     assert amp.r2_ohm == pytest.approx(470e3)
     v1, v2 = 1000 * LSB, -2000 * LSB
     v, clipped = amp.drive_voltage(v1, v2, 0.0, 0.0, 0.0)
@@ -56,7 +56,8 @@ def test_summing_amplifier_eq4_with_A_47():
 
 
 def test_resistor_tolerance_stays_within_one_percent():
-    amp = SummingAmplifierModel(SummingAmplifier(resistor_tolerance=0.01), 47.0, np.random.default_rng(3))
+    amp = SummingAmplifierModel(SummingAmplifier(resistor_tolerance=0.01), 47.0 * SummingAmplifier().rf_ohm,
+                                np.random.default_rng(3))
     assert abs(amp.r2_ohm / 470e3 - 1) <= 0.01 and abs(amp.r1_ohm / 10e3 - 1) <= 0.01
     assert amp.gain2 != pytest.approx(1 / 47.0, rel=1e-6)
 
@@ -175,7 +176,7 @@ EXACT = {"disturbances.d4.offset": 0.0, "mechanics.wire_hysteresis_N": 0.0}
 def _hardware(twin, **overrides):
     from twin.hardware.stage_hardware import StageHardware
     tw = twin.with_overrides(**{**EXACT, **overrides})
-    return StageHardware(tw.params, tw.model)
+    return StageHardware(tw.params, tw.model, summer_r2_ohm=tw.params.summing.built_r2_ohm(tw.params.control.gain_A))
 
 
 def test_encoder_reads_the_scale_so_a_head_tilt_shows_as_abbe_error(twin):
@@ -250,9 +251,9 @@ def test_summer_r2_follows_the_runs_gain_A(twin):
     assert np.count_nonzero(tr.dac2_code) > 50
     np.testing.assert_allclose(tr.drive_voltage_V, -(tr.dac1_code * LSB + tr.dac2_code * LSB / 10.0),
                                rtol=1e-12, atol=1e-15)
-    assert twin.hardware(gain_A=10.0).summer.r2_ohm == pytest.approx(100e3, rel=1e-12)
+    assert twin.with_overrides(**{"control.gain_A": 10.0}).hardware().summer.r2_ohm == pytest.approx(100e3, rel=1e-12)
     fixed = twin.with_overrides(**{"summing.r2_ohm": 220e3})  # a fitted resistor overrides A
-    assert fixed.hardware(gain_A=10.0).summer.r2_ohm == 220e3
+    assert fixed.with_overrides(**{"control.gain_A": 10.0}).hardware().summer.r2_ohm == 220e3
 
 
 def test_environmental_force_d5_sets_the_standstill_spectrum(twin):
@@ -352,7 +353,7 @@ def test_hardware_draws_dnl_resistors_and_d4_from_the_runs_generator_in_order(tw
     from twin.hardware.stage_hardware import StageHardware
     tw = twin.with_overrides(**{"disturbances.d4.level": 0.05, "dac.dnl_lsb": 0.5,
                                 "summing.resistor_tolerance": 0.01, "summing.r1_ohm": 20e3})
-    hw = StageHardware(tw.params, tw.model, seed=0)
+    hw = StageHardware(tw.params, tw.model, summer_r2_ohm=tw.params.summing.built_r2_ohm(tw.params.control.gain_A), seed=0)
     rng = np.random.default_rng(0)
     factor = 1.0 + tw.params.disturbances.d4.offset + 0.05 * rng.standard_normal()
     dnl1, dnl2 = 0.5 * rng.standard_normal(65536), 0.5 * rng.standard_normal(65536)

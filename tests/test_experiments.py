@@ -10,9 +10,11 @@ import pytest
 from conftest import ROOT, run_cli
 from controllers.errors import ConfigError
 from twin import Sine
-from twin.studies import experiments as ex
+from twin.experiments import gain_sweep, table1
+from twin.experiments.catalog import Context
+from twin.experiments.phases import CODE_PHASES_QUICK
 from twin.studies.design import design_values, flexure_stiffness
-from twin.studies.report import reproduce, write_experiment
+from twin.report.writer import reproduce, write_experiment
 
 
 @pytest.fixture(scope="module")
@@ -63,7 +65,7 @@ def test_experiments_return_rows_of_the_documented_shape(report):
     assert [row["ecoil"] for row in r["step"]["rows"]] == [False, True]
     assert all(row["error_band_m"] > 0 for row in r["step"]["rows"])
     assert {"ecoil", "resolution_m", "rmse_m"} <= set(r["resolution"]["rows"][0])
-    assert [row["gain"] for row in r["gain-sweep"]["rows"]] == ex.GAINS_A
+    assert [row["gain"] for row in r["gain-sweep"]["rows"]] == gain_sweep.GAINS_A
     assert {"ecoil", "rmse_m", "maxe_m"} <= set(r["random-path"]["rows"][0])
     assert [row["force_to_current"] for row in r["ablation"]["rows"]] == [True, False]
 
@@ -109,19 +111,21 @@ def test_experiment_cli_json():
     assert [r["force_to_current"] for r in rows] == [True, False]
 
 
-def _interrupted(**_):
+def _interrupted(context, **_):
     raise KeyboardInterrupt
 
 
 def test_interrupted_reproduce_keeps_the_previous_report_and_what_finished(tmp_path, monkeypatch):
-    from twin.studies import report
+    import dataclasses
+    from twin.experiments import catalog
+    from twin.report import writer as report
     out = tmp_path / "r"
-    monkeypatch.setattr(report, "ORDER", ["ablation"])
+    monkeypatch.setattr(catalog, "report_order", lambda: ["ablation"])
     report.reproduce(out, quick=True, workers=1, progress_enabled=False)
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     assert "Incomplete" not in before["report.md"].decode() and "fig6b_ablation.png" in before
-    monkeypatch.setattr(report, "ORDER", ["ablation", "identify"])
-    monkeypatch.setitem(report.EXPERIMENTS, "identify", _interrupted)
+    monkeypatch.setattr(catalog, "report_order", lambda: ["ablation", "identify"])
+    monkeypatch.setitem(catalog._REGISTRY, "identify", dataclasses.replace(catalog.get("identify"), run=_interrupted))
     with pytest.raises(KeyboardInterrupt):
         report.reproduce(out, quick=True, workers=1, progress_enabled=False, overrides={"control.kd": 0.9})
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # the previous complete report, untouched
@@ -132,7 +136,7 @@ def test_interrupted_reproduce_keeps_the_previous_report_and_what_finished(tmp_p
     text = (partial / "report.md").read_text()
     assert "**Incomplete**: 1 of 2 experiments finished" in text and "## System identification" in text
     assert not list(partial.glob("*.tmp"))
-    monkeypatch.setattr(report, "ORDER", ["ablation"])  # the next complete reproduce replaces both
+    monkeypatch.setattr(catalog, "report_order", lambda: ["ablation"])  # the next complete reproduce replaces both
     report.reproduce(out, quick=True, workers=1, progress_enabled=False, overrides={"control.kd": 0.9})
     assert json.loads((out / "results.json").read_text())["overrides"] == {"control.kd": 0.9}
     assert sorted(p.name for p in tmp_path.iterdir()) == [".r.lock", "r"]
@@ -144,9 +148,10 @@ def test_reproduce_interrupted_by_sigint_after_an_experiment_leaves_the_previous
     import sys
     import time
     out = tmp_path / "r"
-    script = ("import sys, time\nfrom twin.studies import report\n"
-              "report.ORDER[:] = ['ablation'] + sys.argv[1:]\n"
-              "report.EXPERIMENTS['identify'] = lambda **_: time.sleep(120)\n"
+    script = ("import dataclasses, sys, time\nfrom twin.experiments import catalog\n"
+              "catalog.report_order = lambda: ['ablation'] + sys.argv[1:]\n"
+              "catalog._REGISTRY['identify'] = dataclasses.replace(catalog.get('identify'), "
+              "run=lambda context: time.sleep(120))\n"
               "from twin.cli import main\n"
               f"sys.exit(main(['reproduce', '--quick', '--workers', '1', '--quiet', '--out', {str(out)!r}]))\n")
     first = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
@@ -167,9 +172,9 @@ def test_reproduce_interrupted_by_sigint_after_an_experiment_leaves_the_previous
 
 def test_reproduce_records_overrides_seed_version_and_commit(tmp_path, monkeypatch, capsys):
     from twin.cli import main
-    from twin.studies import report
+    from twin.experiments import catalog
     from twin.version import __version__
-    monkeypatch.setattr(report, "ORDER", ["ablation"])
+    monkeypatch.setattr(catalog, "report_order", lambda: ["ablation"])
     noisy = ["--set", "disturbances.d5.level=1e-4"]
     runs = {}
     for seed, extra in (("0", []), ("3", []), ("3", ["--set", "control.force_to_current=false"])):
@@ -197,7 +202,7 @@ def test_reproduce_records_overrides_seed_version_and_commit(tmp_path, monkeypat
 
 
 def test_reproduce_without_overrides_says_the_one_calibrated_set():
-    from twin.studies.report import render_markdown
+    from twin.report.markdown import render_markdown
     text = render_markdown({"overrides": {}, "seed": 0}, quick=True, elapsed_s=1.0)
     assert "the one calibrated parameter set (`assets/calibrated.toml`), without overrides" in text
 
@@ -230,25 +235,25 @@ def test_table1_takes_a_subset_and_its_first_code_phase_is_the_plain_sine(twin, 
     """The calibration asks table1 for a few coil-only rows; the phase-0 sine is the paper's sine itself (offset
     0), so its run is the one `Twin.run` gives; a row Table 1 does not have is refused before anything runs. A
     subset still writes its section and figure, with the column it did not run marked so."""
-    res = ex.table1(quick=True, rows=[(1e-3, 1.0)], ecoil=(False,), workers=1)
+    res = table1.EXPERIMENT(Context(quick=True, workers=1), rows=[(1e-3, 1.0)], ecoil=(False,))
     written = write_experiment(res, tmp_path)
     assert {p.name for p in written} >= {"table1.md", "fig9_10_table1.png"}
     [line] = [ln for ln in (tmp_path / "table1.md").read_text().splitlines() if ln.startswith("| 1 | 1 | 15 |")]
     assert line.count("not run") == 5 and "| 0.166 |" in line and "| 0.555 |" in line  # the paper's 1 mm 1 Hz row
     [row] = res.data["rows"]
     assert (row["amplitude_m"], row["frequency_hz"], row["ecoil"], row["kp"]) == (1e-3, 1.0, False, 15.0)
-    assert res.data["code_phases"] == ex.CODE_PHASES_QUICK and list(res.settings) == ["1 mm 1 Hz coil"]
+    assert res.data["code_phases"] == CODE_PHASES_QUICK and list(res.settings) == ["1 mm 1 Hz coil"]
     plain = twin.run(Sine(amplitude=1e-3, frequency=1.0), duration=2.0, kp=15.0, ecoil=False, transient_s=1.0)
     assert res.settings["1 mm 1 Hz coil"]["rmse_m"] == plain.rmse
     with pytest.raises(ConfigError, match="among Table 1's"):
-        ex.table1(quick=True, rows=[(0.7e-3, 1.0)])
+        table1.EXPERIMENT(Context(quick=True), rows=[(0.7e-3, 1.0)])
 
 
 def test_reproduce_svg_writes_every_figure_as_svg_too(tmp_path, monkeypatch):
-    from twin.studies import report
-    monkeypatch.setattr(report, "ORDER", ["phase-lag"])  # it draws the one figure written apart from the others
+    from twin.experiments import catalog
+    monkeypatch.setattr(catalog, "report_order", lambda: ["phase-lag"])
     out = tmp_path / "r"
-    report.reproduce(out, quick=True, workers=1, progress_enabled=False, svg=True)
+    reproduce(out, quick=True, workers=1, progress_enabled=False, svg=True)
     pngs = {p.stem for p in out.glob("*.png")}
     assert "fig_phase_lag_ilc" in pngs and {p.stem for p in out.glob("*.svg")} == pngs
     assert (out / "fig_phase_lag_ilc.svg").read_text().lstrip().startswith("<?xml")

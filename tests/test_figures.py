@@ -5,18 +5,20 @@ import numpy as np
 import pytest
 
 from conftest import run_cli
-from twin.studies import experiments as ex
-from twin.studies.figures import draw_figures, write_figures
+from twin.experiments import ablation, gain_sweep, resolution, step as step_experiment, table1 as table1_experiment
+from twin.experiments.catalog import Context, catalog, get
+from twin.experiments.result import ExperimentResult
+from twin.report.writer import write_figures
 
 
 @pytest.fixture(scope="module")
 def table1():
-    return ex.table1(quick=True, workers=1)
+    return table1_experiment.EXPERIMENT(Context(quick=True, workers=1))
 
 
 @pytest.fixture(scope="module")
 def step():
-    return ex.step(quick=True, workers=1)
+    return step_experiment.EXPERIMENT(Context(quick=True, workers=1))
 
 
 def _lines(ax):
@@ -24,7 +26,7 @@ def _lines(ax):
 
 
 def test_table1_figure_shows_each_window_at_its_own_scale(table1):
-    fig = draw_figures("table1", table1, status="predicted")["fig9_10_table1"]
+    fig = get("table1").draw(table1, status="predicted")["fig9_10_table1"]
     left, right = fig.axes[0::2], fig.axes[1::2]
     assert len(right) == 6
     for ax_start, ax_win, row in zip(left, right, table1.data["rows"][0::2]):
@@ -46,7 +48,7 @@ def test_table1_figure_shows_each_window_at_its_own_scale(table1):
 
 
 def test_step_figure_draws_the_bands_without_clipping(step):
-    fig = draw_figures("step", step)["fig11_step"]
+    fig = get("step").draw(step)["fig11_step"]
     band_ax = fig.axes[2]
     assert "0.0625 m/s ramp" in fig._suptitle.get_text() and "step" in fig._suptitle.get_text()
     low, high = band_ax.get_ylim()
@@ -59,17 +61,17 @@ def test_step_figure_draws_the_bands_without_clipping(step):
 
 
 def test_resolution_and_gain_sweep_figures_mark_the_paper(tmp_path):
-    res = ex.resolution(quick=True, workers=1)
-    legend = [t.get_text() for ax in draw_figures("resolution", res)["fig12_resolution"].axes
+    res = resolution.EXPERIMENT(Context(quick=True, workers=1))
+    legend = [t.get_text() for ax in get("resolution").draw(res)["fig12_resolution"].axes
               for t in ax.get_legend().get_texts()]
     assert "reference, 10 nm steps" in legend and "reference, 50 nm steps" in legend
-    sweep = ex.ExperimentResult("gain-sweep", {"rows": [{"gain": a, "rmse_m": 1e-8 * (1 + 1 / a), "maxe_m": 3e-8,
-                                                         "rmse_range_m": [1e-8, 2e-8]} for a in ex.GAINS_A],
+    sweep = ExperimentResult("gain-sweep", {"rows": [{"gain": a, "rmse_m": 1e-8 * (1 + 1 / a), "maxe_m": 3e-8,
+                                                         "rmse_range_m": [1e-8, 2e-8]} for a in gain_sweep.GAINS_A],
                                                "code_phases": 4, "note": ""})
-    ax = draw_figures("gain-sweep", sweep)["fig13_gain_sweep"].axes[0]
+    ax = get("gain-sweep").draw(sweep)["fig13_gain_sweep"].axes[0]
     verticals = {float(line.get_xdata()[0]) for line in ax.get_lines() if len(set(line.get_xdata())) == 1}
     assert {43.4, 47.0} <= verticals  # Eq. 3's A and the paper's chosen, "verified" A (Sec. 2.3, 5.1)
-    paths = write_figures("gain-sweep", sweep, tmp_path, svg=True)
+    paths = write_figures(get("gain-sweep"), sweep, tmp_path, svg=True)
     assert [p.name for p in paths] == ["fig13_gain_sweep.png", "fig13_gain_sweep.svg"]
 
 
@@ -77,7 +79,7 @@ def test_experiment_list_kp_seed_and_out(tmp_path):
     listed = run_cli("experiment", "--list")
     assert listed.returncode == 0
     lines = listed.stdout.strip().splitlines()
-    assert [line.split()[0] for line in lines] == sorted(ex.EXPERIMENTS) and all("Sec." in line for line in lines)
+    assert [line.split()[0] for line in lines] == sorted(n for n, e in catalog().items() if e.listed) and all("Sec." in line for line in lines)
     for name, why in (("table1", "Kp per sine frequency"), ("identify", "open loop")):
         refused = run_cli("experiment", name, "--quick", "--kp", "30")
         assert refused.returncode == 2 and why in refused.stderr and "Traceback" not in refused.stderr

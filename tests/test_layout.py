@@ -14,12 +14,13 @@ ROOT = Path(__file__).resolve().parent.parent
 # floors, lowest first: a module may import its own floor or lower ones, never a higher one
 FLOORS = [
     ("controllers",),
-    ("twin.params", "twin.units", "twin.progress", "twin.resources", "twin.version"),
+    ("twin.params", "twin.units", "twin.progress", "twin.resources", "twin.version", "twin.outputs"),
     ("twin.plant",),
     ("twin.hardware",),
     ("twin.sim", "twin.viz.plots"),  # matplotlib figures of a run: RunResult.plot() draws them
-    ("twin.studies", "twin.viz"),
-    ("twin.cli", "twin.__main__", "twin.sweep", "twin"),
+    ("twin.studies", "twin.experiments", "twin.viz"),  # the experiments use the studies' tools; calibration uses them
+    ("twin.report",),  # runs the catalog's experiments and writes the report
+    ("twin.cli", "twin.commands", "twin.__main__", "twin.sweep", "twin"),
 ]
 
 
@@ -82,6 +83,17 @@ def test_no_import_cycle_and_no_upward_import():
     for node in graph:
         if node not in state:
             visit(node, [node])
+
+
+def test_every_listed_experiment_has_its_own_module_and_the_readme_lists_them():
+    """One experiment = one module named after it; README's command line names every listed experiment."""
+    from twin.experiments.catalog import catalog, listed
+    experiments = catalog()
+    readme = (ROOT / "README.md").read_text()
+    for name in listed():
+        module = experiments[name].run.__module__
+        assert module == "twin.experiments." + name.replace("-", "_"), (name, module)
+        assert name in readme, f"README does not mention the experiment {name}"
 
 
 def test_controllers_import_neither_twin_nor_mujoco():

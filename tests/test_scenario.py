@@ -38,7 +38,7 @@ def test_scenario_from_toml_with_units(tmp_path):
     sc = Scenario.from_toml(path)
     assert (sc.trajectory.amplitude, sc.trajectory.frequency) == (0.5e-3, 10.0)
     assert (sc.duration, sc.ecoil, sc.seed, sc.kp) == (1.5, False, 4, 175.0)
-    assert sc.overrides == (("control.kd", 0.5),)
+    assert sc.overrides == (("control.kd", 0.5), ("control.kp", 175.0))  # one channel: the control.* keys (D14)
 
 
 @pytest.mark.parametrize("text, message", [
@@ -88,3 +88,14 @@ def test_each_paper_constant_is_written_once_in_the_code():
                 seen[node.value].append(f"{path.relative_to(ROOT)}:{node.lineno}")
     many = {PAPER_CONSTANTS[v]: places for v, places in seen.items() if len(places) > 1}
     assert not many, f"paper constants written more than once: {many}"
+
+
+def test_a_controller_choice_has_one_home_the_control_keys():
+    """kp=... is the override control.kp (docs/design.md, D14): either spelling gives the same Scenario, and both
+    at once with different values are refused."""
+    by_keyword = Scenario(Sine(), 2.0, kp=175.0, gain_A=10.0)
+    by_override = Scenario(Sine(), 2.0, overrides={"control.kp": 175.0, "control.gain_A": 10.0})
+    assert by_keyword == by_override and by_override.kp == 175.0 and by_override.gain_A == 10.0
+    assert Scenario(Sine(), 2.0, kp=175.0, overrides={"control.kp": 175.0}) == Scenario(Sine(), 2.0, kp=175.0)
+    with pytest.raises(ConfigError, match="kp = 100.0 and the override control.kp = 175.0 disagree"):
+        Scenario(Sine(), 2.0, kp=100.0, overrides={"control.kp": 175.0})

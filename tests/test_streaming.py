@@ -153,12 +153,13 @@ def test_a_viewer_gone_at_the_end_costs_a_warning_not_the_result(twin, capsys):
 
 
 def test_no_rerun_flag_streams_nothing(twin):
-    from twin.cli import _rerun_target, build_parser
+    from twin.cli import build_parser
+    from twin.viz.streaming import rerun_target
     from twin.viz.streaming import run_stream
-    plain = _rerun_target(build_parser().parse_args(["run", "sine"]))
+    plain = rerun_target(build_parser().parse_args(["run", "sine"]))
     with run_stream(plain, "run sine", twin.params, twin.model) as observers:
         assert observers == ()
-    saving = _rerun_target(build_parser().parse_args(["run", "sine", "--save", "/dev/null"]))
+    saving = rerun_target(build_parser().parse_args(["run", "sine", "--save", "/dev/null"]))
     with run_stream(saving, "run sine", twin.params, twin.model) as observers:
         assert len(observers) == 1
 
@@ -174,8 +175,8 @@ def test_experiment_streams_its_runs_to_a_recording(tmp_path):
 
 def test_reproduce_saves_every_experiment_into_one_recording(tmp_path, monkeypatch):
     from twin.cli import main
-    from twin.studies import report
-    monkeypatch.setattr(report, "ORDER", ["ablation", "step"])
+    from twin.experiments import catalog
+    monkeypatch.setattr(catalog, "report_order", lambda: ["ablation", "step"])
     path = tmp_path / "all.rrd"
     assert main(["reproduce", "--quick", "--workers", "1", "--quiet", "--out", str(tmp_path / "r"),
                  "--save", str(path)]) == 0

@@ -21,7 +21,9 @@ from twin.plant.model import build_model
 from twin.sim.loop import Trace, run_closed_loop
 from twin.sim.scenario import Scenario
 from twin.sim.sweep import WORKER_DIED, sweep
-from twin.studies.monte_carlo import monte_carlo, sensitivity
+from twin.experiments.catalog import Context
+from twin.experiments.monte_carlo import EXPERIMENT as monte_carlo_study
+from twin.experiments.sensitivity import EXPERIMENT as sensitivity_study
 from twin.studies.tolerances import draw, load_tolerances, unit_overrides
 
 SHORT = 0.3  # s: short runs where only exactness is asserted
@@ -39,8 +41,8 @@ def test_lean_model_steps_bit_identical_to_the_full_model(twin):
     reference = Sine(amplitude=0.5e-3, frequency=10.0).position(np.arange(400) * 1e-3)
     traces = []
     for model in (full, lean):
-        hardware = StageHardware(twin.params, model, seed=3)
-        controller = StageController(twin.controller_config(kp=175.0), twin.controller_table)
+        hardware = StageHardware(twin.params, model, summer_r2_ohm=twin.params.summing.built_r2_ohm(twin.params.control.gain_A), seed=3)
+        controller = StageController(twin.with_overrides(**{"control.kp": 175.0}).controller_config(), twin.controller_table)
         with lorentz_gain_installed():
             traces.append(run_closed_loop(hardware, controller, reference))
     a, b = traces
@@ -107,9 +109,9 @@ def test_monte_carlo_summaries_percentiles_yield_and_failures(tmp_path):
                           '["control.kp"]\nrelative = 0.1\nsource = "x"\n')
     from controllers.errors import ConfigError
     with pytest.raises(ConfigError, match="unknown tolerance"):  # the controller's knowledge is never drawn
-        monte_carlo(runs=2, tolerances=tol, workers=1)
+        monte_carlo_study(Context(workers=1), runs=2, tolerances=tol)
     tol = _toml(tmp_path, '["mechanics.stiffness_N_per_m"]\nrelative = 0.071\nsource = "Sec. 2.5"\n')
-    result = monte_carlo(runs=6, tolerances=tol, workers=1, spec_rmse_m=1e-6, quick=True)
+    result = monte_carlo_study(Context(quick=True, workers=1), runs=6, tolerances=tol, spec_rmse_m=1e-6)
     d = result.data
     rmse = np.array([u["results"]["sine"]["rmse_m"] for u in d["units"]])
     assert d["runs"] == 6 and not d["failed_runs"] and not result.traces
@@ -124,7 +126,7 @@ def test_monte_carlo_summaries_percentiles_yield_and_failures(tmp_path):
     assert d["influence"]["sine"][0]["spearman_rho_deviation"] == pytest.approx(spearmanr(off, rmse).statistic)
     # Kp far beyond the loop's stability (the e-coil's loop is unstable above Kp ~ 1e4): every run diverges,
     # is counted as failed, and keeps its drawn parameters
-    bad = monte_carlo(runs=3, tolerances=tol, workers=1, kp=1e6, quick=True).data
+    bad = monte_carlo_study(Context(quick=True, workers=1, kp=1e6), runs=3, tolerances=tol).data
     assert bad["yield"] == 0.0 and len(bad["failed_runs"]) == 3
     assert all("diverged" in f["error"] and "mechanics.stiffness_N_per_m" in f["parameters"] for f in bad["failed_runs"])
 
@@ -134,7 +136,7 @@ def test_sensitivity_ranks_the_stiffness_above_a_resistor(tmp_path):
     1 % input resistor, which scales only the sub-LSB fine DAC's path (Eq. 4)."""
     tol = _toml(tmp_path, '["mechanics.stiffness_N_per_m"]\nrelative = 0.071\nsource = "Sec. 2.5"\n'
                           '["summing.r2_ohm"]\nrelative = 0.01\nsource = "Sec. 2.3"\n')
-    d = sensitivity(method="morris", samples=3, tolerances=tol, workers=1, quick=True).data
+    d = sensitivity_study(Context(quick=True, workers=1), method="morris", samples=3, tolerances=tol).data
     assert d["runs"] == 3 * (2 + 1) and [r["parameter"] for r in d["indices"]][0] == "mechanics.stiffness_N_per_m"
     assert all(r["mu_star_conf"] >= 0 for r in d["indices"])
 

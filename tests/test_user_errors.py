@@ -12,7 +12,8 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 
 from conftest import ROOT, run_cli
 from controllers.errors import ConfigError
-from twin.cli import main, parse_set
+from twin.cli import main
+from twin.commands import parse_set
 from twin.params import TwinParams
 from twin.units import UNITS, parse_quantity
 
@@ -366,12 +367,13 @@ def test_help_texts_say_what_the_code_does(capsys):
 
 
 def test_a_scenario_sine_takes_the_cli_s_defaults(tmp_path):
-    from twin.cli import _trajectory, build_parser
+    from twin.cli import build_parser
+    from twin.commands import _scenario
     from twin.sim.scenario import Scenario
     from twin.sim.trajectories import Sine
     (tmp_path / "s.toml").write_text('[trajectory]\nkind = "sine"\n[run]\nduration = "1s"\n')
-    assert Scenario.from_toml(tmp_path / "s.toml").trajectory == Sine() == _trajectory(build_parser().parse_args(
-        ["run", "sine"])) == Sine(amplitude=0.5e-3, frequency=1.0)
+    assert Scenario.from_toml(tmp_path / "s.toml").trajectory == Sine() == _scenario(build_parser().parse_args(
+        ["run", "sine"])).trajectory == Sine(amplitude=0.5e-3, frequency=1.0)
 
 
 def test_a_zero_ramp_in_is_none_and_a_negative_one_is_refused():
@@ -434,9 +436,9 @@ def test_plot_show_without_a_display_is_refused_and_with_out_writes_the_file_too
                                                                 "matplotlib draws with the non-interactive agg backend")
     assert not (inputs / "a.png").exists()
     import matplotlib.pyplot as plt
-    import twin.cli
+    import twin.viz.plots
     shown = []
-    monkeypatch.setattr(twin.cli, "_check_display", lambda: None)  # as with a display
+    monkeypatch.setattr(twin.viz.plots, "check_display", lambda: None)  # as with a display
     monkeypatch.setattr(plt, "show", lambda: shown.append(True))
     code, _, err = _run_main(["plot", "run.npz", "--show", "--out", "a.png"], capfd)
     assert code == 0 and err.strip() == "wrote a.png" and shown == [True]

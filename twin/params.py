@@ -176,6 +176,10 @@ class SummingAmplifier:
         check_range("summing.resistor_tolerance", self.resistor_tolerance, 0.0, 0.1)
         check_positive("summing.rail_V", self.rail_V, unit="V")
 
+    def built_r2_ohm(self, gain_A: float) -> float:
+        """R2 (ohm) of a board built for the software gain ``gain_A``: ``r2_ohm`` if fixed, else A RF (D5)."""
+        return self.r2_ohm if self.r2_ohm is not None else gain_A * self.rf_ohm
+
 
 @dataclass(frozen=True)
 class Encoder:

@@ -62,11 +62,11 @@ class Dac:
 class SummingAmplifierModel:
     """Eq. 4 with actual resistor values (drawn within tolerance from the run's generator)."""
 
-    def __init__(self, params: SummingAmplifier, gain_A: float, rng: np.random.Generator) -> None:
-        r2 = params.r2_ohm if params.r2_ohm is not None else gain_A * params.rf_ohm
+    def __init__(self, params: SummingAmplifier, r2_ohm: float, rng: np.random.Generator) -> None:
+        """``r2_ohm``: the nominal R2 the board was built with (``params.r2_ohm`` or A RF)."""
         tol = params.resistor_tolerance
         draw = (lambda r: r * (1.0 + rng.uniform(-tol, tol))) if tol else (lambda r: r)
-        self.r1_ohm, self.rf_ohm, self.r2_ohm = draw(params.r1_ohm), draw(params.rf_ohm), draw(r2)
+        self.r1_ohm, self.rf_ohm, self.r2_ohm = draw(params.r1_ohm), draw(params.rf_ohm), draw(r2_ohm)
         self.gain1 = self.rf_ohm / self.r1_ohm
         self.gain2 = self.rf_ohm / self.r2_ohm
         self.rail_V = params.rail_V

@@ -79,8 +79,10 @@ class EventLog:
 class StageHardware:
     """The simulated stage and electronics for one run (one seed)."""
 
-    def __init__(self, params: TwinParams, model: mujoco.MjModel, *, seed: int = 0,
+    def __init__(self, params: TwinParams, model: mujoco.MjModel, *, summer_r2_ohm: float, seed: int = 0,
                  faults: tuple[Fault, ...] = ()) -> None:
+        """``summer_r2_ohm``: the summing amplifier's R2 as the board was built (ohm; R2 = A RF for the
+        controller's A), the hardware never reads a controller setting."""
         self.params = params
         self.rng = np.random.default_rng(seed)
         ts = params.control.sample_time_s
@@ -99,7 +101,7 @@ class StageHardware:
             if mech.wire_hysteresis_N > 0 else None
         self.dac1 = Dac(params.dac, self.rng)
         self.dac2 = Dac(params.dac, self.rng)
-        self.summer = SummingAmplifierModel(params.summing, params.control.gain_A, self.rng)
+        self.summer = SummingAmplifierModel(params.summing, summer_r2_ohm, self.rng)
         self.drive = CurrentDriveModel(params.drive, params.coil.resistance_ohm)
         lag = self.drive_lag = DriveLag(params.drive.time_constant_s, model.opt.timestep, self.substeps)
         self._coil_steps = CoilCurrentSteps(model, self.physics.data, self.physics.actuator, substeps=lag.substeps,

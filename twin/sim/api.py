@@ -143,20 +143,19 @@ class Twin:
                 self._variants.popitem(last=False)
         return self._variants[overrides]
 
-    def controller_config(self, *, ecoil: bool = True, kp: float | None = None, ki: float | None = None,
-                          kd: float | None = None, gain_A: float | None = None,
-                          force_to_current: bool | None = None) -> StageControllerConfig:
-        """The controller's configuration from the parameters, with per-run gain choices."""
+    def controller_config(self, *, ecoil: bool = True) -> StageControllerConfig:
+        """The controller's configuration from the parameter set's ``control`` (a run's Kp, A, ... are its
+        ``control.*`` overrides, applied by ``variant``); ``ecoil`` switches the electronic coil."""
         c, p = self.params.control, self.params
         pick = lambda v, default: default if v is None else v  # noqa: E731
         return StageControllerConfig(
             sample_time_s=c.sample_time_s,
-            pid=PIDGains(pick(kp, c.kp), pick(ki, c.ki), pick(kd, c.kd), c.derivative_filter_per_s, c.pid_form),
+            pid=PIDGains(c.kp, c.ki, c.kd, c.derivative_filter_per_s, c.pid_form),
             ecoil_pi=PIDGains(c.ecoil_kp, c.ecoil_ki, 0.0, c.derivative_filter_per_s, c.pid_form),
-            ecoil=ecoil, gain_A=pick(gain_A, c.gain_A),
+            ecoil=ecoil, gain_A=c.gain_A,
             model=MassSpringDamper(c.model_mass_kg, c.model_damping_N_s_per_m, c.model_stiffness_N_per_m),
             feedforward_scheme=c.feedforward_scheme,
-            force_to_current=pick(force_to_current, c.force_to_current),
+            force_to_current=c.force_to_current,
             average_N_per_A=c.average_N_per_A,
             drive=CurrentToVoltage(pick(c.transconductance_A_per_V, p.drive.transconductance_A_per_V),
                                    pick(c.drive_offset_A, p.drive.offset_A)),
@@ -164,13 +163,11 @@ class Twin:
             encoder_resolution_m=p.encoder.resolution_m,
         )
 
-    def hardware(self, *, seed: int = 0, gain_A: float | None = None, faults: tuple = ()) -> StageHardware:
-        """Fresh simulated hardware with its scheduled ``faults``; the summing amplifier's R2 follows ``gain_A``
-        unless summing.r2_ohm is set."""
-        params = self.params
-        if gain_A is not None and gain_A != params.control.gain_A:
-            params = params.with_overrides(**{"control.gain_A": gain_A})
-        return StageHardware(params, self.stepping_model, seed=seed, faults=faults)
+    def hardware(self, *, seed: int = 0, faults: tuple = ()) -> StageHardware:
+        """Fresh simulated hardware with its scheduled ``faults``. The summing amplifier is built for the
+        controller's A: R2 = A RF (docs/design.md, D5) unless summing.r2_ohm fixes the resistor."""
+        r2 = self.params.summing.built_r2_ohm(self.params.control.gain_A)
+        return StageHardware(self.params, self.stepping_model, summer_r2_ohm=r2, seed=seed, faults=faults)
 
     @contextmanager
     def _callbacks(self) -> Iterator[None]:
@@ -213,32 +210,42 @@ class Twin:
             scenario = Scenario(scenario, duration, **choices)
         return self.variant(scenario.overrides)._run(scenario, observers, progress)
 
-    def _run(self, sc: Scenario, observers: tuple[Observer, ...],
-             progress: Callable[[float], None] | None) -> RunResult:
+    def reference(self, scenario: Scenario) -> np.ndarray:
+        """The reference of ``scenario`` sampled at the controller's rate (m), after every check a run makes before
+        it starts (duration, stroke, speed, Nyquist, the first sample's distance from rest), against the
+        parameter set with the scenario's overrides: the CLI calls it before a viewer opens."""
+        return self.variant(scenario.overrides)._reference(scenario)
+
+    def _reference(self, sc: Scenario) -> np.ndarray:
         ts = self.params.control.sample_time_s
         check_duration(sc.duration, ts)
         trajectory = sc.trajectory
         trajectory.validate(sc.duration, stroke_m=self.params.mechanics.stroke_m,
                             max_speed_m_per_s=self.params.encoder.max_speed_m_per_s, sample_time_s=ts)
-        transient_s = sc.transient_s
-        if transient_s is None:  # counted from the end of the ramp-in, if any
-            ramp = trajectory.ramp_in_s
-            transient_s = ramp + (DEFAULT_TRANSIENT_S if sc.duration - ramp >= 2 * DEFAULT_TRANSIENT_S else 0.0)
-        check_range("transient_s", transient_s, 0.0, sc.duration, unit="s")
         n = int(math.floor(sc.duration / ts + 1e-9))
         reference = trajectory.position(np.arange(n) * ts)
         if abs(reference[0]) > LOST_TRACKING_M:  # the head rests at 0: such a run is lost at its first sample
             raise ConfigError(f"{trajectory.name}: the reference starts at {reference[0] * 1e3:.4g} mm, more than "
                               f"{LOST_TRACKING_M * 1e3:g} mm from the head's rest position 0; give it a smooth start "
                               "(--ramp-in 0.2s, or trajectory.with_ramp_in(0.2))")
-        config = self.controller_config(ecoil=sc.ecoil, kp=sc.kp, ki=sc.ki, kd=sc.kd, gain_A=sc.gain_A,
-                                        force_to_current=sc.force_to_current)
+        return reference
+
+    def _run(self, sc: Scenario, observers: tuple[Observer, ...],
+             progress: Callable[[float], None] | None) -> RunResult:
+        reference = self._reference(sc)
+        trajectory = sc.trajectory
+        transient_s = sc.transient_s
+        if transient_s is None:  # counted from the end of the ramp-in, if any
+            ramp = trajectory.ramp_in_s
+            transient_s = ramp + (DEFAULT_TRANSIENT_S if sc.duration - ramp >= 2 * DEFAULT_TRANSIENT_S else 0.0)
+        check_range("transient_s", transient_s, 0.0, sc.duration, unit="s")
+        config = self.controller_config(ecoil=sc.ecoil)
         ctrl, name = self._controller(sc.controller, config)
         learning = isinstance(ctrl, LearningController)
         trials = _trials(sc.iterations, learning, name, trajectory, sc.duration)
 
         def one_trial(trial: int) -> RunResult:
-            hardware = self.hardware(seed=sc.seed, gain_A=config.gain_A, faults=sc.faults)
+            hardware = self.hardware(seed=sc.seed, faults=sc.faults)
             safety = self.safety_monitor(config) if sc.safety_on else None
             ctrl.reset()
             part = None if progress is None else (lambda f: progress((trial + f) / trials))

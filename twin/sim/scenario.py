@@ -56,6 +56,10 @@ def check_duration(duration_s: float, sample_time_s: float) -> float:
                        hint="give e.g. --duration 3s (duration = \"3s\" in a scenario file)")
 
 
+# the controller's per-run choices, each a ``control.*`` key of the parameter set
+CONTROLLER_CHOICES = ("kp", "ki", "kd", "gain_A", "force_to_current")
+
+
 @dataclass(frozen=True)
 class Scenario:
     """A run: trajectory, ``duration`` (s), controller choices, seed, overrides (see the module docstring)."""
@@ -107,8 +111,22 @@ class Scenario:
                               f"({self.duration:g} s)")
         if self.safety is not None and not isinstance(self.safety, bool):
             raise ConfigError(f"safety must be true, false or None, got {self.safety!r}")
-        if isinstance(self.overrides, dict):  # accept the natural form; store a hashable, ordered one
-            object.__setattr__(self, "overrides", tuple(sorted(flatten_overrides(self.overrides).items())))
+        self._fold_controller_choices()
+
+    def _fold_controller_choices(self) -> None:
+        """The run's controller choices have one home, the parameter set's ``control.*`` keys: a choice given as
+        a keyword (``kp=175``) is stored among the overrides, and an override of one shows as the keyword; both
+        at once with different values is refused."""
+        overrides = dict(flatten_overrides(self.overrides) if isinstance(self.overrides, dict) else self.overrides)
+        for name in CONTROLLER_CHOICES:
+            key, value = f"control.{name}", getattr(self, name)
+            if value is not None and key in overrides and overrides[key] != value:
+                raise ConfigError(f"{name} = {value!r} and the override {key} = {overrides[key]!r} disagree; "
+                                  "give one of them")
+            if value is not None:
+                overrides[key] = value
+            object.__setattr__(self, name, overrides.get(key))
+        object.__setattr__(self, "overrides", tuple(sorted(overrides.items())))
 
     @classmethod
     def from_toml(cls, path: str | Path) -> "Scenario":

@@ -24,6 +24,13 @@ _CHECK_DT = 1e-3  # s: the controller's grid; a sine's speed from differences on
 LOOP_SAMPLE_S = 1e-3  # s: the paper's 1 kHz loop (Sec. 3.1), the default of validate's sample_time_s
 
 
+def option(default, dimension: str, help: str, *, flag: str | None = None, low: int = 0):
+    """A trajectory field that ``twin run`` exposes as an option: its ``dimension`` (a unit dimension of
+    ``twin.units``, e.g. "length", or "count" for a whole number), its help text, and its flag (default
+    ``--field-name``); a count's smallest value ``low``. The command line is built from these fields alone."""
+    return field(default=default, metadata={"dimension": dimension, "help": help, "flag": flag, "low": low})
+
+
 class Trajectory:
     """Base: subclasses define ``position(t)``; ``validate`` checks stroke and speed over a duration."""
 
@@ -67,9 +74,9 @@ class Sine(Trajectory):
     """r = offset + amplitude * sin(2 pi f t): starts at the offset, as the paper's Figs. 9-10. The defaults
     (0.5 mm, 1 Hz) are Table 1's first row, and those of ``twin run sine`` and a scenario file."""
 
-    amplitude: float = 0.5e-3
-    frequency: float = 1.0
-    offset: float = 0.0
+    amplitude: float = option(0.5e-3, "length", "default 0.5mm (as in a scenario file)")
+    frequency: float = option(1.0, "frequency", "default 1Hz (as in a scenario file)")
+    offset: float = option(0.0, "length", "default 0")
     name: str = field(default="sine", init=False)
 
     def __post_init__(self) -> None:
@@ -95,9 +102,9 @@ class Sine(Trajectory):
 class Step(Trajectory):
     """A step of ``height`` made a ramp at ``speed`` (Sec. 4.3: 5 mm at 0.0625 m/s), starting at ``start``."""
 
-    height: float = 5e-3
-    speed: float = 0.0625
-    start: float = 0.1
+    height: float = option(5e-3, "length", "default 5mm")
+    speed: float = option(0.0625, "speed", "ramp speed, default 0.0625m/s")
+    start: float = option(0.1, "time", "default 0.1s")
     name: str = field(default="step", init=False)
 
     def __post_init__(self) -> None:
@@ -118,9 +125,9 @@ class Step(Trajectory):
 class Staircase(Trajectory):
     """Steps of ``step_height`` every ``dwell`` seconds from ``base`` (m): ``steps`` up, then the same down (Fig. 12)."""
 
-    step_height: float = 10e-9
-    dwell: float = 0.2
-    steps: int = 5
+    step_height: float = option(10e-9, "length", "default 10nm")
+    dwell: float = option(0.2, "time", "default 0.2s")
+    steps: int = option(5, "count", "steps up (then as many down), default 5", low=1)
     start: float = 0.5
     base: float = 0.0
     name: str = field(default="staircase", init=False)
@@ -160,9 +167,11 @@ class RandomPath(Trajectory):
     peak over its first 60 s; a shorter run's peak stays below it (the default 3 s path reaches 0.89 of it), a
     longer one's may exceed it."""
 
-    amplitude: float = 1e-3
-    bandwidth: float = 2.0
-    seed: int = 0
+    amplitude: float = option(1e-3, "length", "scale: the path's peak over its first 60 s (the default 3 s path "
+                              "reaches 0.89 of it, a run past 60 s may exceed it), default 1mm")
+    bandwidth: float = option(2.0, "frequency", "highest frequency of the path, below the loop's Nyquist "
+                              "frequency, default 2Hz")
+    seed: int = option(0, "count", "seed of the path (default 0)", flag="--path-seed")
     components: int = 12
     fade: float = 0.5
     name: str = field(default="random", init=False)

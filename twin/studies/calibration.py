@@ -41,7 +41,9 @@ from twin import resources
 from twin.params import TwinParams
 from twin.sim.api import Twin
 from twin.sim.loop import RunDiverged
-from twin.studies import experiments as ex
+from twin.experiments import ablation, identify, resolution, step, table1
+from twin.experiments.catalog import Context
+from twin.experiments.table1 import FIT_ROWS, VALIDATION_ROWS
 from twin.studies.loop_analysis import analyze_loop
 
 PAPER = TwinParams()  # the paper's values: the identified model, the table's average, the stroke
@@ -67,8 +69,6 @@ COST_TIE = 0.10
 # differed by up to 25 % (-14 % to +26 % with 64 code phases); with two points off by that much in opposite
 # directions, (1 + 0.25) / (1 - 0.25) - 1 = 2/3 keeps every point that could be the best at full length.
 SHORTLIST = 2 / 3
-FIT_ROWS = [(a, f) for a, f in ex.TABLE1_ROWS if f == 1.0]
-VALIDATION_ROWS = [(a, f) for a, f in ex.TABLE1_ROWS if f != 1.0]
 
 
 def _table(half_gap: float):
@@ -96,13 +96,13 @@ def identification_fit(base: dict, log: Callable[[str], None]) -> dict:
     the table is the measured force constant). Its mass stays the paper's actual value; the twin's own
     identification of that plant is reported against the paper's, m included.
     """
-    target = ex.paper_identified()
+    target = identify.paper_identified()
     params = TwinParams.default().with_overrides(base)
     gain = params.disturbances.force_gain
     values = {"mechanics.wire_stiffness_N_per_m": target["k_N_per_m"] * gain - params.mechanics.stiffness_N_per_m,
               "mechanics.damping_N_s_per_m": target["c_N_s_per_m"] * gain}
     values = {key: _clip(key, value) for key, value in values.items()}
-    got = ex.identify(quick=True, overrides={**base, **values}).data
+    got = identify.EXPERIMENT(Context(quick=True, overrides={**base, **values})).data
     log(f"plant: wire {values['mechanics.wire_stiffness_N_per_m']:.1f} N/m, damping "
         f"{values['mechanics.damping_N_s_per_m']:.3f} N s/m (force gain {gain:.4f}); identified on the twin: "
         f"m {got['m_kg']:.4f} kg, c {got['c_N_s_per_m']:.3f} N s/m, k {got['k_N_per_m']:.1f} N/m")
@@ -110,7 +110,7 @@ def identification_fit(base: dict, log: Callable[[str], None]) -> dict:
 
 
 def ablation_off_rmse(ov: dict) -> float:
-    rows = ex.ablation(quick=True, overrides=ov).data["rows"]
+    rows = ablation.EXPERIMENT(Context(quick=True, overrides=ov)).data["rows"]
     return next(r["rmse_m"] for r in rows if not r["force_to_current"])
 
 
@@ -118,7 +118,7 @@ def fit_asymmetry(ov: dict, tmp: Path) -> float:
     lo, hi = 0.01, 0.25
     for _ in range(12):
         mid = 0.5 * (lo + hi)
-        if ablation_off_rmse({**ov, "coil.force_table": table_path(mid, tmp)}) < ex.PAPER["ablation_rmse_m"][False]:
+        if ablation_off_rmse({**ov, "coil.force_table": table_path(mid, tmp)}) < ablation.PAPER_RMSE_M[False]:
             lo = mid
         else:
             hi = mid
@@ -127,7 +127,7 @@ def fit_asymmetry(ov: dict, tmp: Path) -> float:
 
 def _table1_rows(ov: dict, rows: list[tuple[float, float]], quick: bool) -> list[tuple[str, float, float]]:
     out = []
-    for row in ex.table1(quick=quick, overrides=ov, rows=rows, ecoil=(False,)).data["rows"]:
+    for row in table1.EXPERIMENT(Context(quick=quick, overrides=ov), rows=rows, ecoil=(False,)).data["rows"]:
         tag = f"table1 {row['amplitude_m'] * 1e3:g} mm {row['frequency_hz']:g} Hz coil"
         out += [(tag + " RMSE", row["rmse_m"], row["paper_rmse_m"]), (tag + " MAXE", row["maxe_m"], row["paper_maxe_m"])]
     return out
@@ -136,13 +136,13 @@ def _table1_rows(ov: dict, rows: list[tuple[float, float]], quick: bool) -> list
 def fit_targets(ov: dict, quick: bool = True) -> list[tuple[str, float, float]]:
     """(target, twin, paper) of the fit set."""
     out = _table1_rows(ov, FIT_ROWS, quick)
-    for row in ex.resolution(quick=quick, overrides=ov).data["rows"]:
+    for row in resolution.EXPERIMENT(Context(quick=quick, overrides=ov)).data["rows"]:
         res = row["resolution_m"] if row["resolution_m"] is not None else 400e-9  # unresolved: beyond the grid
         out.append((f"resolution {'coil+ecoil' if row['ecoil'] else 'coil'}", res, row["paper_resolution_m"]))
-    for row in ex.ablation(quick=quick, overrides=ov).data["rows"]:
+    for row in ablation.EXPERIMENT(Context(quick=quick, overrides=ov)).data["rows"]:
         tag = f"ablation force-to-current {'on' if row['force_to_current'] else 'off'}"
         out += [(tag + " RMSE", row["rmse_m"], row["paper_rmse_m"]), (tag + " MAXE", row["maxe_m"], row["paper_maxe_m"])]
-    ident = ex.identify(quick=quick, overrides=ov).data
+    ident = identify.EXPERIMENT(Context(quick=quick, overrides=ov)).data
     out.append(("identification misfit (100 - fit %)", 100.0 - ident["fit_percent"], 100.0 - 93.4))
     for key, label in (("m_kg", "identified m"), ("c_N_s_per_m", "identified c"), ("k_N_per_m", "identified k")):
         out.append((label, ident[key], ident["paper"][key]))
@@ -152,7 +152,7 @@ def fit_targets(ov: dict, quick: bool = True) -> list[tuple[str, float, float]]:
 def validation_targets(ov: dict, quick: bool = False) -> list[tuple[str, float, float]]:
     """(target, twin, paper) of the validation set: never used to choose a value."""
     out = _table1_rows(ov, VALIDATION_ROWS, quick)
-    for row in ex.step(quick=quick, overrides=ov).data["rows"]:
+    for row in step.EXPERIMENT(Context(quick=quick, overrides=ov)).data["rows"]:
         out.append((f"step band {'coil+ecoil' if row['ecoil'] else 'coil'}", row["error_band_m"],
                     row["paper_error_band_m"]))
     return out
@@ -186,7 +186,7 @@ def _most_robust_filter(grid: list[tuple[float, float, float]], ov: dict, say: C
     on the twin (a loop that diverges or never crosses over counts as none)."""
     per_n = {n: min((c, h) for c, nn, h in grid if nn == n) for n in sorted({n for _, n, _ in grid})}
     lowest = min(c for c, _ in per_n.values())
-    kp = ex.paper_kp(10.0)
+    kp = table1.paper_kp(10.0)
     margins: dict[float, float] = {}
     for n, (c, h) in per_n.items():
         if c > lowest * (1 + COST_TIE):

@@ -20,7 +20,7 @@ from controllers.errors import ConfigError
 from twin.sim.scenario import Scenario
 from twin.sim.sweep import sweep
 from twin.sim.trajectories import FileReference, RandomPath, Sine, Staircase, Step, Trajectory
-from twin.studies.result import ExperimentResult
+from twin.experiments.result import ExperimentResult
 from twin.viz.plots import error_scale, new_figure, save_figure, settings_caption
 
 # paper-like runs as the experiments run them (Table 1's first row, Fig. 11's step, Fig. 12's staircase,
@@ -69,6 +69,22 @@ class Comparison:
                 f"{eb['rmse_m'] * 1e6:.4g}", f"{eb['rmse_m'] / ea['rmse_m']:.3g}", f"{ea['maxe_m'] * 1e6:.4g}",
                 f"{eb['maxe_m'] * 1e6:.4g}", f"{eb['maxe_m'] / ea['maxe_m']:.3g}"]) + " |")
         return lines + ["", "RMSE and MAXE in um over each run's metrics window; ratio = second set / first set."]
+
+
+def parameter_sets(a: str, b: str) -> dict[str, dict[str, Any]]:
+    """The two parameter sets of ``twin compare A B`` by name (a file's stem, or 'default'), each checked before
+    any run; the same set twice is refused."""
+    from twin.params import TwinParams, toml_overrides
+    sets: dict[str, dict[str, Any]] = {}
+    for source in (a, b):
+        name = source if source == "default" else Path(source).stem
+        if name in sets:
+            name = source
+        sets[name] = {} if source == "default" else toml_overrides(source)
+        TwinParams.default().with_overrides(sets[name])  # a bad file fails here, before any run
+    if len(sets) != 2:
+        raise ConfigError(f"compare needs two different parameter sets, got {a} twice")
+    return sets
 
 
 def compare(parameter_sets: dict[str, dict[str, Any]], trajectories: list[str], *, duration_s: float | None = None,

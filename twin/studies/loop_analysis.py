@@ -94,7 +94,7 @@ def analyze_loop(twin, *, kp: float | None = None, ecoil: bool = True, quick: bo
     periods = 10 if quick else 30
     n = int(round(SETTLE_S / ts)) + periods * period
     d = multisine(n, ts, period)
-    config = twin.controller_config(ecoil=ecoil, kp=kp)
+    config = (twin if kp is None else twin.variant((("control.kp", kp),))).controller_config(ecoil=ecoil)
     controller = ExcitedController(StageController(config, twin.controller_table), d)
     result = twin.run(Sine(amplitude=0.0, frequency=1.0), duration=n * ts, controller=controller, seed=seed,
                       transient_s=SETTLE_S)
@@ -167,19 +167,13 @@ def write_loop_figure(data: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
-def write_convergence_figure(phase_lag: dict[str, Any], path: Path) -> None:
-    """RMSE per ILC trial for each reference of the phase-lag experiment, with the PID and ZPETC levels, as PNG or
-    SVG (by the suffix of ``path``)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    for i, row in enumerate(r for r in phase_lag["rows"] if r["controller"] == "ilc" and r["iterations"]):
-        rmse = [t["rmse_m"] * 1e9 for t in row["iterations"]]
-        ax.semilogy(range(1, len(rmse) + 1), rmse, "o-", ms=3, color=f"C{i}", label=row["reference"])
-    ax.set_xlabel("ILC trial")
-    ax.set_ylabel("RMSE (nm)")
-    ax.set_title("ILC convergence, e-coil on (trial 1 is the PID with DAC1 rounding on DAC2)", fontsize=9)
-    ax.legend(fontsize=7)
-    save_figure(fig, path)
-    plt.close(fig)
+def summary_line(data: dict[str, Any]) -> str:
+    """``twin analyze loop``'s text: the measured margins, the analytic loop's, and their deviation below 100 Hz."""
+    fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
+    a = data["analytic"]
+    return (f"Kp {data['kp']:g}, e-coil {'on' if data['ecoil'] else 'off'}: phase margin "
+            f"{fmt(data['phase_margin_deg'], '.1f')} deg, gain margin {fmt(data['gain_margin_db'], '.1f')} dB, "
+            f"peak |S| {data['sensitivity_peak']:.2f}, bandwidth {fmt(data['bandwidth_hz'], '.0f')} Hz (model: "
+            f"{fmt(a['phase_margin_deg'], '.1f')} deg, {fmt(a['gain_margin_db'], '.1f')} dB, {a['sensitivity_peak']:.2f}, "
+            f"{fmt(a['bandwidth_hz'], '.0f')} Hz); twin vs model below 100 Hz within "
+            f"{data['below_100hz_max_deviation_db']:.2f} dB / {data['below_100hz_max_deviation_deg']:.1f} deg")

@@ -127,3 +127,14 @@ def plot_run(trace: Trace, settings: dict[str, Any] | None = None, *, title: str
     caption = settings_caption(settings, status) if settings.get("kp") is not None else (status or "")
     fig.suptitle(head + (f"\n{caption}" if caption else ""), fontsize=9)
     return fig
+
+
+def check_display() -> None:
+    """Refuse ``--show`` where matplotlib has no screen to draw on (no display: its backend is a file writer)."""
+    import matplotlib.pyplot as plt
+    canvas = plt.figure().canvas
+    plt.close(canvas.figure)
+    if canvas.required_interactive_framework is None:
+        raise ConfigError(f"--show needs a display, but matplotlib draws with the non-interactive "
+                          f"{plt.get_backend()} backend (no display?); drop --show to write the figure to a file "
+                          "(--out FIG), or set MPLBACKEND to a GUI backend")

@@ -73,6 +73,22 @@ def add_rerun_args(parser: argparse.ArgumentParser) -> None:
                         help="3D displacement magnification (default: the run's peak reference shown as 5 mm)")
 
 
+def rerun_target(args: argparse.Namespace) -> "RerunTarget":
+    """Rerun's standard flags (``add_rerun_args``) as a plain ``RerunTarget``, checked before any run: the
+    magnification, the URL's scheme, a writable ``--save`` file and a reachable viewer."""
+    from twin.outputs import check_writable
+    if args.magnify is not None and not (args.magnify > 0 and np.isfinite(args.magnify)):
+        raise ConfigError(f"--magnify must be a positive finite factor, got {args.magnify:g}")
+    if args.url and not args.url.startswith(("rerun://", "rerun+http://", "rerun+https://")):
+        raise ConfigError(f"--url {args.url!r} is not a Rerun URL; give e.g. rerun+http://127.0.0.1:9876/proxy")
+    if args.save:
+        check_writable(args.save, "--save")
+    if args.connect or args.url:
+        check_viewer(args.url)
+    return RerunTarget(connect=bool(args.connect), url=args.url, serve=bool(args.serve), save=args.save,
+                       stdout=bool(args.stdout), headless=bool(args.headless), magnify=args.magnify)
+
+
 @dataclass(frozen=True)
 class RerunTarget:
     """Where a recording goes, as Rerun's standard flags say; all unset: nowhere (nothing is streamed)."""
