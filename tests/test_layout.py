@@ -19,6 +19,7 @@ FLOORS = [
     ("twin.hardware",),
     ("twin.sim", "twin.viz.plots"),  # matplotlib figures of a run: RunResult.plot() draws them
     ("twin.studies", "twin.viz"),
+    ("twin.interop",),  # the twin for other tools (FMU, python-control): on top of the runs and the loop analysis
     ("twin.cli", "twin.__main__", "twin.sweep", "twin"),
 ]
 

@@ -528,6 +528,14 @@ def _cmd_view(args: argparse.Namespace) -> None:
     view(args.file, web=args.web, grpc_port=args.grpc_port, web_port=args.web_port)
 
 
+def _cmd_export(args: argparse.Namespace) -> None:
+    from twin.interop.export import export_fmu, runtime_environment, runtime_note
+    _check_writable(args.out, "--out")
+    env = runtime_environment()  # pythonfmu, its binary for this platform, a shared libpython for other tools
+    path = export_fmu(args.out, overrides_from_args(args), seed=args.seed)
+    _emit(args, {"fmu": str(path), "runtime": env}, f"wrote {path}\n{runtime_note(env)}")
+
+
 def _cmd_calibrate(args: argparse.Namespace) -> None:
     from twin.studies.calibration import calibrate
     calibrate(_out_folder(args.out) if args.out else None, log=lambda msg: print(msg, file=sys.stderr, flush=True))
@@ -788,6 +796,18 @@ def build_parser() -> argparse.ArgumentParser:
                                      "on 2 cores (docs/design.md, Calibration protocol).")
     cal.add_argument("--out", metavar="DIR", help="write the calibration files here (default: the data folder)")
     cal.set_defaults(func=_cmd_calibrate)
+
+    export = sub.add_parser("export", help="the stage behind its DAQ card for other tools: an FMI 2.0 co-simulation "
+                            "FMU (pip install 'stage-twin[fmu]')",
+                            description="Write the stage (plant, electronics, encoder; faults off) as an FMI 2.0 "
+                                        "co-simulation FMU: inputs dac1_code, dac2_code, output encoder_count, steps "
+                                        "of 1 ms; the parameter set (--params, --set) becomes its defaults. The FMU "
+                                        "runs in this Python environment (README: Use the twin from another tool).")
+    export.add_argument("what", choices=["fmu"])
+    export.add_argument("--out", metavar="FILE.fmu", default="stage.fmu", help="the FMU file (default stage.fmu)")
+    _add_seed(export, "the FMU's noise (the start value of its seed parameter)")
+    _add_common(export)
+    export.set_defaults(func=_cmd_export)
     return parser
 
 
