@@ -172,6 +172,28 @@ def test_a_controller_written_here_holds_the_head_where_k_x_equals_kf_i(tmp_path
     assert abs(count * RESOLUTION_M - expected) <= RESOLUTION_M * (1 + 1e-5 * expected / RESOLUTION_M)
 
 
+def test_the_fmu_carries_the_parameter_files_it_was_exported_with(tmp_path, capsys):
+    """A force table 1.5 times the packaged one, given with --set and deleted after the export: a held code still
+    settles at the static position of the scaled table, to the wires' hysteresis F_s / k = 0.3 um (1e-4)."""
+    from conftest import ROOT
+    lines = (ROOT / "assets" / "force_constant.csv").read_text().splitlines()
+    rows = [line for line in lines if line and not line.startswith("#")]
+    scaled = [rows[0]] + [",".join([x, *(repr(1.5 * float(v)) for v in kf)]) for x, *kf in
+                          (row.split(",") for row in rows[1:])]
+    table = tmp_path / "table.csv"
+    table.write_text("\n".join(scaled) + "\n")
+    out = tmp_path / "scaled.fmu"
+    status, _, err = twin_cli(capsys, "export", "fmu", "--out", str(out), "--set", f"coil.force_table={table}")
+    assert status == 0, err
+    table.unlink()
+    master = Master(out, tmp_path)
+    for _ in range(1000):
+        master.step(-2000, 0)
+    _, x, i = master.outputs()
+    master.close()
+    assert x == pytest.approx(static_reference_m(i, scale=1.5), rel=1e-3)
+
+
 def test_a_step_not_a_multiple_of_ts_is_refused_and_logged_a_multiple_runs(exported, tmp_path):
     from fmpy.fmi1 import FMICallException
     master = Master(exported, tmp_path)

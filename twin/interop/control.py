@@ -3,7 +3,8 @@
 ``controller_blocks`` gives the controller's blocks and the identified plant of ``controllers.loop_model`` as
 ``control.TransferFunction`` (units as there: the plant m/N, the PID and the e-coil's PI N/N, the feedforward and
 G^-1 N/m); ``open_loop`` composes them into L = P ((1 + PI) C + PI G^-1) broken at the plant input;
-``band`` evaluates a discrete system on the analysed band as a ``FrequencyResponseData``; ``measured_loop`` turns the loop ``twin analyze loop`` measured on the twin (``analyze_loop``'s result) into a
+``band`` evaluates a discrete system on the analysed band (1 Hz to Nyquist) as a ``FrequencyResponseData``;
+``measured_loop`` turns the loop ``twin analyze loop`` measured on the twin (``analyze_loop``'s result) into a
 ``control.FrequencyResponseData`` with omega in rad/s.
 """
 from __future__ import annotations

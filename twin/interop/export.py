@@ -84,7 +84,8 @@ def export_fmu(out: str | Path, overrides: dict[str, Any] | None = None, *, seed
         files = {}  # parameter files travel in the FMU: the path they had here means nothing where it runs
         for key in PATH_PARAMETERS:
             value = overrides.get(key)
-            if isinstance(value, str) and value.strip().lower() not in ("", "none") and not value.startswith(ASSET_PREFIX):
+            if isinstance(value, str) and value.strip().lower() not in ("", "none") \
+                    and not value.startswith(ASSET_PREFIX):
                 files[key] = f"{key}{Path(value).suffix}"
                 shutil.copyfile(params.resolve(value), folder / files[key])
         settings = {"twin_version": __version__, "overrides": overrides, "seed": seed, "files": files}

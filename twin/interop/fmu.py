@@ -18,7 +18,6 @@ message naming the key. pythonfmu hands messages to the master only with logging
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 from typing import Any
 
