@@ -19,7 +19,7 @@ FLOORS = [
     ("twin.hardware",),
     ("twin.sim", "twin.viz.plots"),  # matplotlib figures of a run: RunResult.plot() draws them
     ("twin.studies", "twin.experiments", "twin.viz"),  # the experiments use the studies' tools; calibration uses them
-    ("twin.report",),  # runs the catalog's experiments and writes the report
+    ("twin.report", "twin.interop"),  # the report runs the catalog; interop: the twin for other tools (FMU, python-control)
     ("twin.cli", "twin.commands", "twin.__main__", "twin.sweep", "twin"),
 ]
 

@@ -343,6 +343,17 @@ def _add_files(sub, commands) -> None:
                          description=CALIBRATE_HELP)
     cal.add_argument("--out", metavar="DIR", help="write the calibration files here (default: the data folder)")
     cal.set_defaults(func=commands.cmd_calibrate)
+    export = sub.add_parser("export", help="the stage behind its DAQ card for other tools: an FMI 2.0 co-simulation "
+                            "FMU (pip install 'stage-twin[fmu]')",
+                            description="Write the stage (plant, electronics, encoder; faults off) as an FMI 2.0 "
+                                        "co-simulation FMU: inputs dac1_code, dac2_code, output encoder_count, steps "
+                                        "of 1 ms; the parameter set (--params, --set) becomes its defaults. The FMU "
+                                        "runs in this Python environment (README: Use the twin from another tool).")
+    export.add_argument("what", choices=["fmu"])
+    export.add_argument("--out", metavar="FILE.fmu", default="stage.fmu", help="the FMU file (default stage.fmu)")
+    _add_seed(export, "the FMU's noise (the start value of its seed parameter)")
+    _add_common(export)
+    export.set_defaults(func=commands.cmd_export)
 
 
 CALIBRATE_HELP = ("Calibrate, once and globally, what the paper leaves open: the wires' stiffness and the plant's "

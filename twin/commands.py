@@ -340,6 +340,15 @@ def cmd_view(args: argparse.Namespace) -> None:
     view(args.file, web=args.web, grpc_port=args.grpc_port, web_port=args.web_port)
 
 
+def cmd_export(args: argparse.Namespace) -> None:
+    from twin.interop.export import export_fmu, runtime_environment, runtime_note
+    from twin.outputs import check_writable
+    check_writable(args.out, "--out")
+    env = runtime_environment()  # pythonfmu, its binary for this platform, a shared libpython for other tools
+    path = export_fmu(args.out, overrides_from_args(args), seed=args.seed)
+    _emit(args, {"fmu": str(path), "runtime": env}, f"wrote {path}\n{runtime_note(env)}")
+
+
 def cmd_calibrate(args: argparse.Namespace) -> None:
     from twin.outputs import out_folder
     from twin.studies.calibration import calibrate
