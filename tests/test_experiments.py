@@ -257,3 +257,21 @@ def test_reproduce_svg_writes_every_figure_as_svg_too(tmp_path, monkeypatch):
     pngs = {p.stem for p in out.glob("*.png")}
     assert "fig_phase_lag_ilc" in pngs and {p.stem for p in out.glob("*.svg")} == pngs
     assert (out / "fig_phase_lag_ilc.svg").read_text().lstrip().startswith("<?xml")
+
+
+def test_a_staircase_rmse_splits_into_its_transition_and_standstill_parts(twin):
+    """The parts partition the metrics window: N e_rms^2 = N_t e_t^2 + N_s e_s^2, with the transition samples
+    counted by hand: 50 ms (50 samples) after each of the 2 x 3 stair changes from 0.5 s."""
+    from twin.experiments.resolution import rmse_parts, stairs, stairs_duration
+    st = stairs(10e-9, True, 0.2)
+    result = twin.run(st, duration=stairs_duration(st), transient_s=st.start)
+    still, moving = rmse_parts(result.trace, st, 0.05)
+    t, e = result.trace.t_s, result.trace.error_m
+    window = t >= 0.5 - 1e-12
+    k = np.round((t - 0.5) * 1000).astype(int)  # samples since the first stair
+    settling = window & (k < 6 * 200) & (k % 200 < 50)
+    assert np.count_nonzero(settling) == 6 * 50
+    assert moving == pytest.approx(np.sqrt(np.mean(e[settling] ** 2)), rel=1e-12)
+    assert still == pytest.approx(np.sqrt(np.mean(e[window & ~settling] ** 2)), rel=1e-12)
+    n, n_t = np.count_nonzero(window), 300
+    assert n * result.rmse ** 2 == pytest.approx(n_t * moving ** 2 + (n - n_t) * still ** 2, rel=1e-9)

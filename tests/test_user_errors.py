@@ -177,6 +177,8 @@ BAD = [
     (["experiment", "sensitivity", "--quick", "--method", "morris", "--samples", "1"],
      ["--samples must be an integer in [2, 100000], got 1", "Morris' sigma"]),
     (["run", "sine", "--set", "control.ecoil_kp=-1"], ["control.ecoil_kp must be in [0, 1e+06], got -1"]),
+    (["experiment", "resolution", "--quick", "--set", "protocol.staircase_dwell_s=0.002"],
+     ["protocol.staircase_dwell_s must be in [0.01, 10] s, got 0.002 s", "at least 10 samples"]),
     (["run", "sine", "--set", "control.ecoil_ki=-1"], ["control.ecoil_ki must be in [0, 1e+06], got -1"]),
     (["run", "sine", "--set", "control.model_mass_kg=-1"], ["control.model_mass_kg must be positive", "got -1 kg"]),
     (["run", "sine", "--set", "control.model_damping_N_s_per_m=-1"],

@@ -291,9 +291,28 @@ class Safety:
         check_range("safety.tracking_error_lag_s", self.tracking_error_lag_s, 0.0, 1.0, unit="s")
 
 
+@dataclass(frozen=True)
+class Protocol:
+    """How the experiments run what the paper describes in words only: the staircases of Sec. 4.4 (Figs. 12-13)."""
+
+    staircase_dwell_s: float = _v(0.2, "assumed: Sec. 4.4 and Figs. 12-13 state no dwell per stair; 0.2 s is four "
+                                       "times the ~50 ms the loop takes to absorb a stair's feedforward pulse, so "
+                                       "each stair has a standstill half for the resolution's criterion "
+                                       "(docs/design.md, Assumptions: the staircase protocol)")
+    staircase_transition_s: float = _v(0.05, "assumed: the first 50 ms after each stair, where DAC1 rounds the "
+                                             "feedforward's acceleration pulse, are reported as the staircase "
+                                             "RMSE's transition part, the rest as its standstill part")
+
+    def __post_init__(self) -> None:
+        check_range("protocol.staircase_dwell_s", self.staircase_dwell_s, 0.01, 10.0, unit="s",
+                    hint="a stair must hold for at least 10 samples of the 1 kHz loop")
+        check_range("protocol.staircase_transition_s", self.staircase_transition_s, 0.001,
+                    self.staircase_dwell_s, unit="s", hint="the transition part lies within one dwell")
+
+
 SECTIONS = {"mechanics": Mechanics, "coil": Coil, "drive": CurrentDrive, "dac": Dacs,
             "summing": SummingAmplifier, "encoder": Encoder, "disturbances": Disturbances, "control": Control,
-            "safety": Safety}
+            "safety": Safety, "protocol": Protocol}
 
 
 @dataclass(frozen=True)
@@ -309,6 +328,7 @@ class TwinParams:
     disturbances: Disturbances = Disturbances()
     control: Control = Control()
     safety: Safety = Safety()
+    protocol: Protocol = Protocol()
 
     @classmethod
     def default(cls) -> "TwinParams":

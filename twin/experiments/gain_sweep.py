@@ -10,7 +10,7 @@ import numpy as np
 from twin.experiments.catalog import PREDICTED, Context, Experiment, register
 from twin.experiments.panels import finish
 from twin.experiments.phases import first, median_range, over_phases, phase_count, phase_label, pooled_range
-from twin.experiments.resolution import stairs, stairs_duration
+from twin.experiments.resolution import pooled_parts, protocol, stairs, stairs_duration
 from twin.experiments.result import ExperimentResult
 from twin.experiments.sections import nm, table
 from twin.sim.scenario import Scenario
@@ -20,10 +20,10 @@ GAINS_A = [1.0, 2.2, 4.7, 10.0, 27.0, 47.0, 68.0, 100.0]
 
 
 def run(context: Context) -> ExperimentResult:
-    ov = context.overrides_key()
+    ov, proto = context.overrides_key(), protocol(context)
 
     def staircase(a: float, j: int, offset: float) -> Scenario:
-        st = stairs(10e-9, context.quick, offset)
+        st = stairs(10e-9, context.quick, proto.staircase_dwell_s, offset)
         return Scenario(st, stairs_duration(st), ecoil=True, seed=context.seed, kp=context.kp, gain_A=a,
                         transient_s=st.start, overrides=ov, label=phase_label(f"A = {a:g}", j))
 
@@ -33,7 +33,8 @@ def run(context: Context) -> ExperimentResult:
     for a, runs in over_phases(GAINS_A, staircase, context):
         rmse, rmse_range = pooled_range([r.rmse for _, r in runs])
         rows.append({"gain": a, "rmse_m": rmse, "rmse_range_m": rmse_range,
-                     "maxe_m": median_range([r.maxe for _, r in runs])[0]})
+                     "maxe_m": median_range([r.maxe for _, r in runs])[0],
+                     **pooled_parts(runs, proto.staircase_transition_s)})
         result.keep(*first(runs), trace=False)
     return result
 
@@ -42,9 +43,10 @@ def render(d: dict) -> list[str]:
     best = min(d["rows"], key=lambda r: r["rmse_m"])
     low, high = best["rmse_range_m"]
     alike = [f"{r['gain']:g}" for r in d["rows"] if r is not best and low <= r["rmse_m"] <= high]
-    return table(["A", "twin RMSE (nm)", "range over code phases (nm)", "paper"],
-                 [[f"{r['gain']:g}", nm(r["rmse_m"]), "-".join(nm(v) for v in r["rmse_range_m"]), "withheld"]
-                  for r in d["rows"]]) + [
+    return table(["A", "twin RMSE (nm)", "range over code phases (nm)", "standstill part (nm)",
+                  "transition part (nm)", "paper"],
+                 [[f"{r['gain']:g}", nm(r["rmse_m"]), "-".join(nm(v) for v in r["rmse_range_m"]),
+                   nm(r["rmse_standstill_m"]), nm(r["rmse_transition_m"]), "withheld"] for r in d["rows"]]) + [
         f"RMSE: of all samples of {d['code_phases']} staircases whose bases spread the holding force over one DAC1 "
         f"code. Lowest at A = {best['gain']:g} ({nm(best['rmse_m'])} nm); the values at A = "
         f"{', '.join(alike) or 'none'} lie inside its range over the code phases ({nm(low)}-{nm(high)} nm), so "

@@ -15,6 +15,7 @@ from controllers.errors import ConfigError
 from twin.experiments.catalog import FITTED, Context, Experiment, register
 from twin.experiments.panels import finish
 from twin.experiments.phases import config_name, first, over_phases, phase_count, phase_label, pooled_range
+from twin.params import Protocol, TwinParams
 from twin.experiments.result import ExperimentResult
 from twin.experiments.sections import config, nm, ratio, table
 from twin.sim.loop import Trace
@@ -46,9 +47,30 @@ def staircase_resolved(trace: Trace, stairs: Staircase) -> tuple[bool, float, fl
     return rise_err < 0.5 and rms < 0.5, rise_err, rms
 
 
-def stairs(height: float, quick: bool, base: float = 0.0) -> Staircase:
-    """The staircase of the resolution and the gain sweep: 0.2 s stairs from 0.5 s, 5 up and 5 down."""
-    return Staircase(step_height=height, dwell=0.2, steps=3 if quick else 5, start=0.5, base=base)
+def protocol(context: Context) -> Protocol:
+    """The staircase protocol of the context's parameter set (``protocol.*``: dwell, transition part)."""
+    return TwinParams.default().with_overrides(dict(context.overrides)).protocol
+
+
+def stairs(height: float, quick: bool, dwell_s: float, base: float = 0.0) -> Staircase:
+    """The staircase of the resolution and the gain sweep: stairs of ``dwell_s`` from 0.5 s, 5 up and 5 down."""
+    return Staircase(step_height=height, dwell=dwell_s, steps=3 if quick else 5, start=0.5, base=base)
+
+
+def rmse_parts(trace: Trace, staircase: Staircase, transition_s: float) -> tuple[float, float]:
+    """The staircase RMSE's standstill and transition parts (m) over the metrics window (from the first stair):
+    the samples within ``transition_s`` after a stair's change, and the others."""
+    inside = trace.t_s >= staircase.start - 1e-12
+    settling = staircase.settling(trace.t_s, transition_s)
+    return (float(np.sqrt(np.mean(trace.error_m[inside & ~settling] ** 2))),
+            float(np.sqrt(np.mean(trace.error_m[inside & settling] ** 2))))
+
+
+def pooled_parts(runs: list, transition_s: float) -> dict[str, float]:
+    """``rmse_standstill_m`` and ``rmse_transition_m`` pooled over the code phases' runs (equal windows)."""
+    parts = np.array([rmse_parts(r.trace, cfg.trajectory, transition_s) for cfg, r in runs])
+    return {"rmse_standstill_m": pooled_range(list(parts[:, 0]))[0],
+            "rmse_transition_m": pooled_range(list(parts[:, 1]))[0]}
 
 
 def stairs_duration(staircase: Staircase) -> float:
@@ -57,11 +79,11 @@ def stairs_duration(staircase: Staircase) -> float:
 
 def run(context: Context) -> ExperimentResult:
     heights = [h for h in HEIGHTS_M if not context.quick or h in QUICK_HEIGHTS_M]
-    ov = context.overrides_key()
+    ov, proto = context.overrides_key(), protocol(context)
 
     def staircase(item: tuple[bool, float], j: int, offset: float) -> Scenario:
         ec, h = item
-        st = stairs(h, context.quick, offset)
+        st = stairs(h, context.quick, proto.staircase_dwell_s, offset)
         return Scenario(st, stairs_duration(st), ecoil=ec, seed=context.seed, kp=context.kp, transient_s=st.start,
                         overrides=ov, label=phase_label(f"{h * 1e9:g} nm {config_name(ec)}", j))
 
@@ -70,7 +92,7 @@ def run(context: Context) -> ExperimentResult:
     result = ExperimentResult("resolution", {"rows": rows, "heights": per_height,
                                              "code_phases": phase_count(context)})
     resolved: dict[bool, float | None] = {False: None, True: None}
-    ten_nm_rmse: dict[bool, float] = {}
+    ten_nm: dict[bool, dict[str, float]] = {}
     for (ec, h), runs in over_phases([(ec, h) for ec in (False, True) for h in heights], staircase, context):
         judged = [staircase_resolved(r.trace, cfg.trajectory) for cfg, r in runs]
         fraction = sum(ok for ok, _, _ in judged) / len(judged)
@@ -78,16 +100,18 @@ def run(context: Context) -> ExperimentResult:
         per_height.append({"ecoil": ec, "step_height_m": h, "resolved": fraction >= 0.5,
                            "resolved_fraction": fraction,
                            "rise_error_fraction": float(np.median([r for _, r, _ in judged])),
-                           "scatter_fraction": float(np.median([q for _, _, q in judged])), "rmse_m": rmse})
+                           "scatter_fraction": float(np.median([q for _, _, q in judged])), "rmse_m": rmse,
+                           **pooled_parts(runs, proto.staircase_transition_s)})
         if fraction >= 0.5 and resolved[ec] is None:
             resolved[ec] = h
         if h == 10e-9:
-            ten_nm_rmse[ec] = rmse
+            ten_nm[ec] = {"rmse_m": rmse, **pooled_parts(runs, proto.staircase_transition_s)}
         if h in (10e-9, 50e-9):
             result.keep(*first(runs))
     for ec in (False, True):
-        rows.append({"ecoil": ec, "resolution_m": resolved[ec], "rmse_m": ten_nm_rmse[ec],
+        rows.append({"ecoil": ec, "resolution_m": resolved[ec], **ten_nm[ec],
                      "paper_resolution_m": PAPER_RESOLUTION_M[ec]})
+    result.data.update({"dwell_s": proto.staircase_dwell_s, "transition_s": proto.staircase_transition_s})
     return result
 
 
@@ -102,6 +126,10 @@ def render(d: dict) -> list[str]:
             f"{nm(h['step_height_m'])} nm {round(h['resolved_fraction'] * d['code_phases'])}" for h in d["heights"]
             if h["ecoil"] == r["ecoil"] and h["step_height_m"] <= 100e-9) for r in d["rows"])
         + f" (of {d['code_phases']}).", "",
+        f"Staircase protocol (docs/design.md, Assumptions): {d['dwell_s']:g} s per stair. The 10 nm staircase's RMSE "
+        f"in its first {d['transition_s'] * 1e3:g} ms after each stair and in the rest: " + "; ".join(
+            f"{config(r)} {nm(r['rmse_transition_m'])} and {nm(r['rmse_standstill_m'])} nm" for r in d["rows"])
+        + ".", "",
         "![resolution](fig12_resolution.png)", ""]
 
 

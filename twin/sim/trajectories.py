@@ -150,6 +150,12 @@ class Staircase(Trajectory):
     def position(self, t: np.ndarray) -> np.ndarray:
         return self.base + self.step_height * self.level(t)
 
+    def settling(self, t: np.ndarray, after_s: float) -> np.ndarray:
+        """True at the times within ``after_s`` (s) after a stair's change (the 2 ``steps`` changes from ``start``)."""
+        since = np.asarray(t, float) - self.start
+        changes = np.arange(2 * self.steps) * self.dwell
+        return np.any((since[:, None] >= changes - 1e-12) & (since[:, None] < changes + after_s - 1e-12), axis=1)
+
     def validate(self, duration_s: float, *, stroke_m: float, max_speed_m_per_s: float,
                  sample_time_s: float = LOOP_SAMPLE_S) -> None:
         if self.dwell < sample_time_s * (1 - 1e-9):  # a stair between two samples is never commanded
