@@ -115,3 +115,14 @@ def test_cli_bad_inputs_and_divergence_warning():
     import json
     data = json.loads(out.stdout)
     assert data["rmse_m"] == min(t["rmse_m"] for t in data["iterations"])  # the best trial kept
+
+
+def test_loop_analysis_measures_to_nyquist_and_finds_the_e_coil_loops_gain_margin(twin):
+    """1 kHz: lines 1-499 Hz. With the e-coil at Kp 175 the loop's -180 deg crossing lies near 300 Hz, beyond the
+    200 Hz an earlier excitation stopped at: the measured gain margin exists and agrees with the analytic loop's."""
+    from twin.studies.loop_analysis import analyze_loop
+    d = analyze_loop(twin, kp=175, ecoil=True, quick=True)
+    assert d["excitation"]["lines_hz"] == [1.0, 499.0] and d["frequencies_hz"][-1] == 499.0
+    assert d["gain_margin_db"] is not None and d["analytic"]["gain_margin_db"] is not None
+    assert d["gain_margin_db"] == pytest.approx(d["analytic"]["gain_margin_db"], abs=1.0)
+    assert d["sensitivity_peak"] > 2.0  # Bode's integral: a loop of this bandwidth cannot keep |S| near 1

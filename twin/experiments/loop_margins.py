@@ -21,7 +21,7 @@ def run(context: Context) -> ExperimentResult:
     for gain in PAPER_GAINS:
         for ec in (True, False):
             d = analyze_loop(twin, kp=gain, ecoil=ec, quick=context.quick, seed=context.seed)
-            rows.append({k: d[k] for k in KEYS})
+            rows.append({**{k: d[k] for k in KEYS}, "lines_hz": d["excitation"]["lines_hz"]})
     return ExperimentResult("loop-margins", {"rows": rows})
 
 
@@ -32,8 +32,15 @@ def render(d: dict) -> list[str]:
                    f"{r['sensitivity_peak']:.2f}", opt(r["bandwidth_hz"], ".0f"),
                    f"{opt(r['analytic']['phase_margin_deg'], '.1f')} / {opt(r['analytic']['gain_margin_db'], '.1f')}"
                    f" / {r['analytic']['sensitivity_peak']:.2f}"] for r in d["rows"]]) + [
-        "Measured with a multisine at the plant input (`twin analyze loop`); the model is the controller's "
-        "analytic discrete loop. Bandwidth: first frequency where abs(S) reaches -3 dB.", ""]
+        f"Measured with a multisine at the plant input on every 1 Hz line of {_band(d)} Hz, the whole band below "
+        "Nyquist (`twin analyze loop`); the model is the controller's analytic discrete loop. Bandwidth: first "
+        "frequency where abs(S) reaches -3 dB. The two differ most at the flexures' second mode (about 117 Hz), "
+        "which the controller's one-mode model lacks (docs/design.md, D12).", ""]
+
+
+def _band(d: dict) -> str:
+    low, high = d["rows"][0]["lines_hz"]
+    return f"{low:g}-{high:g}"
 
 
 EXPERIMENT = register(Experiment(

@@ -17,7 +17,7 @@ import numpy as np
 
 from controllers.loop_model import LoopModel, Rational
 from controllers.stage_controller import StageControllerConfig
-from twin.studies.loop_analysis import LINES_HZ
+from twin.studies.loop_analysis import FIRST_LINE_HZ
 
 
 def transfer_function(rational: Rational, sample_time_s: float) -> control.TransferFunction:
@@ -49,7 +49,7 @@ def band(system: control.TransferFunction, points: int = 4000) -> control.Freque
     integrators) that round-off splits, and python-control's polynomial method then finds crossovers below 1 Hz
     where |L| is above 100."""
     nyquist_hz = 0.5 / system.dt
-    f = np.logspace(math.log10(LINES_HZ[0]), math.log10(0.999 * nyquist_hz), points)
+    f = np.logspace(math.log10(FIRST_LINE_HZ), math.log10(0.999 * nyquist_hz), points)
     return control.frd(system, 2 * math.pi * f)
 
 

@@ -1,7 +1,8 @@
 """Loop analysis measured on the twin, as a commissioning engineer measures the real stage (``twin analyze loop``).
 
 While the loop holds the stage at r = 0, a periodic multisine force d (Schroeder phases, every 1 Hz line from
-1 to 200 Hz, amplitudes ~ 1 + 30 Hz / f so that the plant input stays above the quantization noise
+1 Hz to the last line below the Nyquist frequency, 499 Hz at 1 kHz: the whole band the sampled loop has, so
+that no margin is missed past the flexures' modes; amplitudes ~ 1 + 30 Hz / f so that the plant input stays above the quantization noise
 where the loop gain is high, 0.1 N rms) joins the main coil's force at the plant input (``StageController``'s
 ``excitation_N``). The controller output u (F_cmd + F_e, computed from the encoder counts) and the plant input
 v = u + d are what the card knows; no MuJoCo truth is read. With d as the reference signal, scipy.signal's
@@ -27,15 +28,20 @@ from controllers import StageController
 from controllers.loop_model import LoopModel
 from twin.viz.plots import save_figure
 
-LINES_HZ = (1, 200)  # excited lines, 1 Hz apart: the 1 s period's grid up to past the flexures' 117 Hz mode
+FIRST_LINE_HZ = 1  # excited lines, 1 Hz apart (the 1 s period's grid), from here up to the last below Nyquist
 EXCITATION_RMS_N = 0.1  # assumed: moves the stage by ~1 um, 100 encoder counts, far inside the stroke
 LOW_FREQUENCY_BOOST_HZ = 30.0  # line amplitude ~ 1 + 30 Hz / f: the loop rejects low lines by |1 + L| ~ 30 dB at 1 Hz
 SETTLE_S = 1.0
 
 
+def excited_lines(period_samples: int) -> np.ndarray:
+    """The excited line numbers of a ``period_samples`` period: ``FIRST_LINE_HZ`` up to the last below Nyquist."""
+    return np.arange(FIRST_LINE_HZ, (period_samples + 1) // 2)
+
+
 def multisine(n: int, sample_time_s: float, period_samples: int) -> np.ndarray:
-    """Schroeder-phased multisine (N) on the lines ``LINES_HZ`` of a ``period_samples`` period, ``n`` samples."""
-    lines = np.arange(LINES_HZ[0], LINES_HZ[1] + 1)
+    """Schroeder-phased multisine (N) on the ``excited_lines`` of a ``period_samples`` period, ``n`` samples."""
+    lines = excited_lines(period_samples)
     phases = -math.pi * lines * (lines - 1) / len(lines)
     t = np.arange(n) * sample_time_s
     f0 = 1.0 / (period_samples * sample_time_s)
@@ -85,6 +91,14 @@ def margins(frequency_hz: np.ndarray, open_loop: np.ndarray) -> dict[str, float 
             "bandwidth_hz": float(frequency_hz[above[0]]) if above.size else None}
 
 
+def _max_deviation_db(ratio: np.ndarray) -> float:
+    return float(np.max(np.abs(20 * np.log10(np.abs(ratio))))) if ratio.size else 0.0
+
+
+def _max_deviation_deg(ratio: np.ndarray) -> float:
+    return float(np.max(np.abs(np.degrees(np.angle(ratio))))) if ratio.size else 0.0
+
+
 def analyze_loop(twin, *, kp: float | None = None, ecoil: bool = True, quick: bool = False,
                  seed: int = 0) -> dict[str, Any]:
     """Measure L, S, T on ``twin`` (a ``twin.sim.api.Twin``) and compare with the analytic loop; JSON-ready."""
@@ -106,12 +120,13 @@ def analyze_loop(twin, *, kp: float | None = None, ecoil: bool = True, quick: bo
     f, p_dd = csd(d[keep], d[keep], fs=fs, window="boxcar", nperseg=period, noverlap=0, detrend=False)
     _, p_du = csd(d[keep], u, fs=fs, window="boxcar", nperseg=period, noverlap=0, detrend=False)
     _, p_dv = csd(d[keep], v, fs=fs, window="boxcar", nperseg=period, noverlap=0, detrend=False)
-    lines = (f >= LINES_HZ[0] - 1e-9) & (f <= LINES_HZ[1] + 1e-9)
+    band = excited_lines(period)[[0, -1]] / (period * ts)
+    lines = (f >= band[0] - 1e-9) & (f <= band[1] + 1e-9)
     f = f[lines]
     h_du, h_dv = (p_du / p_dd)[lines], (p_dv / p_dd)[lines]
     measured = {"open_loop": -h_du / h_dv, "sensitivity": h_dv, "complementary": -h_du}
     model = LoopModel.of(config)
-    fine = np.logspace(math.log10(LINES_HZ[0]), math.log10(0.5 * fs * 0.999), 4000)
+    fine = np.logspace(math.log10(band[0]), math.log10(0.5 * fs * 0.999), 4000)
     analytic = {k: model.response(k, f) for k in measured}
 
     def arrays(prefix: str, values: dict[str, np.ndarray]) -> dict[str, list[float]]:
@@ -121,15 +136,19 @@ def analyze_loop(twin, *, kp: float | None = None, ecoil: bool = True, quick: bo
             out[f"{prefix}{k}_phase_deg"] = np.degrees(np.unwrap(np.angle(h))).tolist()
         return out
 
+    ratio = measured["open_loop"] / analytic["open_loop"]
     below = f < 100.0
-    dev_db = 20 * np.log10(np.abs(measured["open_loop"][below]) / np.abs(analytic["open_loop"][below]))
-    dev_deg = np.degrees(np.angle(measured["open_loop"][below] / analytic["open_loop"][below]))
+    # where |L| is within 20 dB of 1, the band that sets the margins; far below crossover |S| is tiny, so v is
+    # mostly the DACs' quantization and L = -u/v is measured badly there (the e-coil's PI raises |L| most)
+    crossover = np.abs(20 * np.log10(np.abs(analytic["open_loop"]))) <= 20.0
     return {"kp": config.pid.kp, "ecoil": ecoil, **margins(f, measured["open_loop"]),
             "analytic": margins(fine, model.response("open_loop", fine)),
             "excitation": {"kind": "Schroeder multisine at the plant input", "rms_N": EXCITATION_RMS_N,
-                           "lines_hz": list(LINES_HZ), "periods": periods, "settle_s": SETTLE_S},
-            "below_100hz_max_deviation_db": float(np.max(np.abs(dev_db))),
-            "below_100hz_max_deviation_deg": float(np.max(np.abs(dev_deg))),
+                           "lines_hz": band.tolist(), "periods": periods, "settle_s": SETTLE_S},
+            "below_100hz_max_deviation_db": _max_deviation_db(ratio[below]),
+            "below_100hz_max_deviation_deg": _max_deviation_deg(ratio[below]),
+            "crossover_band_max_deviation_db": _max_deviation_db(ratio[crossover]),
+            "crossover_band_max_deviation_deg": _max_deviation_deg(ratio[crossover]),
             "frequencies_hz": f.tolist(), **arrays("", measured), **arrays("analytic_", analytic)}
 
 
@@ -175,5 +194,8 @@ def summary_line(data: dict[str, Any]) -> str:
             f"{fmt(data['phase_margin_deg'], '.1f')} deg, gain margin {fmt(data['gain_margin_db'], '.1f')} dB, "
             f"peak |S| {data['sensitivity_peak']:.2f}, bandwidth {fmt(data['bandwidth_hz'], '.0f')} Hz (model: "
             f"{fmt(a['phase_margin_deg'], '.1f')} deg, {fmt(a['gain_margin_db'], '.1f')} dB, {a['sensitivity_peak']:.2f}, "
-            f"{fmt(a['bandwidth_hz'], '.0f')} Hz); twin vs model below 100 Hz within "
-            f"{data['below_100hz_max_deviation_db']:.2f} dB / {data['below_100hz_max_deviation_deg']:.1f} deg")
+            f"{fmt(a['bandwidth_hz'], '.0f')} Hz), measured on {data['excitation']['lines_hz'][0]:g}-"
+            f"{data['excitation']['lines_hz'][1]:g} Hz; twin vs model within "
+            f"{data['crossover_band_max_deviation_db']:.2f} dB / {data['crossover_band_max_deviation_deg']:.1f} deg "
+            f"where |L| is within 20 dB of 1, {data['below_100hz_max_deviation_db']:.2f} dB / "
+            f"{data['below_100hz_max_deviation_deg']:.1f} deg below 100 Hz")
