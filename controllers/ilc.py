@@ -19,7 +19,7 @@ Progress is judged by the rms error after ``judged_from_s`` (the twin's metrics 
 is learned). Learning stops when that error reaches the floor, the encoder's quantization noise
 q / sqrt(12) (2.9 nm for q = 10 nm): below it the encoder cannot tell the error from its own rounding. It
 also stops when the rms error grows for 3 trials in a row (a gain or Q filter too aggressive for the real
-plant): the learned force of the best trial is restored and ``stop_message`` says so.
+plant): the learned force of the best trial is restored and ``stop_reason``/``stop_message`` say so.
 
 Beyond the paper, ``dac1_rounding_to_dac2`` (on by default here) re-sends DAC1's rounding on DAC2
 (``StageController``): once the repeating error is learned, DAC1's 1.7 mN force steps are the largest
@@ -34,6 +34,7 @@ import numpy as np
 
 from controllers.errors import ConfigError, check_range
 from controllers.loop_model import LoopModel
+from controllers.protocol import LearningStop
 from controllers.stage_controller import WrappedStageController
 
 GROWING_TRIALS_TO_STOP = 3
@@ -72,6 +73,7 @@ class IterativeLearningController(WrappedStageController):
     learned_N: np.ndarray | None = field(default=None, init=False)
     trial_rmse_m: list[float] = field(default_factory=list, init=False)
     best_trial: int | None = field(default=None, init=False)
+    stop_reason: LearningStop | None = field(default=None, init=False)
     stop_message: str | None = field(default=None, init=False)
     _reference: np.ndarray | None = field(default=None, init=False)
     _error: np.ndarray = field(default_factory=lambda: np.zeros(0), init=False)
@@ -91,7 +93,7 @@ class IterativeLearningController(WrappedStageController):
 
     @property
     def learning(self) -> bool:
-        return self.stop_message is None
+        return self.stop_reason is None
 
     def plan(self, reference_m: np.ndarray) -> None:
         """The trial's reference; every trial must replay the first one's."""
@@ -134,12 +136,14 @@ class IterativeLearningController(WrappedStageController):
         if len(hist) > GROWING_TRIALS_TO_STOP and all(
                 hist[-i] > hist[-i - 1] for i in range(1, GROWING_TRIALS_TO_STOP + 1)):
             self._set_learned(self._best_learned)
+            self.stop_reason = LearningStop.DIVERGED
             self.stop_message = (
                 f"ILC learning diverged: the rms error grew for {GROWING_TRIALS_TO_STOP} trials in a row "
                 f"({hist[-GROWING_TRIALS_TO_STOP - 1] * 1e9:.4g} -> {rmse * 1e9:.4g} nm); learning stopped, the "
                 f"best trial ({self.best_trial + 1}) kept; lower the learning gain or the Q-filter cut-off")
             return False
         if rmse <= self.floor_m:
+            self.stop_reason = LearningStop.NOISE_FLOOR
             self.stop_message = (f"ILC reached the noise floor: rms error {rmse * 1e9:.3g} nm <= "
                                  f"{self.floor_m * 1e9:.3g} nm (encoder quantization); learning stopped")
             return False

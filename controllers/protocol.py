@@ -12,10 +12,12 @@ NI card offers the real controller, so a class that satisfies ``Controller`` run
 ``Twin.run(controller=...)``, ``twin run``, sweeps and the report. Optional members the twin uses if present:
 
 - ``last``: a ``ControllerSignals`` of the last sample (forces, currents), recorded in the trace; NaN without it;
-- ``plan(reference_m: numpy.ndarray)``: called with the whole reference before a run, for controllers with
-  preview (references are planned in advance, e.g. ``ZpetcController``);
-- ``learn() -> bool`` (a ``LearningController``): called after each trial of a repeated reference, returns
-  False once learning has stopped (``IterativeLearningController``).
+- ``plan(reference_m: numpy.ndarray)`` (a ``PlanningController``): called with the whole reference before a
+  run, for controllers with preview (references are planned in advance, e.g. ``ZpetcController``);
+- ``learn() -> bool``, ``best_trial``, ``stop_reason`` and ``stop_message`` (a ``LearningController``, which
+  also plans): ``learn`` is called after each trial of a repeated reference and returns False once learning
+  has stopped; the run then keeps the last trial, or the best one if learning diverged
+  (``IterativeLearningController``).
 
 Example, a proportional controller on DAC1 (the docs' example; tested)::
 
@@ -33,7 +35,10 @@ Example, a proportional controller on DAC1 (the docs' example; tested)::
 """
 from __future__ import annotations
 
+from enum import Enum
 from typing import Protocol, runtime_checkable
+
+import numpy as np
 
 
 @runtime_checkable
@@ -47,7 +52,29 @@ class Controller(Protocol):
 
 
 @runtime_checkable
-class LearningController(Controller, Protocol):
-    """A controller that improves from trial to trial on a repeated reference."""
+class PlanningController(Controller, Protocol):
+    """A controller with preview: it is given the whole reference (m, one value per sample) before each run."""
+
+    def plan(self, reference_m: np.ndarray) -> None: ...
+
+
+class LearningStop(Enum):
+    """Why a learning controller stopped learning before its last trial; it decides which trial a run keeps."""
+
+    NOISE_FLOOR = "noise floor"  # the error is down to the encoder's rounding: the last trial is kept
+    DIVERGED = "diverged"  # the error grew trial after trial: the best trial is restored and kept
+
+
+@runtime_checkable
+class LearningController(PlanningController, Protocol):
+    """A controller that improves from trial to trial on a repeated reference.
+
+    ``best_trial`` is the index of the trial with the lowest error so far (None before the first ``learn``);
+    ``stop_reason`` and ``stop_message`` say why learning stopped (None while it goes on).
+    """
+
+    best_trial: int | None
+    stop_reason: LearningStop | None
+    stop_message: str | None
 
     def learn(self) -> bool: ...

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from controllers.errors import ConfigError
-from controllers.protocol import Controller
+from controllers.protocol import Controller, LearningController, LearningStop, PlanningController
 from tests.conftest import run_cli
 
 # the controller's model held at the identified values, whatever the plant's defaults become
@@ -46,6 +46,26 @@ def test_user_controller_runs_and_obeys_its_static_stiffness(twin):
     expected = 0.1e-3 * g / (p.mechanics.stiffness_N_per_m + p.mechanics.wire_stiffness_N_per_m + g)
     assert r.trace.measured_m[-1] == pytest.approx(expected, abs=0.1e-6)  # the 23 Hz mode has rung down
     assert math.isnan(r.trace.force_command_N[0])
+
+
+def test_the_loop_knows_planning_and_learning_controllers_by_their_protocols(twin):
+    from controllers.ilc import IterativeLearningController
+    from controllers.zpetc import ZpetcController
+    config, table = twin.controller_config(), twin.controller_table
+    assert not isinstance(Proportional(config, table), PlanningController)
+    zpetc, ilc = ZpetcController(config, table), IterativeLearningController(config, table)
+    assert isinstance(zpetc, PlanningController) and not isinstance(zpetc, LearningController)
+    assert isinstance(ilc, LearningController) and ilc.stop_reason is None
+
+
+def test_a_diverging_ilc_run_keeps_its_best_trial_and_says_so_by_value(twin):
+    from twin import Sine
+    from twin.sim.api import controller_choice
+    r = twin.run(Sine(amplitude=0.5e-3, frequency=10.0), duration=2.0, kp=175, iterations=12,
+                 controller=controller_choice("ilc", learning_gain=3.0))
+    assert r.learning_diverged and r.learning_stop is LearningStop.DIVERGED
+    rmse = [t["rmse_m"] for t in r.iterations]
+    assert r.rmse == min(rmse) < rmse[-1]
 
 
 def test_zpetc_and_ilc_beat_pid_at_10_hz():

@@ -29,7 +29,7 @@ from controllers import (CurrentToVoltage, DacScale, ForceConstantTable, MassSpr
 from controllers.errors import ConfigError, check_range
 from controllers.ilc import IlcSettings, IterativeLearningController
 from controllers.open_loop import OpenLoopCurrent
-from controllers.protocol import Controller, LearningController
+from controllers.protocol import Controller, LearningController, LearningStop
 from controllers.safety import SafetyLimits, SafetyMonitor, SafetyTrip
 from controllers.zpetc import ZpetcController
 from twin.plant.actuator import lorentz_gain_installed
@@ -65,6 +65,7 @@ class RunResult:
     controller_name: str = "pid"
     iterations: list[dict] | None = None  # a learning controller's trials: rmse_m, maxe_m of each
     learning_note: str | None = None  # why learning stopped early, if it did
+    learning_stop: LearningStop | None = None  # the same, as a value (the note is for people)
     safety_trip: SafetyTrip | None = None  # when and why the safety layer stopped the drive
 
     @property
@@ -74,6 +75,11 @@ class RunResult:
     @property
     def maxe(self) -> float:
         return self.metrics.maxe_m
+
+    @property
+    def learning_diverged(self) -> bool:
+        """Learning stopped because the error grew: this is the best trial, not the last."""
+        return self.learning_stop is LearningStop.DIVERGED
 
     def to_json(self) -> dict[str, Any]:
         c = self.controller
@@ -256,13 +262,13 @@ class Twin:
             result = one_trial(trial)
             history.append({"rmse_m": result.rmse, "maxe_m": result.maxe})
             more = ctrl.learn()
-            if getattr(ctrl, "best_trial", None) == trial:
+            if ctrl.best_trial == trial:
                 best = result
             if not more:
                 break
-        note = getattr(ctrl, "stop_message", None)
-        kept = best if (best is not None and note and "diverged" in note) else result
-        kept.iterations, kept.learning_note = history, note
+        stop = ctrl.stop_reason
+        kept = best if (best is not None and stop is LearningStop.DIVERGED) else result
+        kept.iterations, kept.learning_note, kept.learning_stop = history, ctrl.stop_message, stop
         return kept
 
     def _controller(self, choice: ControllerChoice, config: StageControllerConfig) -> tuple[Controller, str]:

@@ -26,7 +26,7 @@ from typing import Any, Callable, Protocol
 import numpy as np
 
 from controllers.errors import ConfigError, read_text
-from controllers.protocol import Controller
+from controllers.protocol import Controller, PlanningController
 from controllers.safety import SafetyMonitor
 from twin.hardware.stage_hardware import Event, StageHardware
 
@@ -190,7 +190,7 @@ def run_closed_loop(hardware: StageHardware, controller: Controller, reference_m
 
     ``lost_tracking_m`` is the error beyond which the run counts as diverged; ``inf`` (open loop) also turns
     off the limit-cycle check, since an open-loop current has no loop to oscillate.
-    Any ``controllers.Controller`` runs; its optional ``plan(reference)`` is called first, and without a
+    Any ``controllers.Controller`` runs; a ``PlanningController`` is given the reference first, and without a
     ``last`` (``ControllerSignals``) the trace's force columns are NaN.
     ``safety`` (a ``SafetyMonitor``) sees the count, the alarm line, r_k and the controller's codes; once it
     trips, zero current is written and the run goes on open loop (the tracking and limit-cycle checks end
@@ -200,7 +200,7 @@ def run_closed_loop(hardware: StageHardware, controller: Controller, reference_m
     tr = Trace.empty(n)
     ph = hardware.physics
     res = hardware.encoder.params.resolution_m
-    if hasattr(controller, "plan"):
+    if isinstance(controller, PlanningController):
         controller.plan(np.asarray(reference_m, dtype=float))
     nan_signals = (math.nan,) * 5
     ts = hardware.sample_time_s
