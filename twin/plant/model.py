@@ -15,7 +15,8 @@ this model can touch), and with the air damper's half-step of ``implicitfast`` t
   (1 % of critical) leave a 0.04 % error and are not corrected.
 
 ``StagePhysics`` is a thin wrapper with named read-outs (head position, velocity, coil current, Lorentz
-force, encoder-scale position) instead of raw indices.
+force, encoder-scale position) instead of raw indices, and MuJoCo's warnings read in one place
+(``invalid_state``).
 """
 from __future__ import annotations
 
@@ -240,7 +241,10 @@ class StagePhysics:
     def lorentz_force_N(self) -> float:
         return self._force.item(self.actuator)
 
-    def warnings(self) -> list[str]:
-        """Names of MuJoCo warnings raised so far."""
+    def invalid_state(self) -> str | None:
+        """The MuJoCo warnings raised so far (NaN or huge accelerations, a bad inertia, ...), as the reason the
+        state is no longer physics, or None. The one place that reads ``mjData.warning``, as dm_control's
+        ``Physics.check_invalid_state``; the loop decides what a warning ends."""
         # the struct array's number field at once: iterating the structs costs ~100 us per call
-        return [mujoco.mjtWarning(int(i)).name for i in np.flatnonzero(self.data.warning.number)]
+        names = [mujoco.mjtWarning(int(i)).name for i in np.flatnonzero(self.data.warning.number)]
+        return f"MuJoCo warning {names}" if names else None

@@ -2,16 +2,11 @@
 
 At sample k (t_k = k Ts) the controller reads the encoder count of the head's position at t_k and writes
 two DAC codes that take effect at t_k and hold until t_{k+1} (``StageHardware``). The feedforward therefore
-uses r_k (and r_{k+1} with the ``central`` scheme). The loop records a ``Trace`` and stops with
-``RunDiverged`` (when, and what) on NaN, a head position beyond the stroke's end stops, a tracking error
-above 1 mm, a MuJoCo warning, or a limit cycle: an unstable loop held by a saturation (DAC1's end codes,
-the drive's current or voltage compliance, the encoder's speed), which keeps the error bounded (0.6 mm rms
-at Kp = 400, coil only) but is no tracking. The limit cycle is recognised from what physics allows a
-tracking loop: within a window of ``LIMIT_CYCLE_WINDOW`` samples, the hardware is at a limit in at least
-``LIMIT_CYCLE_SATURATED`` of them while DAC1's output reverses sign at least ``LIMIT_CYCLE_REVERSALS``
-times. A reference inside the stroke and below the encoder's speed needs at most |k x| + |m a| ~ 9 N,
-0.7 A of the drive's 4 A, so a loop that keeps hitting limits with an alternating command is oscillating;
-its frequency (reversals / 2 per window) is named in the message.
+uses r_k (and r_{k+1} with the ``central`` scheme). Each sample is read -> control -> write -> advance ->
+record. The loop records a ``Trace`` and stops with ``RunDiverged`` (when, and what) once the run leaves the
+physical envelope (``Envelope``), each rule a function that argues its limit: the head beyond the end stops
+or NaN (``beyond_end_stops``), a tracking error above 1 mm (``lost_tracking``), a limit cycle against the
+hardware's saturations (``limit_cycle``), or a MuJoCo warning (``StagePhysics.invalid_state``).
 A ``Trace`` saves to and loads from ``.npz``, ``.csv`` and ``.parquet`` files (with the run's settings as a
 JSON header) and converts to a pandas DataFrame indexed by time.
 """
@@ -28,12 +23,15 @@ import numpy as np
 from controllers.errors import ConfigError, read_text
 from controllers.protocol import Controller, PlanningController
 from controllers.safety import SafetyMonitor
+from controllers.stage_controller import ControllerSignals
 from twin.hardware.stage_hardware import Event, StageHardware
 
 LOST_TRACKING_M = 1e-3  # an error of a fifth of the stroke: the loop oscillates against its saturations
 LIMIT_CYCLE_WINDOW = 200  # samples (0.2 s): two periods of anything above 10 Hz
 LIMIT_CYCLE_SATURATED = 0.2  # fraction of the window with the hardware at a limit
 LIMIT_CYCLE_REVERSALS = 4  # sign reversals of the DAC1 code: two full oscillations
+SLOW_CHECK_EVERY = 100  # samples (0.1 s) between the checks too costly for every sample: warnings, limit cycles
+UNKNOWN_SIGNALS = ControllerSignals(*[math.nan] * len(ControllerSignals._fields))  # a controller without ``last``
 TRACE_SUFFIXES = (".npz", ".csv", ".parquet")
 
 
@@ -172,13 +170,105 @@ class Observer(Protocol):
     def on_samples(self, trace: Trace, start: int, stop: int, events: list[Event]) -> None: ...
 
 
-def limit_cycle_hz(dac1_code: np.ndarray, saturated: np.ndarray, sample_time_s: float) -> float | None:
-    """The frequency (Hz) of an oscillation of the DAC1 codes against the hardware's limits (``saturated``, one
-    flag per sample) in this window, or None if there is none."""
+def beyond_end_stops(head_position_m: float, end_stop_m: float) -> str | None:
+    """Why the head's position (m) is out of the stage's reach, or None: past the end stops (0.1 mm beyond the
+    rated stroke; flexures driven that far are no longer the stage's) or NaN (the physics itself failed)."""
+    if abs(head_position_m) <= end_stop_m:
+        return None
+    return f"head position {head_position_m:.6g} m" + (
+        f" beyond the end stops at +-{end_stop_m * 1e3:g} mm" if math.isfinite(head_position_m) else "")
+
+
+def lost_tracking(error_m: float, lost_tracking_m: float) -> str | None:
+    """Why the tracking error e = y - r (m) means the loop has lost the reference, or None: beyond
+    ``lost_tracking_m`` (1 mm, a fifth of the stroke) a stable loop has no way to be; an unstable one is
+    oscillating against its saturations."""
+    if not abs(error_m) > lost_tracking_m:
+        return None
+    return f"tracking error {error_m * 1e3:.3g} mm exceeds {lost_tracking_m * 1e3:g} mm"
+
+
+def limit_cycle(dac1_code: np.ndarray, saturated: np.ndarray, sample_time_s: float) -> str | None:
+    """Why this window of DAC1 codes and saturation flags (one per sample) is an oscillation, or None.
+
+    An unstable loop held by a saturation (DAC1's end codes, the drive's current or voltage compliance, the
+    encoder's speed) keeps the error bounded (0.6 mm rms at Kp = 400, coil only) but is no tracking. A reference
+    inside the stroke and below the encoder's speed needs at most |k x| + |m a| ~ 9 N, 0.7 A of the drive's 4 A,
+    so a loop that is at a limit in at least ``LIMIT_CYCLE_SATURATED`` of the window while DAC1's output reverses
+    sign at least ``LIMIT_CYCLE_REVERSALS`` times is oscillating; its frequency (reversals / 2 per window) is named.
+    """
     reversals = np.count_nonzero(np.diff(np.sign(dac1_code)) != 0)
     if np.count_nonzero(saturated) >= LIMIT_CYCLE_SATURATED * saturated.size and reversals >= LIMIT_CYCLE_REVERSALS:
-        return reversals / 2.0 / (dac1_code.size * sample_time_s)
+        hz = reversals / 2.0 / (dac1_code.size * sample_time_s)
+        return (f"a limit cycle at {hz:.0f} Hz: the loop oscillates against the hardware's limits "
+                "(DAC1, drive or encoder speed)")
     return None
+
+
+class Envelope:
+    """The physical envelope of one run: the divergence rules above, checked at each sample before the controller
+    acts. ``looping`` is False in open loop and once the safety layer has opened the loop: the tracking and
+    limit-cycle rules end with the loop, the end stops and MuJoCo's warnings stay."""
+
+    __slots__ = ("physics", "end_stop_m", "lost_tracking_m", "closed", "looping", "dac1_code", "saturated",
+                 "sample_time_s", "last_sample", "invalid_state")
+
+    def __init__(self, hardware: StageHardware, lost_tracking_m: float, dac1_code: np.ndarray,
+                 saturated: np.ndarray) -> None:
+        self.physics = hardware.physics
+        self.end_stop_m = hardware.params.mechanics.end_stop_m
+        self.lost_tracking_m = lost_tracking_m
+        self.closed = self.looping = math.isfinite(lost_tracking_m)
+        self.dac1_code, self.saturated = dac1_code, saturated  # the run's, filled as it goes
+        self.sample_time_s = hardware.sample_time_s
+        self.last_sample = len(saturated) - 1
+        self.invalid_state: str | None = None  # MuJoCo's warnings when last checked
+
+    def breach(self, k: int, head_position_m: float, error_m: float) -> str | None:
+        """What left the envelope at sample k, or None. The limit cycle and MuJoCo's warnings are checked every
+        ``SLOW_CHECK_EVERY`` samples, the warnings also at the last sample and at any other breach, which they
+        then name: a state MuJoCo refused explains whatever else went wrong."""
+        stop = beyond_end_stops(head_position_m, self.end_stop_m)
+        lost = lost_tracking(error_m, self.lost_tracking_m) if self.looping else None
+        periodic = k % SLOW_CHECK_EVERY == 0
+        cycle = None
+        if periodic and self.looping and k >= LIMIT_CYCLE_WINDOW:
+            window = slice(k - LIMIT_CYCLE_WINDOW, k)
+            cycle = limit_cycle(self.dac1_code[window], self.saturated[window], self.sample_time_s)
+        if stop or lost or cycle or periodic or k == self.last_sample:
+            self.invalid_state = self.physics.invalid_state()
+            return self.invalid_state or lost or cycle or stop
+        return None
+
+    def diverged(self, k: int, what: str, head_position_m: float, trace: Trace) -> RunDiverged:
+        """The error for a breach ``what`` at sample k, with the samples before it."""
+        when = f"t = {k * self.sample_time_s:.4f} s"
+        if self.closed:
+            return RunDiverged(f"the closed loop diverged at {when}: {what}; lower the gains or check the parameters",
+                               trace)
+        why = ("with no feedback the current alone drives the head, which overshoots its static position: lower the "
+               "current" if math.isfinite(head_position_m) and self.invalid_state is None
+               else "check the parameters")
+        return RunDiverged(f"the open-loop run stopped at {when}: {what}; {why}", trace)
+
+
+def _show(observers: tuple[Observer, ...], trace: Trace, start: int, stop: int, events: list[Event]) -> None:
+    """Fill in e = y - r over samples [start, stop) and hand them to the observers."""
+    trace.error_m[start:stop] = trace.measured_m[start:stop] - trace.reference_m[start:stop]
+    for obs in observers:
+        obs.on_samples(trace, start, stop, events)
+
+
+def _through_safety(safety: SafetyMonitor, hardware: StageHardware, envelope: Envelope, count: int,
+                    reference_m: float, codes: tuple[int, int]) -> tuple[int, int]:
+    """The codes the safety layer lets through (zero current once it has tripped); its trip is an event and
+    opens the loop."""
+    was_tripped = safety.trip is not None
+    codes = safety.check(count, hardware.encoder_alarm, reference_m, codes)
+    if not was_tripped and safety.trip is not None:
+        hardware.events.events.append(Event("safety_trip", safety.trip.t_s, 1, safety.trip.reason))
+        envelope.looping = False
+    return codes
 
 
 def run_closed_loop(hardware: StageHardware, controller: Controller, reference_m: np.ndarray, *,
@@ -198,79 +288,51 @@ def run_closed_loop(hardware: StageHardware, controller: Controller, reference_m
     """
     n = len(reference_m)
     tr = Trace.empty(n)
-    ph = hardware.physics
-    res = hardware.encoder.params.resolution_m
-    if isinstance(controller, PlanningController):
-        controller.plan(np.asarray(reference_m, dtype=float))
-    nan_signals = (math.nan,) * 5
     ts = hardware.sample_time_s
     tr.t_s[:] = np.arange(n) * ts
     tr.reference_m[:] = reference_m
     ref = tr.reference_m.tolist()  # Python floats: cheap per-sample indexing
     ref_next = ref[1:] + ref[-1:]
-    last_flush = 0
-    closed = math.isfinite(lost_tracking_m)
+    if isinstance(controller, PlanningController):
+        controller.plan(np.asarray(reference_m, dtype=float))
+    ph = hardware.physics
+    res = hardware.encoder.params.resolution_m
     saturated = np.zeros(n, dtype=bool)
-    end_stop = hardware.params.mechanics.end_stop_m
+    envelope = Envelope(hardware, lost_tracking_m, tr.dac1_code, saturated)
+    events = hardware.events.events
+    shown = 0
     for k in range(n):
-        count = hardware.read_encoder()
+        count = hardware.read_encoder()  # read
         x = ph.head_position_m
         r = ref[k]
         y = count * res
-        tripped = safety is not None and safety.trip is not None
-        lost = abs(y - r) > lost_tracking_m and not tripped
-        cycle_hz = None
-        if k % 100 == 0:
-            if closed and not tripped and k >= LIMIT_CYCLE_WINDOW:
-                window = slice(k - LIMIT_CYCLE_WINDOW, k)
-                cycle_hz = limit_cycle_hz(tr.dac1_code[window], saturated[window], ts)
-        if not (abs(x) <= end_stop) or lost or cycle_hz is not None or ((k % 100 == 0 or k == n - 1)
-                                                                         and ph.warnings()):
-            if ph.warnings():
-                what = f"MuJoCo warning {ph.warnings()}"
-            elif lost:
-                what = f"tracking error {(y - r) * 1e3:.3g} mm exceeds {lost_tracking_m * 1e3:g} mm"
-            elif cycle_hz is not None:
-                what = (f"a limit cycle at {cycle_hz:.0f} Hz: the loop oscillates against the hardware's limits "
-                        "(DAC1, drive or encoder speed)")
-            else:
-                what = f"head position {x:.6g} m" + (f" beyond the end stops at +-{end_stop * 1e3:g} mm" if math.isfinite(x) else "")
-            tr.error_m[:k] = tr.measured_m[:k] - tr.reference_m[:k]
+        what = envelope.breach(k, x, y - r)
+        if what is not None:
             partial = tr.truncated(k)
-            for obs in observers:
-                obs.on_samples(partial, last_flush, k, hardware.events.events)
-            if closed:
-                raise RunDiverged(f"the closed loop diverged at t = {k * ts:.4f} s: {what}; lower the gains "
-                                  "or check the parameters", partial)
-            why = ("with no feedback the current alone drives the head, which overshoots its static position: "
-                   "lower the current" if math.isfinite(x) and not ph.warnings() else "check the parameters")
-            raise RunDiverged(f"the open-loop run stopped at t = {k * ts:.4f} s: {what}; {why}", partial)
-        code1, code2 = controller.step(count, r, ref_next[k])
+            _show(observers, partial, shown, k, events)
+            raise envelope.diverged(k, what, x, partial)
+        code1, code2 = controller.step(count, r, ref_next[k])  # control
         if safety is not None:
-            code1, code2 = safety.check(count, hardware.encoder_alarm, r, (code1, code2))
-            if not tripped and safety.trip is not None:
-                hardware.events.events.append(Event("safety_trip", safety.trip.t_s, 1, safety.trip.reason))
-        s = getattr(controller, "last", None) or nan_signals
-        tr.measured_m[k] = y
+            code1, code2 = _through_safety(safety, hardware, envelope, count, r, (code1, code2))
+        signals = getattr(controller, "last", None) or UNKNOWN_SIGNALS
+        tr.measured_m[k] = y  # record t_k: what the controller saw and sent, the plant as it was
         tr.true_position_m[k] = x
         tr.intermediate_position_m[k] = ph.intermediate_position_m
-        tr.force_command_N[k] = s[2]  # ControllerSignals: force_command_N, force_measured_N, force_ecoil_N
-        tr.force_measured_N[k] = s[3]
-        tr.force_ecoil_N[k] = s[4]
+        tr.force_command_N[k] = signals.force_command_N
+        tr.force_measured_N[k] = signals.force_measured_N
+        tr.force_ecoil_N[k] = signals.force_ecoil_N
         tr.dac1_code[k] = code1
         tr.dac2_code[k] = code2
         tr.current_A[k] = hardware.coil_current_A
         tr.lorentz_force_N[k] = ph.lorentz_force_N
-        hardware.write_dacs(code1, code2)
-        hardware.advance()
-        saturated[k] = hardware.saturated
+        hardware.write_dacs(code1, code2)  # write
+        hardware.advance()  # advance to t_{k+1}
+        saturated[k] = hardware.saturated  # record what the electronics made of the codes over the sample
         tr.drive_voltage_V[k] = hardware.drive_voltage_V
         tr.current_command_A[k] = hardware.commanded_current_A
         if (k + 1) % observe_every == 0 or k + 1 == n:
-            tr.error_m[last_flush:k + 1] = tr.measured_m[last_flush:k + 1] - tr.reference_m[last_flush:k + 1]
-            for obs in observers:
-                obs.on_samples(tr, last_flush, k + 1, hardware.events.events)
-            last_flush = k + 1
+            _show(observers, tr, shown, k + 1, events)
+            shown = k + 1
             if progress is not None:
                 progress((k + 1) / n)
     return tr
