@@ -57,6 +57,19 @@ def test_unstable_gain_is_reported_as_divergence(twin):
         twin.run(Sine(amplitude=0.5e-3, frequency=1.0), duration=2.0, kp=3000.0)
 
 
+def test_the_divergence_rules_name_what_left_the_envelope():
+    from twin.sim.loop import beyond_end_stops, limit_cycle, lost_tracking
+    assert beyond_end_stops(5.1e-3, 5.1e-3) is None
+    assert beyond_end_stops(-5.2e-3, 5.1e-3) == "head position -0.0052 m beyond the end stops at +-5.1 mm"
+    assert beyond_end_stops(math.nan, 5.1e-3) == "head position nan m"
+    assert lost_tracking(-1e-3, 1e-3) is None and lost_tracking(math.nan, 1e-3) is None  # NaN: the end stops' rule
+    assert lost_tracking(-1.5e-3, 1e-3) == "tracking error -1.5 mm exceeds 1 mm"
+    square = np.tile(np.repeat([300, -300], 10), 10)  # 50 Hz at 1 kHz, 19 reversals in the 200-sample window
+    assert limit_cycle(square, np.ones(200, dtype=bool), 1e-3).startswith("a limit cycle at 48 Hz")
+    assert limit_cycle(square, np.arange(200) < 39, 1e-3) is None  # at a limit in under a fifth of the window
+    assert limit_cycle(np.full(200, 300), np.ones(200, dtype=bool), 1e-3) is None  # saturated, no oscillation
+
+
 def test_a_limit_cycle_is_divergence_and_its_frequency_is_named(twin):
     """Kp = 400, coil only, keeps the error bounded (0.6 mm rms) by oscillating against the drive's limits."""
     with pytest.raises(RunDiverged, match=r"limit cycle at (\d+) Hz") as caught:
