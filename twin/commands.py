@@ -174,7 +174,7 @@ def _run_closed_loop(args: argparse.Namespace, tw, target, progress) -> tuple[An
         text += "\ntrials RMSE (um): " + ", ".join(f"{i['rmse_m'] * 1e6:.4f}" for i in result.iterations)
     if result.safety_trip is not None:
         text += f"\nsafety trip at {result.safety_trip.t_s:.3f} s: {result.safety_trip.reason}"
-    if result.learning_note and "diverged" in result.learning_note:
+    if result.learning_diverged:
         _note(f"twin: warning: {result.learning_note}")
     return result.trace, result.to_json(), text
 
