@@ -111,12 +111,9 @@ def table_vector(position_m: np.ndarray, push: np.ndarray, pull: np.ndarray, gap
             *map(float, pull)]
 
 
-def kf_from_table(table: np.ndarray, position_m: float, current_A: float) -> float:
-    """Kf (N/A) from a flat table (``table_vector``) at a position (m) and a current or force (its sign).
-
-    Linear interpolation, held beyond the ends. ``twin/plant/lorentz_gain.c`` is the same function in C (the
-    plant's compiled callback); this one serves the controller and the reference callback.
-    """
+def push_pull_at(table: np.ndarray, position_m: float) -> tuple[float, float]:
+    """The push and pull constants (N/A) of a flat table (``table_vector``) at a position (m): linear
+    interpolation, held beyond the ends (the interpolation of ``twin/plant/lorentz_gain.c``, in the same order)."""
     n = int(table[0])
     if position_m <= table[2]:
         j, frac = 0, 0.0
@@ -127,6 +124,13 @@ def kf_from_table(table: np.ndarray, position_m: float, current_A: float) -> flo
         frac = (position_m - table[2 + j]) / (table[3 + j] - table[2 + j])
     push = table[2 + n + j] + frac * (table[3 + n + j] - table[2 + n + j])
     pull = table[2 + 2 * n + j] + frac * (table[3 + 2 * n + j] - table[2 + 2 * n + j])
+    return push, pull
+
+
+def kf_from_table(table: np.ndarray, position_m: float, current_A: float) -> float:
+    """Kf (N/A) from a flat table at a position (m) for a current or force by its sign: push for >= 0, pull
+    for < 0, as the paper's force-to-current block picks it (Sec. 3.2), each widened by (1 + gamma |i|)."""
+    push, pull = push_pull_at(table, position_m)
     widening = table[1] * abs(current_A)
     if widening != 0.0:
         mean = 0.5 * (push + pull)

@@ -49,14 +49,25 @@ def csv_force_constants(path: Path = ROOT / "assets" / "force_constant.csv") -> 
     return x, push, pull
 
 
+def _knee_A() -> float:
+    from twin.params import TwinParams
+    return TwinParams.default().coil.asymmetry_knee_A
+
+
+KNEE_A = _knee_A()  # the plant's asymmetry knee current (coil.asymmetry_knee_A)
+
+
 def kf_reference(position_m: float, current_A: float, scale: float = 1.0) -> float:
-    """Kf (N/A) by ``np.interp`` on the CSV's push column for a current >= 0 and its pull column below 0."""
+    """The plant's Kf (N/A): ``np.interp`` on the CSV's columns, their mean plus half their difference times
+    tanh(i / knee) (Sec. 2.4's asymmetry, smooth in the current: push for i >> knee, pull for i << -knee)."""
     x, push, pull = csv_force_constants()
-    return scale * float(np.interp(position_m, x, push if current_A >= 0 else pull))
+    p, q = float(np.interp(position_m, x, push)), float(np.interp(position_m, x, pull))
+    side = float(np.tanh(current_A / KNEE_A)) if KNEE_A > 0 else (1.0 if current_A >= 0 else -1.0)
+    return scale * (0.5 * (p + q) + 0.5 * (p - q) * side)
 
 
 def static_reference_m(current_A: float, scale: float = 1.0, stiffness: float = STIFFNESS_N_PER_M) -> float:
-    """x with k x = Kf(x, sign i) i, by fixed-point iteration (|i dKf/dx / k| < 0.01: a contraction)."""
+    """x with k x = Kf(x, i) i, by fixed-point iteration (|i dKf/dx / k| < 0.01: a contraction)."""
     x = 0.0
     for _ in range(100):
         x = kf_reference(x, current_A, scale) * current_A / stiffness

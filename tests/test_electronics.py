@@ -237,8 +237,8 @@ def test_back_emf_narrows_the_drive_compliance_in_the_direction_of_motion(twin, 
         hw.write_dacs(code1, 0)
         with lorentz_gain_installed():
             hw.advance()
-        # at rest at x = 0 with no current yet, the back-EMF uses Kf(0, push)
-        emf[sign] = kf_reference(0.0, 1.0) * velocity
+        # at rest at x = 0 with no current yet, the back-EMF uses Kf(0, i = 0): the push/pull mean (Sec. 2.4)
+        emf[sign] = kf_reference(0.0, 0.0) * velocity
         assert hw.commanded_current_A == pytest.approx(sign * (24.0 - sign * emf[sign]) / 11.9, rel=1e-12)
         assert any(e.kind == "drive_limit" for e in hw.events.events)
 

@@ -78,13 +78,16 @@ def _settle(twin, current: float) -> float:
 
 
 def _hand_static(twin, current: float) -> float:
-    """x = Kf(x, sign i) i / (k + k_wire) by fixed point, Kf from the table's CSV columns with np.interp."""
+    """x = Kf(x, i) i / (k + k_wire) by fixed point, Kf from the table's CSV columns with np.interp."""
     lines = [line for line in twin.params.resolve(twin.params.coil.force_table).read_text().splitlines()
              if line and not line.startswith("#")]
     header = lines[0].split(",")
     values = np.array([[float(v) for v in line.split(",")] for line in lines[1:]])
     table = {name: values[:, i] for i, name in enumerate(header)}
-    column = table["push_N_per_A"] if current >= 0 else table["pull_N_per_A"]
+    mean = 0.5 * (table["push_N_per_A"] + table["pull_N_per_A"])
+    half = 0.5 * (table["push_N_per_A"] - table["pull_N_per_A"])
+    knee = twin.params.coil.asymmetry_knee_A
+    column = mean + half * (np.tanh(current / knee) if knee > 0 else np.sign(current))  # Sec. 2.4, smooth in i
     k = twin.params.mechanics.stiffness_N_per_m + twin.params.mechanics.wire_stiffness_N_per_m
     x = 0.0
     for _ in range(60):
@@ -112,10 +115,10 @@ def test_gain_callback_is_a_pure_function_of_model_and_data(twin):
     other = build_model(twin.params, other_table)
     d1, d2 = mujoco.MjData(twin.model), mujoco.MjData(other)
     d1.ctrl[0] = d2.ctrl[0] = 0.5
-    assert lorentz_gain(other, d2, 0) == 10.0
+    assert lorentz_gain(other, d2, 0) == pytest.approx(10.0, rel=1e-12)  # 0.5 A is many knee currents: push
     assert lorentz_gain(twin.model, d1, 0) == pytest.approx(twin.plant_table.constant(0.0, 0.5))
     d2.ctrl[0] = -0.5
-    assert lorentz_gain(other, d2, 0) == 11.0
+    assert lorentz_gain(other, d2, 0) == pytest.approx(11.0, rel=1e-12)
 
 
 def test_callback_context_restores_the_previous_callback():
@@ -232,8 +235,11 @@ def test_gap_widening_option_widens_push_pull_gap_with_current(twin):
     gap_low = force_constant(wide, 0.0, -0.1) - force_constant(wide, 0.0, 0.1)
     gap_high = force_constant(wide, 0.0, -2.0) - force_constant(wide, 0.0, 2.0)
     base_gap = twin.plant_table.constant(0.0, -1) - twin.plant_table.constant(0.0, 1)
-    assert gap_low == pytest.approx(base_gap * 1.02, rel=1e-9)
-    assert gap_high == pytest.approx(base_gap * 1.4, rel=1e-9)
+    knee = twin.params.coil.asymmetry_knee_A
+    side = (lambda i: np.tanh(i / knee)) if knee > 0 else np.sign
+    assert gap_low == pytest.approx(base_gap * 1.02 * side(0.1), rel=1e-9)
+    assert gap_high == pytest.approx(base_gap * 1.4 * side(2.0), rel=1e-9)
+
 
 
 def test_bad_inputs_name_the_parameter():

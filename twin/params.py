@@ -106,6 +106,9 @@ class Coil:
                                                        "on the ablation (docs/design.md, D7)")
     gap_widening_per_A: float = _v(0.0, "option (Sec. 2.4: saturation widens the push/pull gap at high "
                                         "current); off by default: the paper gives no number")
+    asymmetry_knee_A: float = _v(0.0, "assumed within [0.03, 0.2] A (docs/design.md, D7): the push/pull gap "
+                                       "grows from 0 at i = 0 (a force even in i, Sec. 2.4) and reaches the "
+                                       "measured table's (Fig. 6a) above a few knee currents")
 
     def __post_init__(self) -> None:
         check_range("coil.turns", self.turns, 1, 1e5)
@@ -113,6 +116,8 @@ class Coil:
         check_positive("coil.gap_field_T", self.gap_field_T, unit="T")
         check_positive("coil.mean_circumference_m", self.mean_circumference_m, unit="m")
         check_range("coil.gap_widening_per_A", self.gap_widening_per_A, 0.0, 1.0, unit="1/A")
+        check_range("coil.asymmetry_knee_A", self.asymmetry_knee_A, 0.0, 1.0, unit="A",
+                    hint="0 is a hard switch by the current's sign; the table's constants hold for |i| >> it")
         check_positive("coil.resistance_ohm", self.resistance_ohm, unit="ohm")
 
 

@@ -156,7 +156,8 @@ class StageTwin(Fmi2Slave):
                 hw.advance()
         self._publish()
         x, stop = self.head_position_m, hw.params.mechanics.end_stop_m
-        if not abs(x) <= stop or hw.physics.warnings():
+        invalid = hw.physics.invalid_state()
+        if not abs(x) <= stop or invalid:
             return self._refuse(f"the stage left its model at t = {self._start_s + hw.time_s:.4f} s: head position "
-                                f"{x:.6g} m (end stops at +-{stop:g} m), MuJoCo warnings {hw.physics.warnings()}")
+                                f"{x:.6g} m (end stops at +-{stop:g} m){'; ' + invalid if invalid else ''}")
         return True

@@ -1,8 +1,12 @@
-"""The Lorentz-force actuator gain: Kf(x, sign i) from the model's own table, via ``mjcb_act_gain``.
+"""The Lorentz-force actuator gain: Kf(x, i) (N/A) from the model's own table, via ``mjcb_act_gain``.
 
 MuJoCo computes the actuator force as gain * ctrl for ``gaintype="user"``; ``ctrl`` is the coil current
 (A, from the drive model of ``twin.hardware``) and the gain this callback returns is the force constant (N/A) at the head's
-absolute position x = length of the actuator's tendon, push for i >= 0 and pull for i < 0. The table is
+absolute position x = length of the actuator's tendon. The push/pull asymmetry of the table is smooth in the
+current (Sec. 2.4: the coil's field attracted to the back plate, a force even in i, whose share saturates):
+Kf = mean + (push - mean) (1 + gamma |i|) tanh(i / i_k), with the knee current i_k in ``gainprm[1]``
+(``coil.asymmetry_knee_A``); so F = Kf i has the same slope, the mean constant, on both sides of i = 0, and
+the table's push (i > 0) or pull (i < 0) constant once |i| >> i_k. The table is
 the model's numeric whose index is the actuator's ``gainprm[0]``, laid out as
 [n, gap_widening_per_A, x_1..x_n, push_1..push_n, pull_1..pull_n]; so the gain is a pure function of
 (model, data) and any number of twins in one process share the one callback without interfering. With a
@@ -23,6 +27,7 @@ from __future__ import annotations
 
 import ctypes
 import functools
+import math
 from pathlib import Path
 from typing import ContextManager
 
@@ -30,7 +35,7 @@ import mujoco
 import numpy as np
 
 from controllers.errors import ConfigError
-from controllers.force_constant import kf_from_table
+from controllers.force_constant import push_pull_at
 from twin.plant.callbacks import GlobalCallback, compiled_callback
 
 TABLE_NAME = "kf_table"
@@ -56,15 +61,28 @@ def model_table(model: mujoco.MjModel, actuator_id: int = 0) -> np.ndarray:
     return table
 
 
+def plant_force_constant(table: np.ndarray, position_m: float, current_A: float, knee_A: float) -> float:
+    """Kf (N/A) of the plant at a position (m) and a coil current (A): the formula of the module docstring,
+    operation for operation as ``lorentz_gain.c`` (``math.tanh`` is the C library's)."""
+    push, pull = push_pull_at(table, position_m)
+    mean = 0.5 * (push + pull)
+    half = 0.5 * (push - pull)
+    widening = 1.0 + table[1] * abs(current_A)
+    side = math.tanh(current_A / knee_A) if knee_A > 0.0 else (1.0 if current_A >= 0.0 else -1.0)
+    return mean + half * widening * side
+
+
 def force_constant(model: mujoco.MjModel, position_m: float, current_A: float, actuator_id: int = 0) -> float:
-    """Kf (N/A) of ``model``'s table at a position and a current (its sign picks push or pull)."""
-    return kf_from_table(model_table(model, actuator_id), position_m, current_A)
+    """Kf (N/A) of ``model``'s coil at a position and a current."""
+    return plant_force_constant(model_table(model, actuator_id), position_m, current_A,
+                                float(model.actuator_gainprm[actuator_id, 1]))
 
 
 def lorentz_gain(model: mujoco.MjModel, data: mujoco.MjData, actuator_id: int) -> float:
     """``mjcb_act_gain`` in Python: the force constant for the actuator's tendon length and coil current."""
     tendon = model.actuator_trnid[actuator_id, 0]
-    return kf_from_table(model_table(model, actuator_id), data.ten_length[tendon], data.ctrl[actuator_id])
+    return plant_force_constant(model_table(model, actuator_id), data.ten_length[tendon], data.ctrl[actuator_id],
+                                float(model.actuator_gainprm[actuator_id, 1]))
 
 
 SOURCE = Path(__file__).with_name("lorentz_gain.c")

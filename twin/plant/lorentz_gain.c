@@ -1,12 +1,15 @@
 /* The Lorentz-force gain as a C callback for mjcb_act_gain: the same function as
- * controllers.force_constant.kf_from_table / twin.plant.actuator.lorentz_gain (the Python reference),
+ * twin.plant.actuator.plant_force_constant / lorentz_gain (the Python reference),
  * compiled at first use by twin.plant.actuator.compiled_lorentz_gain() with -ffp-contract=off (no fused
  * multiply-adds, so the arithmetic is the Python one's, operation for operation) and checked bit-for-bit
  * against it by the tests.
  *
  * The table is the numeric named "kf_table" whose index is the actuator's gainprm[0], laid out as
  * [n, gap_widening_per_A, x_1..x_n, push_1..push_n, pull_1..pull_n]; x is the actuator's tendon length
- * (the head's absolute position) and i its control (the coil current). Returns Kf in N/A.
+ * (the head's absolute position) and i its control (the coil current); gainprm[1] is the asymmetry's knee
+ * current i_k (A). Returns Kf = mean + (push - mean) (1 + gamma |i|) tanh(i / i_k) in N/A: smooth in i, the mean
+ * (the Lorentz constant) at i = 0 from both sides, the table's push or pull constant for |i| >> i_k; i_k = 0 is
+ * the hard switch by the sign of i.
  * A model whose user-gain actuator does not point at such a table is refused with mju_error (the Python
  * bindings raise mujoco.FatalError) instead of reading memory that is not a table.
  */
@@ -14,7 +17,7 @@
 #include <string.h>
 #include <mujoco/mujoco.h>
 
-static double kf_from_table(const mjtNum* table, double x, double current) {
+static double plant_kf(const mjtNum* table, double x, double current, double knee) {
   int n = (int)table[0];
   int lo = 0, hi = n - 1, j;
   double frac;
@@ -34,13 +37,11 @@ static double kf_from_table(const mjtNum* table, double x, double current) {
   }
   double push = table[2 + n + j] + frac * (table[3 + n + j] - table[2 + n + j]);
   double pull = table[2 + 2 * n + j] + frac * (table[3 + 2 * n + j] - table[2 + 2 * n + j]);
-  double widening = table[1] * fabs(current);
-  if (widening != 0.0) {
-    double mean = 0.5 * (push + pull);
-    push = mean + (push - mean) * (1.0 + widening);
-    pull = mean + (pull - mean) * (1.0 + widening);
-  }
-  return current >= 0.0 ? push : pull;
+  double mean = 0.5 * (push + pull);
+  double half = 0.5 * (push - pull);
+  double widening = 1.0 + table[1] * fabs(current);
+  double side = knee > 0.0 ? tanh(current / knee) : (current >= 0.0 ? 1.0 : -1.0);
+  return mean + half * widening * side;
 }
 
 mjtNum twin_lorentz_gain(const mjModel* m, const mjData* d, int id) {
@@ -60,5 +61,5 @@ mjtNum twin_lorentz_gain(const mjModel* m, const mjData* d, int id) {
     return 0;
   }
   int tendon = m->actuator_trnid[2 * id];
-  return kf_from_table(table, d->ten_length[tendon], d->ctrl[id]);
+  return plant_kf(table, d->ten_length[tendon], d->ctrl[id], m->actuator_gainprm[id * mjNGAIN + 1]);
 }

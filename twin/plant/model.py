@@ -102,6 +102,7 @@ def build_model(params: TwinParams, table: ForceConstantTable, *, path: Path | N
         spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT | mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
     coil = spec.actuator("coil")
     coil.gainprm[0] = next(i for i, n in enumerate(spec.numerics) if n.name == TABLE_NAME)  # read by the callback
+    coil.gainprm[1] = params.coil.asymmetry_knee_A
     coil.ctrlrange = [-params.drive.current_limit_A, params.drive.current_limit_A]
     numeric = spec.numeric(TABLE_NAME)
     data = table_vector(table.position_m, table.push_N_per_A, table.pull_N_per_A, params.coil.gap_widening_per_A)
