@@ -35,6 +35,13 @@ class ForceToCurrent:
             return force_N / self.average_N_per_A
         return force_N / self.table.constant(position_m, force_N)
 
+    def share(self, force_N: float, total_force_N: float, position_m: float) -> float:
+        """The current (A) of a part ``force_N`` of a coil's ``total_force_N``: by the constant of the total's sign,
+        the one the coil's whole current meets."""
+        if not self.enabled:
+            return force_N / self.average_N_per_A
+        return force_N / self.table.constant(position_m, total_force_N)
+
 
 @dataclass(frozen=True)
 class CurrentToVoltage:

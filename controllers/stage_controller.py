@@ -21,10 +21,15 @@ from typing import NamedTuple
 
 from controllers.daq import DacScale
 from controllers.drive_inverse import CurrentToVoltage, ForceToCurrent
-from controllers.errors import check_positive
+from controllers.errors import check_choice, check_positive
 from controllers.force_constant import ForceConstantTable
 from controllers.pid import PID, PIDGains
 from controllers.plant_inverse import MassSpringDamper, PlantInverse
+
+# the e-coil's current flows in the one coil with the main current: "total" converts its force with the constant
+# of the total force's sign (the coil's), "own" with that of its own sign (docs/design.md, D15)
+ECOIL_FORCE_SIGNS = ("own", "total")
+
 
 @dataclass(frozen=True, kw_only=True)
 class StageControllerConfig:
@@ -47,11 +52,13 @@ class StageControllerConfig:
     dac: DacScale
     encoder_resolution_m: float  # m per count
     dac1_rounding_to_dac2: bool = False  # beyond the paper: DAC1's rounding re-sent on the A-times finer DAC2
+    ecoil_force_sign: str = "own"  # which force's sign picks the e-coil's push/pull constant: "own" or "total"
 
     def __post_init__(self) -> None:
         check_positive("sample_time_s", self.sample_time_s, unit="s")
         check_positive("gain_A", self.gain_A, hint="A is the e-coil's amplification, 1 to 100 in Sec. 4.4")
         check_positive("encoder_resolution_m", self.encoder_resolution_m, unit="m")
+        check_choice("ecoil_force_sign", self.ecoil_force_sign, ECOIL_FORCE_SIGNS)
 
 
 class ControllerSignals(NamedTuple):
@@ -135,7 +142,8 @@ class StageController:
         code1 = c.dac.code(v1)
         if c.ecoil:
             f_meas, f_e = self.electronic_coil.step(y, f_cmd)
-            i_e = self.to_current.current(f_e, y)
+            i_e = (self.to_current.current(f_e, y) if c.ecoil_force_sign == "own"
+                   else self.to_current.share(f_e, f_cmd + f_e, y))
             v2 = -c.gain_A * c.drive.voltage(i_e, include_offset=False)
             if c.dac1_rounding_to_dac2:  # the summer adds V2 / A to V1: A times DAC1's rounding cancels it
                 v2 += c.gain_A * (v1 - code1 * c.dac.lsb_V)

@@ -214,3 +214,19 @@ def test_dask_cli_scheduler_and_worker_run_a_study_bit_for_bit(tmp_path):
         for p in reversed(procs):
             p.terminate()
             p.wait(timeout=30)
+
+
+def test_influence_ranks_by_the_size_of_rho_not_its_sign():
+    """A part whose deviation lowers the RMSE (rho = -1 by construction) is more influential than one whose
+    deviation raises it less tightly (0 < rho < 1): |rho| ranks, the sign stays in the row."""
+    from twin.experiments.monte_carlo import _influence
+    from twin.studies.tolerances import Tolerance
+    dev = np.arange(1.0, 11.0)
+    strong = Tolerance("a.strong", 0.0, -10.0, 10.0, "test")
+    weak = Tolerance("b.weak", 0.0, -10.0, 10.0, "test")
+    metric = -dev  # monotone decreasing in strong's |deviation|: Spearman rho = -1 exactly
+    weak_dev = np.array([7.0, 8.0, 9.0, 10.0, 5.0, 6.0, 3.0, 4.0, 1.0, 2.0])  # falls with dev, out of order
+    rows = _influence([weak, strong], np.column_stack([weak_dev, dev]), metric)
+    assert [r["parameter"] for r in rows] == ["a.strong", "b.weak"]
+    assert rows[0]["spearman_rho_deviation"] == pytest.approx(-1.0)
+    assert 0 < rows[1]["spearman_rho_deviation"] < 1

@@ -177,6 +177,8 @@ BAD = [
     (["experiment", "sensitivity", "--quick", "--method", "morris", "--samples", "1"],
      ["--samples must be an integer in [2, 100000], got 1", "Morris' sigma"]),
     (["run", "sine", "--set", "control.ecoil_kp=-1"], ["control.ecoil_kp must be in [0, 1e+06], got -1"]),
+    (["experiment", "monte-carlo", "--quick", "--spec-rmse", "0.1"],
+     ["--spec-rmse must be a length in (0, 5 mm], got 0.1 m", "give a unit, e.g. 0.1um"]),
     (["experiment", "resolution", "--quick", "--set", "protocol.staircase_dwell_s=0.002"],
      ["protocol.staircase_dwell_s must be in [0.01, 10] s, got 0.002 s", "at least 10 samples"]),
     (["run", "sine", "--set", "control.ecoil_ki=-1"], ["control.ecoil_ki must be in [0, 1e+06], got -1"]),
@@ -462,3 +464,25 @@ def test_a_second_reproduce_into_the_same_folder_is_refused_while_one_runs(tmp_p
     assert code == 2 and err.strip() == (f"twin: error: another twin reproduce is writing {out}; wait for it to "
                                          "finish or give another --out")
     assert not out.exists()
+
+
+def test_a_trace_that_cannot_be_written_keeps_the_result_and_says_why(inputs, capfd):
+    """A target the run cannot write (a /proc path: its folder exists, the kernel refuses the file) is found only
+    when writing; the result is printed first, then one error line naming the user's path, exit 2."""
+    code, out, err = _run_main(["run", "sine", "--duration", "1s", "--json", "--quiet", "--save-trace",
+                                "/proc/twin-trace.npz"], capfd)
+    assert code == 2 and json.loads(out)["rmse_m"] > 0
+    assert err.strip().splitlines() == [err.strip()] and "cannot write the trace to /proc/twin-trace.npz" in err
+    assert ".tmp" not in err
+
+
+def test_a_file_run_lasts_the_files_length_and_says_when_it_holds_the_reference(inputs, capfd):
+    """A 2 s file: by default the run lasts its 2 s; --duration 3s says the last position is held from 2 s."""
+    t = np.arange(0.0, 2.001, 1e-3)
+    path = inputs / "two_seconds.csv"
+    np.savetxt(path, np.column_stack([t, 1e-4 * np.sin(2 * np.pi * t)]), delimiter=",", header="time_s,position_m",
+               comments="")
+    code, out, err = _run_main(["run", "file", str(path), "--json", "--quiet"], capfd)
+    assert code == 0 and json.loads(out)["window_end_s"] == pytest.approx(1.999) and "lasts the file's 2 s" in err
+    code, out, err = _run_main(["run", "file", str(path), "--duration", "3s", "--json", "--quiet"], capfd)
+    assert code == 0 and "ends at 2 s; the run holds its last position from there to 3 s" in err

@@ -219,7 +219,8 @@ def _add_run(sub, commands) -> None:
         if name == "scenario":
             p.add_argument("path", help="TOML file with [trajectory], [run], [controller], [parameters] tables")
             continue
-        p.add_argument("--duration", type=_q("time", "--duration"), default=3.0, help="run length (default 3s)")
+        p.add_argument("--duration", type=_q("time", "--duration"), default=None if name == "file" else 3.0,
+                       help="run length (default: the file's length)" if name == "file" else "run length (default 3s)")
         _add_seed(p, "the run's noise")
         if name == "open-loop":
             p.add_argument("--current", type=_q("current", "--current"), required=True, help="coil current, e.g. 0.1A")

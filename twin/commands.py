@@ -127,6 +127,7 @@ def _scenario(args: argparse.Namespace):
         return Scenario.from_toml(args.path)
     if args.trajectory == "file":
         traj = FileReference(args.path)
+        args.duration = _file_duration(traj, args.duration)
     else:
         cls = TRAJECTORIES[args.trajectory]
         traj = cls(**{f.name: getattr(args, f"traj_{f.name}") for f in dataclasses.fields(cls) if f.metadata})
@@ -137,6 +138,22 @@ def _scenario(args: argparse.Namespace):
                     force_to_current=False if args.no_force_to_current else None, transient_s=args.transient,
                     controller=controller, iterations=args.iterations, faults=tuple(args.fault or ()),
                     safety=args.safety)
+
+
+def _file_duration(reference, duration_s: float | None) -> float:
+    """A file run's duration: the file's length by default; a note where the run holds the reference."""
+    first, last = reference.span_s
+    if first > 0:
+        _note(f"twin: note: {reference.path} starts at {first:g} s; the run holds its first position before")
+    if duration_s is None:
+        _note(f"twin: note: the run lasts the file's {last:g} s (give --duration to change it)")
+        return last
+    if duration_s > last:
+        _note(f"twin: note: {reference.path} ends at {last:g} s; the run holds its last position from there to "
+              f"{duration_s:g} s")
+    elif duration_s < last:
+        _note(f"twin: note: the run stops at {duration_s:g} s, before the end of {reference.path} at {last:g} s")
+    return duration_s
 
 
 def _run_open_loop(args: argparse.Namespace, tw, target, progress) -> tuple[Any, dict, str]:
@@ -192,7 +209,11 @@ def cmd_run(args: argparse.Namespace) -> None:
     run = _run_open_loop if args.trajectory == "open-loop" else _run_closed_loop
     trace, payload, text = run(args, tw, target, progress)
     if args.save_trace:
-        trace.save(args.save_trace, {k: v for k, v in payload.items() if k != "trace_file"})
+        try:
+            trace.save(args.save_trace, {k: v for k, v in payload.items() if k != "trace_file"})
+        except ConfigError:
+            _emit(args, payload, text)  # the run's result is kept on stdout; the error follows on stderr
+            raise
         payload["trace_file"] = args.save_trace
     _emit(args, payload, text)
 

@@ -14,6 +14,8 @@ def check_writable(path: str | Path, option: str) -> None:
     p = Path(path)
     if p.is_dir():
         raise ConfigError(f"{option} {path} is a folder; give a file name")
+    if p.exists() and not os.access(p, os.W_OK):
+        raise ConfigError(f"{option} {path} exists and is not writable; give another file or make it writable")
     if not p.parent.is_dir():
         raise ConfigError(f"{option} {path}: the folder {p.parent} does not exist")
     if not os.access(p.parent, os.W_OK | os.X_OK):

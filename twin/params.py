@@ -19,6 +19,7 @@ from controllers.daq import BITS, HALF_RANGE_V
 from controllers.errors import ConfigError, check_choice, check_positive, check_range, read_text
 from controllers.pid import FORMS, check_derivative_filter, check_gain
 from controllers.plant_inverse import SCHEMES
+from controllers.stage_controller import ECOIL_FORCE_SIGNS
 from twin import resources
 
 CALIBRATED = "calibrated: assets/calibrated.toml, written by `twin calibrate`"
@@ -250,6 +251,9 @@ class Control:
     gain_A: float = _v(47.0, "Sec. 2.3, 4.2")
     feedforward_scheme: str = _v("backward", "docs/design.md, D3; 'central' uses the next reference sample")
     force_to_current: bool = _v(True, "Sec. 3.2")
+    ecoil_force_sign: str = _v("own", "a reading of Fig. 7 (docs/design.md, D15): the e-coil's force converted to "
+                                      "current with the constant of its own sign ('own') or the total force's "
+                                      "('total')")
     average_N_per_A: float = _v(13.5, "Sec. 3.2: measured average")
     force_table: str | None = _v(None, "the controller's own table; None = the plant's table (docs/design.md, D7)")
     model_mass_kg: float = _v(0.085, "identified, Sec. 4.1: the controller's model (the plant: mechanics.*)")
@@ -267,6 +271,7 @@ class Control:
                                 n_name="control.derivative_filter_per_s", ts_name="control.sample_time_s")
         check_choice("control.pid_form", self.pid_form, FORMS)
         check_choice("control.feedforward_scheme", self.feedforward_scheme, SCHEMES)
+        check_choice("control.ecoil_force_sign", self.ecoil_force_sign, ECOIL_FORCE_SIGNS)
         check_positive("control.gain_A", self.gain_A, hint="A is the e-coil's amplification, 1 to 100 in Sec. 4.4")
         check_positive("control.average_N_per_A", self.average_N_per_A, unit="N/A")
         check_positive("control.model_mass_kg", self.model_mass_kg, unit="kg")

@@ -34,6 +34,8 @@ from twin.viz.plots import new_figure
 MAX_RUNS = 100_000
 DEFAULT_RUNS = {False: 200, True: 16}  # by quick
 SPEC_RMSE_M = 0.1e-6  # the example spec: 0.1 um RMSE
+# assumed: below 10 stages a Spearman rho's 90 % interval spans about +-0.6, so no parameter is named most influential
+MIN_RUNS_FOR_INFLUENCE = 10
 
 
 def count(name: str, value: Any, default: int, low: int = 1, hint: str = "") -> int:
@@ -54,9 +56,13 @@ def trajectory_names(names: Any) -> list[str]:
     return names
 
 
+SPEC_MAX_M = 5e-3  # an error beyond the +-5 mm stroke (Sec. 1) is no spec: a bare 0.1 would be 0.1 m
+
+
 def _spec(name: str, value: float | None) -> float | None:
-    if value is not None and not (math.isfinite(value) and value > 0):
-        raise ConfigError(f"{name} must be a finite length > 0, got {value!r}")
+    if value is not None and (isinstance(value, bool) or not (math.isfinite(value) and 0 < value <= SPEC_MAX_M)):
+        raise ConfigError(f"{name} must be a length in (0, {SPEC_MAX_M * 1e3:g} mm], got {value!r} m; give a unit, "
+                          "e.g. 0.1um")
     return value
 
 
@@ -132,7 +138,7 @@ def _influence(tols, values: np.ndarray, metric: np.ndarray) -> list[dict[str, A
         if len(column) > 2 and np.ptp(column) > 0 and np.ptp(metric) > 0:
             rho = float(spearmanr(column, metric).statistic)
         rows.append({"parameter": t.name, "spearman_rho_deviation": rho})
-    return sorted(rows, key=lambda r: -r["spearman_rho_deviation"])
+    return sorted(rows, key=lambda r: -abs(r["spearman_rho_deviation"]))
 
 
 def summary_lines(result: ExperimentResult) -> list[str]:
@@ -143,11 +149,12 @@ def summary_lines(result: ExperimentResult) -> list[str]:
              + f"), {len(d['failed_runs'])} failed runs"]
     for name in d["trajectories"]:
         r, m = d["rmse_m"][name], d["maxe_m"][name]
-        top = d["influence"][name][0] if d["influence"][name] else None
+        top = d["influence"][name][0] if d["influence"][name] and d["runs"] >= MIN_RUNS_FOR_INFLUENCE else None
         lines.append(f"{name}: RMSE p5/p50/p95 " + ("-" if r is None else "/".join(um(r[k]) for k in r))
                      + ", MAXE " + ("-" if m is None else "/".join(um(m[k]) for k in m))
                      + (f"; most influential {top['parameter']} (rho of |deviation| {top['spearman_rho_deviation']:+.2f})"
-                        if top else ""))
+                        if top else f"; fewer than {MIN_RUNS_FOR_INFLUENCE} stages rank no parameter"
+                        if d["runs"] < MIN_RUNS_FOR_INFLUENCE else ""))
     lines += [f"failed: unit {f['unit']} {f['trajectory']}: {f['error']}" for f in d["failed_runs"][:10]]
     return lines
 

@@ -162,6 +162,7 @@ class Twin:
             model=MassSpringDamper(c.model_mass_kg, c.model_damping_N_s_per_m, c.model_stiffness_N_per_m),
             feedforward_scheme=c.feedforward_scheme,
             force_to_current=c.force_to_current,
+            ecoil_force_sign=c.ecoil_force_sign,
             average_N_per_A=c.average_N_per_A,
             drive=CurrentToVoltage(pick(c.transconductance_A_per_V, p.drive.transconductance_A_per_V),
                                    pick(c.drive_offset_A, p.drive.offset_A)),

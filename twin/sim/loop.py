@@ -99,7 +99,13 @@ class Trace:
         """Write every signal to ``path``: ``.npz``, ``.csv`` (a ``# twin trace`` JSON line, then a header) or
         ``.parquet``; ``settings`` (JSON-ready, e.g. ``RunResult.to_json()``) go with it for ``twin plot``."""
         path = check_trace_path(path)
-        header = json.dumps(settings or {})
+        try:
+            self._write(path, json.dumps(settings or {}))
+        except OSError as exc:
+            raise ConfigError(f"cannot write the trace to {path}: {exc.strerror or exc}; give a writable file "
+                              "(--save-trace FILE)") from None
+
+    def _write(self, path: Path, header: str) -> None:
         cols = self.columns()
         kind = path.suffix.lower()
         if kind == ".npz":

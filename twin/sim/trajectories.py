@@ -223,6 +223,11 @@ class FileReference(Trajectory):
     def position(self, t: np.ndarray) -> np.ndarray:
         return np.interp(np.asarray(t, float), self._t, self._r)
 
+    @property
+    def span_s(self) -> tuple[float, float]:
+        """The file's first and last times (s); before and after them the reference is held."""
+        return float(self._t[0]), float(self._t[-1])
+
     def describe(self) -> dict:
         return {"name": self.name, "path": self.path}
 
