@@ -21,14 +21,15 @@ q / sqrt(12) (2.9 nm for q = 10 nm): below it the encoder cannot tell the error 
 also stops when the rms error grows for 3 trials in a row (a gain or Q filter too aggressive for the real
 plant): the learned force of the best trial is restored and ``stop_reason``/``stop_message`` say so.
 
-Beyond the paper, ``dac1_rounding_to_dac2`` (on by default here) re-sends DAC1's rounding on DAC2
-(``StageController``): once the repeating error is learned, DAC1's 1.7 mN force steps are the largest
-non-repeating error in motion, and learning cannot remove what does not repeat.
+Once the repeating error is learned, DAC1's 1.7 mN force steps are the largest non-repeating error in motion,
+and learning cannot remove what does not repeat: the controller's ``dac1_rounding_to_dac2`` (beyond the paper,
+``control.dac1_rounding_to_dac2``, off by default as in the paper's architecture) re-sends DAC1's rounding on
+DAC2 for any controller, this one included.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -49,7 +50,6 @@ class IlcSettings:
     q_order: int = 4  # assumed: 4th-order Butterworth magnitude, applied forward and backward
     floor_m: float | None = None
     judged_from_s: float = 1.0  # the twin's metrics window: the sine's start from rest is not learnable above f_Q
-    dac1_rounding_to_dac2: bool = True  # DAC1's rounding is the largest non-repeating error in motion
 
     def __post_init__(self) -> None:
         check_range("ILC learning gain", self.learning_gain, 1e-3, 10.0,
@@ -81,8 +81,6 @@ class IterativeLearningController(WrappedStageController):
     _best_learned: np.ndarray | None = field(default=None, init=False)
 
     def __post_init__(self) -> None:
-        if self.settings.dac1_rounding_to_dac2 and self.config.ecoil:
-            self.config = replace(self.config, dac1_rounding_to_dac2=True)
         super().__post_init__()
         self.model = LoopModel.of(self.config)
 

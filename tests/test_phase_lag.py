@@ -146,3 +146,15 @@ def test_loop_analysis_measures_to_nyquist_and_finds_the_e_coil_loops_gain_margi
     assert d["gain_margin_db"] is not None and d["analytic"]["gain_margin_db"] is not None
     assert d["gain_margin_db"] == pytest.approx(d["analytic"]["gain_margin_db"], abs=1.0)
     assert d["sensitivity_peak"] > 2.0  # Bode's integral: a loop of this bandwidth cannot keep |S| near 1
+
+
+def test_each_ilc_trial_meets_a_fresh_noise_realisation(twin):
+    """With drive noise on, learning over one repeated noise realisation would cancel it; each trial's seed is
+    therefore new (the first is the run's own, so trial 1 is the plain PID run), and recorded."""
+    from twin import Sine
+    noisy = twin.with_overrides(**{"disturbances.d3.level": 1e-4})
+    ilc = noisy.run(Sine(amplitude=0.5e-3, frequency=1.0), duration=2.0, controller="ilc", iterations=3, seed=5)
+    seeds = [t["seed"] for t in ilc.iterations]
+    assert seeds[0] == 5 and len(set(seeds)) == len(seeds)
+    pid = noisy.run(Sine(amplitude=0.5e-3, frequency=1.0), duration=2.0, seed=5)
+    assert ilc.iterations[0]["rmse_m"] == pid.rmse  # trial 1: the paper's PID on the run's own noise

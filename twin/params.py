@@ -251,6 +251,8 @@ class Control:
     gain_A: float = _v(47.0, "Sec. 2.3, 4.2")
     feedforward_scheme: str = _v("backward", "docs/design.md, D3; 'central' uses the next reference sample")
     force_to_current: bool = _v(True, "Sec. 3.2")
+    dac1_rounding_to_dac2: bool = _v(False, "beyond the paper (off: its architecture): DAC1's rounding re-sent on "
+                                            "the A-times finer DAC2 (controllers.StageController)")
     ecoil_force_sign: str = _v("own", "a reading of Fig. 7 (docs/design.md, D15): the e-coil's force converted to "
                                       "current with the constant of its own sign ('own') or the total force's "
                                       "('total')")

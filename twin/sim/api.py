@@ -163,6 +163,7 @@ class Twin:
             feedforward_scheme=c.feedforward_scheme,
             force_to_current=c.force_to_current,
             ecoil_force_sign=c.ecoil_force_sign,
+            dac1_rounding_to_dac2=c.dac1_rounding_to_dac2,
             average_N_per_A=c.average_N_per_A,
             drive=CurrentToVoltage(pick(c.transconductance_A_per_V, p.drive.transconductance_A_per_V),
                                    pick(c.drive_offset_A, p.drive.offset_A)),
@@ -252,7 +253,7 @@ class Twin:
         trials = _trials(sc.iterations, learning, name, trajectory, sc.duration)
 
         def one_trial(trial: int) -> RunResult:
-            hardware = self.hardware(seed=sc.seed, faults=sc.faults)
+            hardware = self.hardware(seed=trial_seed(sc.seed, trial), faults=sc.faults)
             safety = self.safety_monitor(config) if sc.safety_on else None
             ctrl.reset()
             part = None if progress is None else (lambda f: progress((trial + f) / trials))
@@ -268,7 +269,7 @@ class Twin:
         history, best, result = [], None, None
         for trial in range(trials):
             result = one_trial(trial)
-            history.append({"rmse_m": result.rmse, "maxe_m": result.maxe})
+            history.append({"rmse_m": result.rmse, "maxe_m": result.maxe, "seed": trial_seed(sc.seed, trial)})
             more = ctrl.learn()
             if ctrl.best_trial == trial:
                 best = result
@@ -351,6 +352,12 @@ def controller_choice(name: str = "pid", *, preview: int | None = None, learning
                                q_cutoff_hz=d.q_cutoff_hz if q_cutoff_hz is None else q_cutoff_hz)
         return functools.partial(IterativeLearningController, settings=settings)
     return name
+
+
+def trial_seed(seed: int, trial: int) -> int:
+    """The noise seed of a learning controller's trial: the run's for the first, a fresh one for each next, so
+    that learning cannot cancel one noise realisation (``numpy.random.SeedSequence`` of the pair)."""
+    return seed if trial == 0 else int(np.random.SeedSequence([seed, trial]).generate_state(1)[0])
 
 
 def _trials(iterations: int | None, learning: bool, name: str, trajectory: Trajectory, duration: float) -> int:
