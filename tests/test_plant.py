@@ -355,3 +355,38 @@ def test_axial_damped_modes_equal_the_hand_built_system(twin, zeta):
     mass, stiff, damp = _matrices(tw.model)
     compiled = _damped_modes(mass[:2, :2], damp[:2, :2], stiff[:2, :2])
     np.testing.assert_allclose(compiled, _damped_modes(*_hand_system(tw.params.mechanics)), rtol=1e-6)
+
+
+def test_the_coil_force_is_smooth_in_the_current(twin):
+    """Sec. 2.4: the push/pull gap comes from a force even in i (the coil's field attracted to the back plate), so
+    it vanishes at i = 0: F = Kf i has one slope there, the push/pull mean from the CSV by hand, from both sides;
+    the gap grows with |i| and is the table's at 1 A (Fig. 6a)."""
+    from conftest import csv_force_constants
+    from twin.plant.actuator import force_constant
+    x_table, push, pull = csv_force_constants()
+    for x in (-5e-3, 0.0, 5e-3):
+        p, q = np.interp(x, x_table, push), np.interp(x, x_table, pull)
+        eps = 1e-9  # A: F(eps) / eps and F(-eps) / -eps are the one-sided slopes at i = 0
+        assert force_constant(twin.model, x, eps) == pytest.approx(0.5 * (p + q), rel=1e-4)
+        assert force_constant(twin.model, x, -eps) == pytest.approx(0.5 * (p + q), rel=1e-4)
+        gaps = [force_constant(twin.model, x, -i) - force_constant(twin.model, x, i) for i in (1e-5, 1e-3, 1e-2, 1.0)]
+        assert gaps == sorted(gaps) and gaps[0] < gaps[-1] / 100
+        assert gaps[-1] == pytest.approx(q - p, rel=1e-9)
+
+
+def test_model_force_gives_the_grid_and_refuses_what_the_stage_cannot(capfd):
+    """twin model force --json: F(x, i) on the grid asked for, F = Kf i by the table at 1 A; a current past the
+    drive's 4 A or a position past the 5 mm stroke is one error line, exit 2."""
+    import json
+    from conftest import csv_force_constants
+    from twin.cli import main
+    assert main(["model", "force", "--json", "--position", "0", "--current", "1A", "--current", "-1A"]) == 0
+    data = json.loads(capfd.readouterr().out)
+    x_table, push, pull = csv_force_constants()
+    assert data["x_m"] == [0.0] and data["current_A"] == [1.0, -1.0]
+    assert data["force_N"][0] == pytest.approx([np.interp(0, x_table, push), -np.interp(0, x_table, pull)], rel=1e-9)
+    for argv, says in ((["--current", "4.5A"], "within the drive's +-4 A, got 4.5 A"),
+                       (["--position", "5.5mm"], "within the +-5 mm stroke, got 5.5 mm")):
+        assert main(["model", "force", *argv]) == 2
+        err = capfd.readouterr().err.strip()
+        assert err.startswith("twin: error: ") and says in err and "\n" not in err

@@ -270,8 +270,13 @@ def _add_experiment(sub, commands) -> None:
 
 def _add_tools(sub, commands) -> None:
     """The commands beside run and experiment: model, assets, analyze, design, reproduce."""
-    model = sub.add_parser("model", help="the MJCF model: modal frequencies, parameters and provenance")
-    model.add_argument("what", choices=["modes", "info"])
+    model = sub.add_parser("model", help="the MJCF model: modal frequencies, parameters and provenance, coil force")
+    model.add_argument("what", choices=["modes", "info", "force"])
+    model.add_argument("--out", metavar="FIG", help="force: also draw F(x, i) to FIG (.png or .svg)")
+    model.add_argument("--position", action="append", type=_q("length", "--position"), metavar="X",
+                       help="force: a head position (repeatable; default 21 over the stroke)")
+    model.add_argument("--current", action="append", type=_q("current", "--current"), metavar="I",
+                       help="force: a coil current (repeatable; default +-1 mA to +-3 A)")
     _add_common(model)
     model.set_defaults(func=commands.cmd_model)
     assets = sub.add_parser("assets", help="generate the stage's meshes with trimesh")
@@ -360,7 +365,8 @@ def _add_files(sub, commands) -> None:
 CALIBRATE_HELP = ("Calibrate, once and globally, what the paper leaves open: the wires' stiffness and the plant's "
                   "damping (on the identification's k and c), the force table's push/pull asymmetry (on the "
                   "ablation), the derivative filter N and the wires' hysteresis (a grid on Table 1's 1 Hz coil-only "
-                  "rows, the resolution, the ablation and the identification); then measure the validation set "
+                  "rows, the resolution, the ablation and the identification), the asymmetry's knee current (a "
+                  "grid on the same fit set); then measure the validation set "
                   "(Table 1's 5 and 10 Hz coil-only rows, the step band). Writes force_constant.csv, calibrated.toml "
                   "and calibration.json; about 16 minutes on 2 cores (docs/design.md, Calibration protocol).")
 

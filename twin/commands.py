@@ -96,6 +96,11 @@ def cmd_model(args: argparse.Namespace) -> None:
     from twin.plant.geometry import mover_mass
     from twin.plant.model import low_frequency_plant, modal_frequencies_hz
     tw = _twin(args)
+    if args.what != "force" and (args.out or args.position or args.current):
+        raise ConfigError(f"--out, --position and --current apply to 'twin model force', not {args.what}")
+    if args.what == "force":
+        _model_force(args, tw)
+        return
     if args.what == "modes":
         f = [float(v) for v in modal_frequencies_hz(tw.model)]
         _emit(args, {"frequencies_hz": f}, "modal frequencies (Hz): " + ", ".join(f"{v:.2f}" for v in f))
@@ -110,6 +115,23 @@ def cmd_model(args: argparse.Namespace) -> None:
               f"mover mass from meshes x densities: {mass['total'] * 1e3:.1f} g (paper: 89 g actual, 85 g identified); "
               + ", ".join(f"{k} {v * 1e3:.1f} g" for k, v in mass.items() if k != "total")]
     _emit(args, payload, "\n".join(lines))
+
+
+def _model_force(args: argparse.Namespace, tw) -> None:
+    from twin.outputs import check_writable
+    from twin.studies.force_map import draw_force_map, force_map
+    from twin.viz.plots import check_figure_path, save_figure
+    if args.out:
+        check_figure_path(args.out)
+        check_writable(args.out, "--out")
+    data = force_map(tw, args.position, args.current)
+    if args.out:
+        _note(f"wrote {save_figure(draw_force_map(data), args.out)}")
+    mid = len(data["x_m"]) // 2
+    lines = [f"F (N) at x = {data['x_m'][mid] * 1e3:g} mm (knee current {data['knee_A'] * 1e3:g} mA):"]
+    lines += [f"  i = {i * 1e3:9.3f} mA: F = {f:+.6f} N, F/i = {f / i:.5f} N/A"
+              for i, f in zip(data["current_A"], data["force_N"][mid]) if i != 0]
+    _emit(args, data, "\n".join(lines))
 
 
 def cmd_assets(args: argparse.Namespace) -> None:

@@ -107,9 +107,9 @@ class Coil:
                                                        "on the ablation (docs/design.md, D7)")
     gap_widening_per_A: float = _v(0.0, "option (Sec. 2.4: saturation widens the push/pull gap at high "
                                         "current); off by default: the paper gives no number")
-    asymmetry_knee_A: float = _v(0.0, "assumed within [0.03, 0.2] A (docs/design.md, D7): the push/pull gap "
-                                       "grows from 0 at i = 0 (a force even in i, Sec. 2.4) and reaches the "
-                                       "measured table's (Fig. 6a) above a few knee currents")
+    asymmetry_knee_A: float = _v(2e-3, f"{CALIBRATED} (docs/design.md, D7): the push/pull gap grows from 0 at "
+                                        "i = 0 (a force even in i, Sec. 2.4) to the measured table's (Fig. 6a) "
+                                        "above a few knee currents; 0 is a hard switch")
 
     def __post_init__(self) -> None:
         check_range("coil.turns", self.turns, 1, 1e5)
@@ -253,9 +253,9 @@ class Control:
     force_to_current: bool = _v(True, "Sec. 3.2")
     dac1_rounding_to_dac2: bool = _v(False, "beyond the paper (off: its architecture): DAC1's rounding re-sent on "
                                             "the A-times finer DAC2 (controllers.StageController)")
-    ecoil_force_sign: str = _v("own", "a reading of Fig. 7 (docs/design.md, D15): the e-coil's force converted to "
-                                      "current with the constant of its own sign ('own') or the total force's "
-                                      "('total')")
+    ecoil_force_sign: str = _v("total", "a reading of Fig. 7 chosen on the fit set (docs/design.md, D15): the "
+                                        "e-coil's force is converted with the constant of the total force's sign "
+                                        "('total', the coil's), not its own ('own')")
     average_N_per_A: float = _v(13.5, "Sec. 3.2: measured average")
     force_table: str | None = _v(None, "the controller's own table; None = the plant's table (docs/design.md, D7)")
     model_mass_kg: float = _v(0.085, "identified, Sec. 4.1: the controller's model (the plant: mechanics.*)")

@@ -13,7 +13,8 @@ controller carries the identified model (0.085 kg, 9.243 N s/m, 1691 N/m) and th
 - on the ablation (Sec. 3.2, Fig. 6b): the push/pull asymmetry of the force-constant table (bisection on the
   RMSE without the force-to-current block);
 - on the rest of the fit set (Table 1's 1 Hz coil-only rows, the 50 / 10 nm resolution, the ablation, the
-  identification's fit %): the derivative filter N and the wires' Dahl hysteresis, on a grid, minimizing
+  identification's fit %): the derivative filter N and the wires' Dahl hysteresis, then the knee current of the
+  smooth push/pull asymmetry (``fit_knee``, docs/design.md, D7), on grids, minimizing
   the mean squared log-ratio twin / paper, first with the quick experiments; the grid points within
   ``SHORTLIST`` of the lowest quick cost are measured again with the full-length ones, and on those costs each N
   takes its best hysteresis, and of the N within ``COST_TIE`` of the lowest cost the one with the most phase
@@ -52,11 +53,15 @@ BOUNDS = {  # physically plausible ranges (docs/design.md, Calibration protocol)
     "mechanics.damping_N_s_per_m": (5.0, 15.0),  # around the identified 9.243 N s/m
     "mechanics.wire_hysteresis_N": (0.0, 2e-3),  # up to a few mN: the wires are "supple" (Sec. 2.5)
     "control.derivative_filter_per_s": (50.0, 600.0),  # N Ts < 2 with margin
+    # the push/pull gap's knee current (D7): above the drive's 0.13 mA per DAC1 code, below the 63 mA peak of the
+    # 0.5 mm 1 Hz row, whose error needs the table's asymmetry at its current (5 mA: 1.29x the paper's RMSE)
+    "coil.asymmetry_knee_A": (0.5e-3, 30e-3),
 }
 # paper values the calibration holds, overriding whatever an earlier calibrated.toml said; it does not write them
 HELD = {"disturbances.d4.offset": PAPER.disturbances.d4.offset}  # the table is the measured force constant
 N_GRID = [100.0, 150.0, 200.0, 300.0]
 HYSTERESIS_GRID = [0.0, 0.1e-3, 0.25e-3, 0.5e-3, 1e-3]
+KNEE_GRID = [0.5e-3, 1e-3, 2e-3, 3e-3, 5e-3, 10e-3]
 # assumed: derivative filters whose best fit cost is within this fraction of the lowest are equivalent (the
 # grid's costs move by a few % when a MAXE moves by one encoder count, and by more when a resolution moves by a
 # grid step). Among them the calibration keeps the N that leaves the paper's Kp 175 coil-only loop the most phase
@@ -202,6 +207,16 @@ def _most_robust_filter(grid: list[tuple[float, float, float]], ov: dict, say: C
     return n, per_n[n][1]
 
 
+def fit_knee(ov: dict, say: Callable[[str], None]) -> tuple[float, list[dict[str, float]]]:
+    """The asymmetry's knee current (A) of ``KNEE_GRID`` with the lowest quick fit cost at ``ov``, and the grid."""
+    grid = []
+    for knee in KNEE_GRID:
+        c = cost(fit_targets({**ov, "coil.asymmetry_knee_A": knee}))
+        say(f"asymmetry knee {knee * 1e3:g} mA: fit cost {c:.4f}")
+        grid.append({"knee_A": knee, "fit_cost": c})
+    return min(grid, key=lambda g: g["fit_cost"])["knee_A"], grid
+
+
 def _calibrate(out_dir: Path, tmp: Path, log: Callable[[str], None]) -> dict:
     start = time.monotonic()
     say = lambda msg: log(f"[{time.monotonic() - start:6.1f} s] {msg}")  # noqa: E731
@@ -225,10 +240,21 @@ def _calibrate(out_dir: Path, tmp: Path, log: Callable[[str], None]) -> dict:
             f"cost {full[-1][0]:.4f}")
     best = _most_robust_filter(full, ov, say)
     ov["control.derivative_filter_per_s"], ov["mechanics.wire_hysteresis_N"] = best
+    ov["coil.asymmetry_knee_A"], knee_grid = fit_knee(ov, say)
     gap = fit_asymmetry(ov, tmp)
     ov["coil.force_table"] = table_path(gap, tmp)
-    say(f"final: N = {best[0]:g} 1/s, hysteresis {best[1] * 1e3:g} mN, half-gap {gap:.4f}")
+    say(f"final: N = {best[0]:g} 1/s, hysteresis {best[1] * 1e3:g} mN, knee {ov['coil.asymmetry_knee_A'] * 1e3:g} mA, "
+        f"half-gap {gap:.4f}")
+    grids = {"quick_grid": [{"N_per_s": n, "wire_hysteresis_N": h, "fit_cost": c} for c, n, h in grid],
+             "full_length_shortlist": [{"N_per_s": n, "wire_hysteresis_N": h, "fit_cost": c} for c, n, h in full],
+             "grid_half_gap_fraction": grid_gap, "knee_grid": knee_grid}
+    return write_calibration(out_dir, ov, gap, grids, log, say)
 
+
+def write_calibration(out_dir: Path, ov: dict, gap: float, grids: dict, log: Callable[[str], None],
+                      say: Callable[[str], None]) -> dict:
+    """Write force_constant.csv (the half-gap ``gap``), calibrated.toml (``ov``'s calibrated values) and
+    calibration.json (the fit and validation sets measured at full length with them, and ``grids``)."""
     table = _table(gap)
     table.to_csv(out_dir / "force_constant.csv", header_comment=(
         "Force constant of the voice coil (docs/design.md, D7): push/pull mirror images about a common curve\n"
@@ -258,9 +284,6 @@ def _calibrate(out_dir: Path, tmp: Path, log: Callable[[str], None]) -> dict:
     def rows(targets):
         return [{"target": name, "twin": t, "paper": p, "ratio": t / p} for name, t, p in targets]
 
-    grids = {"quick_grid": [{"N_per_s": n, "wire_hysteresis_N": h, "fit_cost": c} for c, n, h in grid],
-             "full_length_shortlist": [{"N_per_s": n, "wire_hysteresis_N": h, "fit_cost": c} for c, n, h in full],
-             "grid_half_gap_fraction": grid_gap}
     report = {"values": written, "half_gap_fraction": gap, "bounds": BOUNDS, "at_bounds": at_bounds, **grids,
               "fit_cost_mean_sq_log_ratio": cost(fit), "validation_cost_mean_sq_log_ratio": cost(validation),
               "fit_targets": rows(fit), "validation_targets": rows(validation)}
