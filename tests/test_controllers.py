@@ -326,3 +326,15 @@ def test_limits_are_inclusive_where_the_physics_allows():
     with pytest.raises(ConfigError, match="cover the stroke"):  # the negative end alone missing
         ForceConstantTable(np.array([-4e-3, 6e-3]), np.array([13.0, 13.0]), np.array([14.0, 14.0])).check_covers(5e-3)
     assert ForceConstantTable(np.array([-6e-3, 6e-3]), np.array([0.5, 0.5]), np.array([0.6, 0.6])).constant(0, 1) == 0.5
+
+
+def test_blocks_on_different_timebases_are_refused_where_they_combine(twin):
+    """A controller built for a 2 ms loop cannot run the twin's 1 ms loop (Sec. 3.1: 1 kHz); the error names both."""
+    from dataclasses import replace
+    from controllers import StageController
+    from controllers.timebase import common_timebase
+    from twin import Sine
+    assert common_timebase(a=1e-3, b=None, c=1e-3) == 1e-3
+    slow = StageController(replace(twin.controller_config(), sample_time_s=2e-3), twin.controller_table)
+    with pytest.raises(ConfigError, match="controller 2 ms, loop 1 ms"):
+        twin.run(Sine(), duration=1.0, controller=slow)

@@ -29,7 +29,7 @@ def test_blend_of_a_constant_has_the_quintic_closed_form():
 def test_too_short_a_ramp_in_is_refused_and_the_suggested_one_passes():
     sine = Sine(amplitude=0.5e-3, frequency=1.0, offset=4e-3)
     with pytest.raises(ConfigError) as err:
-        sine.with_ramp_in(0.05).validate(3.0, stroke_m=5e-3, max_speed_m_per_s=0.065)
+        sine.with_ramp_in(0.05).validate(3.0, stroke_m=5e-3, max_speed_m_per_s=0.065, sample_time_s=1e-3)
     text = str(err.value)
     assert "0.065 m/s" in text and "lengthen the ramp-in to at least" in text
     suggested = float(text.rsplit("at least ", 1)[1].split(" s")[0])

@@ -273,7 +273,7 @@ def test_the_loop_represents_a_one_sample_stair_and_a_faster_loop_a_faster_sine(
     fast = dict(stroke_m=5e-3, max_speed_m_per_s=0.065)
     Sine(amplitude=1e-9, frequency=600.0).validate(0.1, sample_time_s=1e-4, **fast)  # below the 5 kHz Nyquist
     with pytest.raises(ConfigError, match="600 Hz is at or above the 1 kHz loop's Nyquist"):
-        Sine(amplitude=1e-9, frequency=600.0).validate(0.1, **fast)
+        Sine(amplitude=1e-9, frequency=600.0).validate(0.1, sample_time_s=1e-3, **fast)
 
 
 def test_csv_with_a_byte_order_mark_reads_as_without(tmp_path):

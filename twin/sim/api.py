@@ -31,6 +31,7 @@ from controllers.ilc import IlcSettings, IterativeLearningController
 from controllers.open_loop import OpenLoopCurrent
 from controllers.protocol import Controller, LearningController, LearningStop
 from controllers.safety import SafetyLimits, SafetyMonitor, SafetyTrip
+from controllers.timebase import common_timebase
 from controllers.zpetc import ZpetcController
 from twin.plant.actuator import lorentz_gain_installed
 from twin.plant.coil_current import coil_current_installed
@@ -289,6 +290,8 @@ class Twin:
                                   "or pass a factory or a controllers.Controller")
             return CONTROLLERS[key](config, self.controller_table), key
         if isinstance(choice, Controller) and not isinstance(choice, type):
+            own = getattr(choice, "config", None)  # a ready controller carries the timebase it was built for
+            common_timebase(controller=getattr(own, "sample_time_s", None), loop=config.sample_time_s)
             return choice, type(choice).__name__
         if callable(choice):
             made = choice(config, self.controller_table)

@@ -20,8 +20,6 @@ import numpy as np
 
 from controllers.errors import ConfigError, check_positive, check_range, read_text
 
-_CHECK_DT = 1e-3  # s: the controller's grid; a sine's speed from differences on it is exact to (w Ts)^2 / 24
-LOOP_SAMPLE_S = 1e-3  # s: the paper's 1 kHz loop (Sec. 3.1), the default of validate's sample_time_s
 
 
 def option(default, dimension: str, help: str, *, flag: str | None = None, low: int = 0):
@@ -45,13 +43,15 @@ class Trajectory:
         negative time is refused."""
         return self if duration_s == 0 else RampIn(self, duration_s)
 
-    def _speed_hint(self, duration_s: float, max_speed_m_per_s: float) -> str:
+    def _speed_hint(self, duration_s: float, max_speed_m_per_s: float, sample_time_s: float) -> str:
         return "reduce amplitude or frequency"
 
     def validate(self, duration_s: float, *, stroke_m: float, max_speed_m_per_s: float,
-                 sample_time_s: float = LOOP_SAMPLE_S) -> None:
+                 sample_time_s: float) -> None:
         check_positive("duration", duration_s, unit="s", hint="give e.g. --duration 3s")
-        t = np.arange(0.0, duration_s + _CHECK_DT, _CHECK_DT)
+        # checked on the loop's own grid (the timebase the run samples r on): a sine's speed from differences on
+        # it is exact to (w Ts)^2 / 24
+        t = np.arange(0.0, duration_s + sample_time_s, sample_time_s)
         r = self.position(t)
         if not np.all(np.isfinite(r)):
             raise ConfigError(f"{self.name}: the reference contains NaN or infinite values")
@@ -60,10 +60,10 @@ class Trajectory:
             raise ConfigError(f"{self.name}: the reference reaches {peak * 1e3:.4g} mm, beyond the "
                               f"+-{stroke_m * 1e3:g} mm stroke; "
                               "reduce the amplitude or offset")
-        speed = float(np.max(np.abs(np.diff(r)))) / _CHECK_DT if r.size > 1 else 0.0
+        speed = float(np.max(np.abs(np.diff(r)))) / sample_time_s if r.size > 1 else 0.0
         if speed > max_speed_m_per_s * (1 + 1e-6):
             raise ConfigError(f"{self.name}: the reference moves at up to {speed:.4g} m/s, faster than the encoder's "
-                              f"{max_speed_m_per_s:g} m/s; {self._speed_hint(duration_s, max_speed_m_per_s)}")
+                              f"{max_speed_m_per_s:g} m/s; {self._speed_hint(duration_s, max_speed_m_per_s, sample_time_s)}")
 
     def describe(self) -> dict:
         return {"name": self.name, **{k: v for k, v in self.__dict__.items() if not k.startswith("_")}}
@@ -88,7 +88,7 @@ class Sine(Trajectory):
         return self.offset + self.amplitude * np.sin(2.0 * math.pi * self.frequency * np.asarray(t, float))
 
     def validate(self, duration_s: float, *, stroke_m: float, max_speed_m_per_s: float,
-                 sample_time_s: float = LOOP_SAMPLE_S) -> None:
+                 sample_time_s: float) -> None:
         speed = 2.0 * math.pi * self.frequency * self.amplitude  # the continuous peak: samples may alias it
         if speed > max_speed_m_per_s * (1 + 1e-6):
             raise ConfigError(f"{self.name}: the reference moves at up to {speed:.4g} m/s (2 pi f A), faster than "
@@ -157,7 +157,7 @@ class Staircase(Trajectory):
         return np.any((since[:, None] >= changes - 1e-12) & (since[:, None] < changes + after_s - 1e-12), axis=1)
 
     def validate(self, duration_s: float, *, stroke_m: float, max_speed_m_per_s: float,
-                 sample_time_s: float = LOOP_SAMPLE_S) -> None:
+                 sample_time_s: float) -> None:
         if self.dwell < sample_time_s * (1 - 1e-9):  # a stair between two samples is never commanded
             raise ConfigError(f"{self.name}: a stair of {self.dwell:g} s is shorter than the {_rate(sample_time_s)} "
                               f"loop's {sample_time_s * 1e3:g} ms sample, so the loop would skip stairs; give "
@@ -188,7 +188,7 @@ class RandomPath(Trajectory):
         check_range("components", self.components, 1, 1000)
 
     def validate(self, duration_s: float, *, stroke_m: float, max_speed_m_per_s: float,
-                 sample_time_s: float = LOOP_SAMPLE_S) -> None:
+                 sample_time_s: float) -> None:
         _check_below_nyquist(self.name, self.bandwidth, sample_time_s, "--bandwidth")
         super().validate(duration_s, stroke_m=stroke_m, max_speed_m_per_s=max_speed_m_per_s,
                          sample_time_s=sample_time_s)
@@ -280,7 +280,7 @@ class RampIn(Trajectory):
         return quintic_blend(t / self.duration) * self.trajectory.position(t)
 
     def validate(self, duration_s: float, *, stroke_m: float, max_speed_m_per_s: float,
-                 sample_time_s: float = LOOP_SAMPLE_S) -> None:
+                 sample_time_s: float) -> None:
         self.trajectory.validate(duration_s, stroke_m=stroke_m, max_speed_m_per_s=max_speed_m_per_s,
                                  sample_time_s=sample_time_s)
         if self.duration >= duration_s:
@@ -288,11 +288,11 @@ class RampIn(Trajectory):
         super().validate(duration_s, stroke_m=stroke_m, max_speed_m_per_s=max_speed_m_per_s,
                          sample_time_s=sample_time_s)
 
-    def _speed_hint(self, duration_s: float, max_speed_m_per_s: float) -> str:
+    def _speed_hint(self, duration_s: float, max_speed_m_per_s: float, sample_time_s: float) -> str:
         def fast(ramp: float) -> bool:
-            t = np.arange(0.0, min(ramp, duration_s) + _CHECK_DT, _CHECK_DT)
+            t = np.arange(0.0, min(ramp, duration_s) + sample_time_s, sample_time_s)
             r = quintic_blend(t / ramp) * self.trajectory.position(t)
-            return bool(np.max(np.abs(np.diff(r))) / _CHECK_DT > max_speed_m_per_s)
+            return bool(np.max(np.abs(np.diff(r))) / sample_time_s > max_speed_m_per_s)
 
         short, long = self.duration, self.duration
         while fast(long):  # the blend's own speed falls as 1/ramp-in; the inner trajectory's is within the limit
