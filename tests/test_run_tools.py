@@ -131,3 +131,16 @@ def test_realtime_pacing_holds_each_batch_until_the_wall_clock_catches_up():
         assert waits == pytest.approx([first, later, later])
     with pytest.raises(ConfigError, match="pace speed"):
         WallClockPace(speed=0.0)
+
+
+def test_a_saved_trace_records_overrides_seed_version_and_commit(tmp_path, capfd):
+    """A trace file says how its run was made: the --set overrides, the seed, the version and the commit."""
+    from twin.cli import main
+    from twin.sim.loop import Trace
+    from twin.version import provenance
+    path = tmp_path / "run.npz"
+    assert main(["run", "sine", "--duration", "1s", "--seed", "3", "--quiet", "--set", "control.kd=0.8",
+                 "--save-trace", str(path)]) == 0
+    _, settings = Trace.load(path)
+    assert settings["overrides"] == {"control.kd": 0.8} and settings["seed"] == 3 and settings["kd"] == 0.8
+    assert settings["provenance"] == provenance()

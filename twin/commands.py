@@ -178,7 +178,7 @@ def _file_duration(reference, duration_s: float | None) -> float:
     return duration_s
 
 
-def _run_open_loop(args: argparse.Namespace, tw, target, progress) -> tuple[Any, dict, str]:
+def _run_open_loop(args: argparse.Namespace, tw, target, progress) -> tuple[Any, dict, str, dict]:
     from twin.viz.streaming import run_stream
     expected = tw.static_position_m(args.current)
     settings = {"current": args.current, "duration": args.duration, "seed": args.seed}
@@ -191,10 +191,11 @@ def _run_open_loop(args: argparse.Namespace, tw, target, progress) -> tuple[Any,
     text = (f"open loop {args.current:g} A for {args.duration:g} s: final position "
             f"{payload['final_position_m'] * 1e3:.6f} mm (static Kf(x) I / k = {expected * 1e3:.6f} mm); "
             f"{len(events)} events")
-    return trace, payload, text
+    from twin.version import provenance
+    return trace, payload, text, {**payload, "overrides": overrides_from_args(args), "provenance": provenance()}
 
 
-def _run_closed_loop(args: argparse.Namespace, tw, target, progress) -> tuple[Any, dict, str]:
+def _run_closed_loop(args: argparse.Namespace, tw, target, progress) -> tuple[Any, dict, str, dict]:
     from twin.viz.streaming import run_stream
     scenario = _scenario(args)
     reference = tw.reference(scenario)  # every check of the run, before a viewer opens
@@ -215,7 +216,7 @@ def _run_closed_loop(args: argparse.Namespace, tw, target, progress) -> tuple[An
         text += f"\nsafety trip at {result.safety_trip.t_s:.3f} s: {result.safety_trip.reason}"
     if result.learning_diverged:
         _note(f"twin: warning: {result.learning_note}")
-    return result.trace, result.to_json(), text
+    return result.trace, result.to_json(), text, result.trace_settings(overrides_from_args(args))
 
 
 def cmd_run(args: argparse.Namespace) -> None:
@@ -229,10 +230,10 @@ def cmd_run(args: argparse.Namespace) -> None:
     tw, target = _twin(args), rerun_target(args)
     progress = Progress(f"run {args.trajectory}", enabled=not args.quiet)
     run = _run_open_loop if args.trajectory == "open-loop" else _run_closed_loop
-    trace, payload, text = run(args, tw, target, progress)
+    trace, payload, text, settings = run(args, tw, target, progress)  # settings: what a saved trace records
     if args.save_trace:
         try:
-            trace.save(args.save_trace, {k: v for k, v in payload.items() if k != "trace_file"})
+            trace.save(args.save_trace, settings)
         except ConfigError:
             _emit(args, payload, text)  # the run's result is kept on stdout; the error follows on stderr
             raise

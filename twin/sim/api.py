@@ -33,7 +33,7 @@ from controllers.protocol import Controller, LearningController, LearningStop
 from controllers.safety import SafetyLimits, SafetyMonitor, SafetyTrip
 from controllers.timebase import common_timebase
 from controllers.zpetc import ZpetcController
-from twin.plant.actuator import lorentz_gain_installed
+from twin.plant.actuator import force_constant, lorentz_gain_installed
 from twin.plant.coil_current import coil_current_installed
 from twin.hardware.stage_hardware import Event, StageHardware
 from twin.sim.loop import LOST_TRACKING_M, Metrics, Observer, Trace, metrics, run_closed_loop
@@ -107,9 +107,16 @@ class RunResult:
             save_figure(fig, path)
         return fig
 
-    def save_trace(self, path: str | Path) -> None:
-        """The trace with this run's settings, as ``.npz``, ``.csv`` or ``.parquet`` (``twin plot`` reads it)."""
-        self.trace.save(path, self.to_json())
+    def trace_settings(self, twin_overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+        """What a saved trace records of its run: ``to_json()``, the parameter overrides (the twin's, then the
+        scenario's), and the version and commit that ran it."""
+        from twin.version import provenance
+        return {**self.to_json(), "overrides": {**(twin_overrides or {}), **dict(self.scenario.overrides)},
+                "provenance": provenance()}
+
+    def save_trace(self, path: str | Path, *, twin_overrides: dict[str, Any] | None = None) -> None:
+        """The trace with ``trace_settings``, as ``.npz``, ``.csv`` or ``.parquet`` (``twin plot`` reads it)."""
+        self.trace.save(path, self.trace_settings(twin_overrides))
 
 
 class Twin:
@@ -327,10 +334,11 @@ class Twin:
         return trace, list(hardware.events.events)
 
     def static_position_m(self, current_A: float) -> float:
-        """x solving (k + k_wire) x = (1 + d4) Kf(x, sign i) i with the plant's table: where a constant current
+        """x solving (k + k_wire) x = (1 + d4) Kf(x, i) i with the plant's force constant: where a constant current
         holds the head (without the wires' hysteresis, which shifts it by up to F_s / k)."""
         p = self.params
-        return static_position_m(self.plant_table.scaled(p.disturbances.force_gain), current_A,
+        gain = p.disturbances.force_gain
+        return static_position_m(lambda x: gain * force_constant(self.model, x, current_A), current_A,
                                  p.mechanics.stiffness_N_per_m + p.mechanics.wire_stiffness_N_per_m)
 
     def describe(self) -> list[tuple[str, Any, str]]:
@@ -383,11 +391,12 @@ def _trials(iterations: int | None, learning: bool, name: str, trajectory: Traje
     return int(iterations) if iterations is not None else DEFAULT_TRIALS
 
 
-def static_position_m(table: ForceConstantTable, current_A: float, stiffness_N_per_m: float) -> float:
-    """Fixed point of x = Kf(x, sign i) i / k (a contraction: dKf/dx * i / k << 1 over the stroke)."""
+def static_position_m(kf: Callable[[float], float], current_A: float, stiffness_N_per_m: float) -> float:
+    """Fixed point of x = Kf(x) i / k for the force constant ``kf`` (N/A) at the current (a contraction:
+    dKf/dx * i / k << 1 over the stroke)."""
     x = 0.0
     for _ in range(50):
-        x_new = table.constant(x, current_A) * current_A / stiffness_N_per_m
+        x_new = kf(x) * current_A / stiffness_N_per_m
         if abs(x_new - x) < 1e-15:
             break
         x = x_new
