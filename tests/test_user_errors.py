@@ -486,3 +486,11 @@ def test_a_file_run_lasts_the_files_length_and_says_when_it_holds_the_reference(
     assert code == 0 and json.loads(out)["window_end_s"] == pytest.approx(1.999) and "lasts the file's 2 s" in err
     code, out, err = _run_main(["run", "file", str(path), "--duration", "3s", "--json", "--quiet"], capfd)
     assert code == 0 and "ends at 2 s; the run holds its last position from there to 3 s" in err
+
+
+@pytest.mark.parametrize("samples, says", [("2", "--samples must be an integer in [4, 100000], got 2"),
+                                           ("6", "--samples must be a power of 2 for Sobol' indices (Saltelli sampling), got 6; "
+                                                 "give 4 or 8")])
+def test_sobol_samples_are_a_power_of_2_of_at_least_4(samples, says, capfd):
+    code, out, err = _run_main(["experiment", "sensitivity", "--quick", "--quiet", "--samples", samples], capfd)
+    assert code == 2 and out == "" and err.strip() == f"twin: error: {says}"

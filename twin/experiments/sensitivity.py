@@ -25,8 +25,9 @@ DEFAULT_SAMPLES = {("sobol", False): 64, ("sobol", True): 8, ("morris", False): 
 METHODS = ("sobol", "morris")
 METRICS = ("rmse", "maxe")
 MORRIS_LEVELS = 4
-# Morris' sigma is the spread of a parameter's elementary effects over the trajectories: one has no spread
-MIN_SAMPLES = {"sobol": 1, "morris": 2}
+# Morris' sigma is the spread of a parameter's elementary effects over the trajectories: one has no spread; Sobol'
+# indices from fewer than 4 base samples have bootstrap intervals of zero width (one or two resamples)
+MIN_SAMPLES = {"sobol": 4, "morris": 2}
 
 
 def run(context: Context, *, method: str = "sobol", samples: int | None = None, trajectories: Any = None,
@@ -38,6 +39,10 @@ def run(context: Context, *, method: str = "sobol", samples: int | None = None, 
     samples = count("--samples", samples, DEFAULT_SAMPLES[(method, context.quick)], MIN_SAMPLES[method],
                      hint="Morris' sigma is the spread of each effect over the N trajectories" if method == "morris"
                      else "")
+    if method == "sobol" and samples & (samples - 1):  # Saltelli's sequence keeps its properties at 2^k only
+        below = 1 << (samples.bit_length() - 1)
+        raise ConfigError(f"--samples must be a power of 2 for Sobol' indices (Saltelli sampling), got {samples}; "
+                          f"give {below} or {2 * below}")
     names = trajectory_names(trajectories)
     if len(names) != 1:
         raise ConfigError(f"sensitivity analyses one trajectory at a time, got {names}")
@@ -97,8 +102,15 @@ def summary_lines(result: ExperimentResult) -> list[str]:
                  else f"sigma {r['sigma'] * 1e9:.3g} nm, ")
         scale = 1.0 if d["method"] == "sobol" else 1e9
         lines.append(f"  {r['parameter']:34s} {extra}{key} {r[key] * scale:.3g} +- {r[conf] * scale:.3g}"
-                     + ("" if d["method"] == "sobol" else " nm"))
+                     + ("" if d["method"] == "sobol" else " nm") + ("" if resolved(r, key, conf) else " (unresolved)"))
+    if not all(resolved(r, key, conf) for r in d["indices"]):
+        lines.append("unresolved: the 95 % interval is wider than the index itself; give more --samples")
     return lines
+
+
+def resolved(row: dict, key: str, conf: str) -> bool:
+    """An index is resolved when its 95 % confidence half-width is below its own size."""
+    return row[conf] < abs(row[key])
 
 
 
