@@ -149,33 +149,44 @@ def _scenario(args: argparse.Namespace):
         return Scenario.from_toml(args.path)
     if args.trajectory == "file":
         traj = FileReference(args.path)
-        args.duration = _file_duration(traj, args.duration)
     else:
         cls = TRAJECTORIES[args.trajectory]
         traj = cls(**{f.name: getattr(args, f"traj_{f.name}") for f in dataclasses.fields(cls) if f.metadata})
+    _refuse_conflicts(args)
     controller = controller_choice(args.controller, preview=args.preview, learning_gain=args.learning_gain,
                                    q_cutoff_hz=args.q_cutoff)
-    return Scenario(traj.with_ramp_in(args.ramp_in), args.duration, ecoil=args.ecoil, seed=args.seed, kp=args.kp,
+    duration = traj.span_s[1] if args.duration is None else args.duration  # a file: its length by default
+    return Scenario(traj.with_ramp_in(args.ramp_in), duration, ecoil=args.ecoil, seed=args.seed, kp=args.kp,
                     ki=args.ki, kd=args.kd, gain_A=args.gain_a,
                     force_to_current=False if args.no_force_to_current else None, transient_s=args.transient,
                     controller=controller, iterations=args.iterations, faults=tuple(args.fault or ()),
                     safety=args.safety)
 
 
-def _file_duration(reference, duration_s: float | None) -> float:
-    """A file run's duration: the file's length by default; a note where the run holds the reference."""
+def _refuse_conflicts(args: argparse.Namespace) -> None:
+    """Options that contradict each other or change nothing are refused, not silently resolved."""
+    overrides = overrides_from_args(args)
+    for flag, key in (("--kp", "kp"), ("--ki", "ki"), ("--kd", "kd"), ("--gain-a", "gain_A")):
+        given = getattr(args, key.lower() if key != "gain_A" else "gain_a")
+        if given is not None and f"control.{key}" in overrides and overrides[f"control.{key}"] != given:
+            raise ConfigError(f"{flag} {given:g} and control.{key} = {overrides[f'control.{key}']:g} (--set/--params) "
+                              "disagree; give one of them")
+    if not args.ecoil and args.gain_a is not None:
+        raise ConfigError("--gain-a sets the electronic coil's A, and --no-ecoil runs without it; drop one")
+
+
+def _file_notes(reference, duration_s: float | None) -> None:
+    """Where a file run holds its reference (before its start, past its end) or cuts it, on stderr."""
     first, last = reference.span_s
     if first > 0:
         _note(f"twin: note: {reference.path} starts at {first:g} s; the run holds its first position before")
     if duration_s is None:
         _note(f"twin: note: the run lasts the file's {last:g} s (give --duration to change it)")
-        return last
-    if duration_s > last:
+    elif duration_s > last:
         _note(f"twin: note: {reference.path} ends at {last:g} s; the run holds its last position from there to "
               f"{duration_s:g} s")
     elif duration_s < last:
         _note(f"twin: note: the run stops at {duration_s:g} s, before the end of {reference.path} at {last:g} s")
-    return duration_s
 
 
 def _run_open_loop(args: argparse.Namespace, tw, target, progress) -> tuple[Any, dict, str, dict]:
@@ -199,6 +210,10 @@ def _run_closed_loop(args: argparse.Namespace, tw, target, progress) -> tuple[An
     from twin.viz.streaming import run_stream
     scenario = _scenario(args)
     reference = tw.reference(scenario)  # every check of the run, before a viewer opens
+    if args.trajectory == "file":
+        from twin.sim.trajectories import RampIn
+        traj = scenario.trajectory
+        _file_notes(traj.trajectory if isinstance(traj, RampIn) else traj, args.duration)
     sc, traj = scenario, scenario.trajectory
     settings = {**traj.describe(), "duration": sc.duration, "electronic coil": sc.ecoil, "seed": sc.seed,
                 "Kp": sc.kp, "Ki": sc.ki, "Kd": sc.kd, "A": sc.gain_A}
@@ -266,6 +281,8 @@ def cmd_experiment(args: argparse.Namespace) -> None:
     from twin.report.writer import write_experiment
     from twin.viz.streaming import recording, rerun_target, stream_results
     if args.list:
+        if args.name is not None:
+            raise ConfigError(f"--list lists every experiment; drop {args.name} (or --list to run it)")
         lines = experiment_list()
         _emit(args, {"experiments": dict(line.split(None, 1) for line in lines)}, "\n".join(lines))
         return

@@ -83,6 +83,8 @@ def rerun_target(args: argparse.Namespace) -> "RerunTarget":
         raise ConfigError(f"--url {args.url!r} is not a Rerun URL; give e.g. rerun+http://127.0.0.1:9876/proxy")
     if args.save:
         check_writable(args.save, "--save")
+        if not args.save.lower().endswith(".rrd"):
+            raise ConfigError(f"--save writes a Rerun recording: give a .rrd file, got {args.save}")
     if args.connect or args.url:
         check_viewer(args.url)
     return RerunTarget(connect=bool(args.connect), url=args.url, serve=bool(args.serve), save=args.save,
