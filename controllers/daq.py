@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from controllers.errors import check_range
 
 BITS = (2, 24)  # the resolutions and ranges a DAC may be given (also the parameter set's limits)
+DESIGN_BITS = (8, 24)  # the resolutions a design study may choose: DACs on sale have 8 to 24 bits
 HALF_RANGE_V = (1e-3, 100.0)
 
 

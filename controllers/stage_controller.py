@@ -7,6 +7,7 @@ r - y so that all gains stay positive, docs/design.md, D4):
               V1 = -CurrentToVoltage(ForceToCurrent(F_cmd, y))            -> DAC1 code
   e-coil:     F_meas = G^-1(y);  F_e = PI(F_cmd - F_meas)
               V2 = -A * CurrentToVoltage(ForceToCurrent(F_e, y), no offset) -> DAC2 code
+  micro coil: (``micro_coil``, instead of the summer) V2 = F_e / Kf_micro / T_micro -> DAC2 code
 
 The negations undo the inverting summer of Eq. 4, so V_drive = V_main + V_e. With ``ecoil=False`` DAC2
 stays at code 0. ``dac1_rounding_to_dac2`` (off by default, not in the paper) adds A times DAC1's rounding
@@ -25,6 +26,23 @@ from controllers.errors import check_positive
 from controllers.force_constant import ForceConstantTable
 from controllers.pid import PID, PIDGains
 from controllers.plant_inverse import MassSpringDamper, PlantInverse
+
+@dataclass(frozen=True)
+class MicroCoilOutput:
+    """The controller's model of a physical micro coil on DAC2 (Sec. 2.3's alternative to the e-coil): its nominal
+    force constant (N/A; Eq. 2's 0.29) and its own drive's transconductance (A/V), no inverting summer between."""
+
+    force_constant_N_per_A: float
+    transconductance_A_per_V: float
+
+    def __post_init__(self) -> None:
+        check_positive("micro coil force constant", self.force_constant_N_per_A, unit="N/A")
+        check_positive("micro coil transconductance", self.transconductance_A_per_V, unit="A/V")
+
+    def voltage(self, force_N: float) -> float:
+        """DAC2's voltage (V) for the micro coil's force."""
+        return force_N / self.force_constant_N_per_A / self.transconductance_A_per_V
+
 
 @dataclass(frozen=True, kw_only=True)
 class StageControllerConfig:
@@ -47,6 +65,12 @@ class StageControllerConfig:
     dac: DacScale
     encoder_resolution_m: float  # m per count
     dac1_rounding_to_dac2: bool = False  # beyond the paper: DAC1's rounding re-sent on the A-times finer DAC2
+    dac2: DacScale | None = None  # DAC2's own resolution (a design study's); None: ``dac``'s
+    micro_coil: MicroCoilOutput | None = None  # DAC2 drives a physical micro coil instead of the summer
+
+    @property
+    def ecoil_dac(self) -> DacScale:
+        return self.dac if self.dac2 is None else self.dac2
 
     def __post_init__(self) -> None:
         check_positive("sample_time_s", self.sample_time_s, unit="s")
@@ -133,13 +157,17 @@ class StageController:
         i_main = self.to_current.current(f_cmd + excitation_N, y)
         v1 = -c.drive.voltage(i_main)
         code1 = c.dac.code(v1)
-        if c.ecoil:
+        if c.ecoil and c.micro_coil is not None:  # the e-coil's PI drives the micro coil's own drive
+            f_meas, f_e = self.electronic_coil.step(y, f_cmd)
+            i_e = f_e / c.micro_coil.force_constant_N_per_A
+            code2 = c.ecoil_dac.code(c.micro_coil.voltage(f_e))
+        elif c.ecoil:
             f_meas, f_e = self.electronic_coil.step(y, f_cmd)
             i_e = self.to_current.current(f_e, y)
             v2 = -c.gain_A * c.drive.voltage(i_e, include_offset=False)
             if c.dac1_rounding_to_dac2:  # the summer adds V2 / A to V1: A times DAC1's rounding cancels it
                 v2 += c.gain_A * (v1 - code1 * c.dac.lsb_V)
-            code2 = c.dac.code(v2)
+            code2 = c.ecoil_dac.code(v2)
         else:
             f_meas = f_e = i_e = 0.0
             code2 = 0

@@ -282,7 +282,7 @@ def cmd_reproduce(args: argparse.Namespace) -> None:
     params = _twin(args).params
     check_report_folder(out)
     target = rerun_target(args)
-    for name in report_order():
+    for name in report_order(args.design):
         if fixed := catalog()[name].fixed_overrides(overrides):
             _note(f"twin: warning: {', '.join(fixed)} not applied in {name}: {why_fixed(fixed)}")
     finished: list[str] = []
@@ -294,7 +294,8 @@ def cmd_reproduce(args: argparse.Namespace) -> None:
     try:
         with _executor(args) as executor, recording(target) as rec:  # one recording for every experiment
             reproduce(out, quick=args.quick, workers=args.workers, executor=executor, progress_enabled=not args.quiet,
-                      overrides=overrides, seed=args.seed, svg=args.svg, on_result=on_result)
+                      overrides=overrides, seed=args.seed, svg=args.svg, on_result=on_result,
+                      design_claims=args.design)
     except KeyboardInterrupt:
         raise KeyboardInterrupt(interrupted_report(out, finished)) from None
     _note(f"wrote {out / 'report.md'}, {out / 'results.json'} and figures")

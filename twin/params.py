@@ -15,7 +15,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Iterator
 
-from controllers.daq import BITS, HALF_RANGE_V
+from controllers.daq import BITS, DESIGN_BITS, HALF_RANGE_V
 from controllers.errors import ConfigError, check_choice, check_positive, check_range, read_text
 from controllers.pid import FORMS, check_derivative_filter, check_gain
 from controllers.plant_inverse import SCHEMES
@@ -126,9 +126,14 @@ class CurrentDrive:
     current_limit_A: float = _v(4.0, "Sec. 3.3")
     compliance_voltage_V: float = _v(24.0, "assumed: TA115 fed by the 0-30 V UTP8305B at 24 V; the coil "
                                            "voltage R*i + Kf*v must stay inside it")
+    deadband_A: float = _v(0.0, "option, assumed: a crossover dead band of the output stage, the commanded current's "
+                                "half-width (A) that gives no output, beyond it the output is short by it (Sec. 5.1: "
+                                "the e-coil needs a drive 'without a dead band'; the TA115 is linear); 0 by default")
 
     def __post_init__(self) -> None:
         check_positive("drive.transconductance_A_per_V", self.transconductance_A_per_V, unit="A/V")
+        check_range("drive.deadband_A", self.deadband_A, 0.0, 0.5, unit="A",
+                    hint="a dead band is a half-width >= 0; the study sweeps 0-20 mA")
         check_positive("drive.bandwidth_hz", self.bandwidth_hz, unit="Hz")
         check_range("drive.current_limit_A", self.current_limit_A, 1e-3, 4.0, unit="A",
                     hint="the TA115 delivers at most 4 A")
@@ -149,9 +154,13 @@ class Dacs:
     half_range_V: float = _v(10.0, "Sec. 2.2")
     inl_lsb: float = _v(0.0, "option: peak integral nonlinearity (bow), LSB; off by default")
     dnl_lsb: float = _v(0.0, "option: rms differential nonlinearity per code, LSB; off by default")
+    dac2_bits: int | None = _v(None, "None = dac.bits (Sec. 2.2: both channels of the NI 6229); option: DAC2's own "
+                                     "resolution, 8-24 bits (Sec. 5.1: a lower-resolution DAC for the e-coil)")
 
     def __post_init__(self) -> None:
         check_range("dac.bits", self.bits, *BITS)
+        if self.dac2_bits is not None:
+            check_range("dac.dac2_bits", self.dac2_bits, *DESIGN_BITS, hint="a real DAC has 8 to 24 bits")
         check_range("dac.half_range_V", self.half_range_V, *HALF_RANGE_V, unit="V")
         check_range("dac.inl_lsb", self.inl_lsb, 0.0, 16.0, unit="LSB")
         check_range("dac.dnl_lsb", self.dnl_lsb, 0.0, 4.0, unit="LSB")
@@ -231,6 +240,92 @@ class Disturbances:
 
 
 @dataclass(frozen=True)
+class MicroCoil:
+    """A physical micro coil (Sec. 2.3's homogeneous alternative to the e-coil), off by default: a second winding
+    on the bobbin with its own linear drive fed by DAC2, driven by the e-coil's PI in place of the summer.
+    Its force constant over the stroke follows the air gap's field (``twin.plant.micro_coil``)."""
+
+    enabled: bool = _v(False, "option: DAC2 drives the micro coil's own drive instead of the summer; off by default")
+    force_constant_N_per_A: float = _v(0.29, "Sec. 2.3, Eq. 2: 0.29 N/A for 20 nm per DAC LSB (B l N = 0.27 T x "
+                                             "pi 30.5 mm x 12 turns = 0.31 N/A): its value inside the gap")
+    width_m: float = _v(4.2e-3, "assumed: 12 turns of the main coil's 0.35 mm wire in one layer (Sec. 2.2)")
+    centre_offset_m: float = _v(0.0, "assumed: wound over the middle of the main coil, at the magnets' axial centre "
+                                     "(the position that keeps it in the gap over the whole stroke, Sec. 2.3)")
+    gap_length_m: float = _v(28e-3, "assumed: the magnets' axial length in the meshes (twin/plant/geometry.py), "
+                                    "the effective air gap")
+    fringe_m: float = _v(3.6e-3, "assumed: the gap field falls from full to zero over one radial gap width "
+                                 "(magnet 17.2 mm to centre pole 13.6 mm) about each magnet end")
+    transconductance_A_per_V: float = _v(0.4217, "assumed: a second TA115 like the main one (Sec. 3.1)")
+    current_limit_A: float = _v(4.0, "assumed: a TA115 (Sec. 3.3)")
+    bandwidth_hz: float = _v(5000.0, "assumed: a TA115 (Sec. 3.1)")
+
+    def __post_init__(self) -> None:
+        check_range("micro_coil.force_constant_N_per_A", self.force_constant_N_per_A, 1e-4, 100.0, unit="N/A",
+                    hint="a force constant is > 0; Eq. 2 gives 0.29 N/A")
+        check_range("micro_coil.width_m", self.width_m, 1e-4, 0.05, unit="m")
+        check_range("micro_coil.centre_offset_m", self.centre_offset_m, -0.05, 0.05, unit="m")
+        check_range("micro_coil.gap_length_m", self.gap_length_m, 1e-3, 0.1, unit="m")
+        check_range("micro_coil.fringe_m", self.fringe_m, 1e-5, 0.02, unit="m")
+        check_positive("micro_coil.transconductance_A_per_V", self.transconductance_A_per_V, unit="A/V")
+        check_range("micro_coil.current_limit_A", self.current_limit_A, 1e-3, 4.0, unit="A")
+        check_positive("micro_coil.bandwidth_hz", self.bandwidth_hz, unit="Hz")
+
+    @property
+    def time_constant_s(self) -> float:
+        return 1.0 / (2.0 * math.pi * self.bandwidth_hz)
+
+
+COPPER_J_PER_KG_K, ALUMINIUM_J_PER_KG_K, STEEL_J_PER_KG_K, NDFEB_J_PER_KG_K = 385.0, 900.0, 486.0, 440.0
+
+
+@dataclass(frozen=True)
+class CoilThermal:
+    """The coil's heat (Sec. 1, 2.2: "excessive heat generated by the coil"): a lumped chain winding -> bobbin/head
+    -> motor case -> ambient, read by the coil-heating study only (every other run is at 20 C). Capacities
+    (J/K) from the meshes' volumes x densities (twin/plant/geometry.py) x specific heats; conductances (W/K)
+    assumed from the parts' contact areas, with bounds."""
+
+    winding_J_per_K: float = _v(34.92e-3 * COPPER_J_PER_KG_K, "the meshes: coil 34.92 g of copper (fill 0.8) x "
+                                                              "385 J/(kg K)")
+    head_J_per_K: float = _v((6.71e-3 + 21.1e-3 + 1.76e-3) * ALUMINIUM_J_PER_KG_K,
+                             "the meshes: bobbin 6.71 g, head 21.1 g, ruler holder 1.76 g of aluminium x 900 J/(kg K)")
+    case_J_per_K: float = _v((56.87e-3 + 139.96e-3 + 200.89e-3) * STEEL_J_PER_KG_K + 86.16e-3 * NDFEB_J_PER_KG_K,
+                             "the meshes: back plate, case, centre pole 397.7 g of steel x 486 J/(kg K), six "
+                             "magnets 86.2 g of NdFeB x 440 J/(kg K)")
+    winding_to_head_W_per_K: float = _v(4.0, "assumed: the winding's 3.9e-3 m^2 on the bobbin through ~0.6 mm of "
+                                             "enamel and varnish at ~0.6 W/(m K); bounds [1, 20]")
+    head_to_case_W_per_K: float = _v(0.3, "assumed: the air gaps to the magnets (1.3 mm) and the centre pole "
+                                          "(0.4 mm) at 0.026 W/(m K) (0.3 W/K) and the flexures; bounds [0.05, 2]")
+    case_to_ambient_W_per_K: float = _v(0.5, "assumed: natural convection off the case (~0.01 m^2 at 10 W/(m^2 K)) "
+                                             "and conduction into the frame; bounds [0.05, 5]")
+    ambient_C: float = _v(20.0, "assumed: a 20 C laboratory, where coil.resistance_ohm was measured (Sec. 3.1)")
+    resistance_per_K: float = _v(0.0039, "copper: +0.39 %/K about 20 C (the 11.9 ohm of Sec. 3.1)")
+    force_constant_per_K: float = _v(-0.001, "assumed: NdFeB remanence about -0.1 %/K (N42: -0.11 to -0.12 %/K); "
+                                             "the magnets are at the motor case's temperature")
+
+    def __post_init__(self) -> None:
+        for name in ("winding_J_per_K", "head_J_per_K", "case_J_per_K"):
+            check_range(f"thermal.{name}", getattr(self, name), 1e-3, 1e5, unit="J/K",
+                        hint="a heat capacity is > 0")
+        for name, low, high in (("winding_to_head_W_per_K", 1.0, 20.0), ("head_to_case_W_per_K", 0.05, 2.0),
+                                ("case_to_ambient_W_per_K", 0.05, 5.0)):
+            check_range(f"thermal.{name}", getattr(self, name), low, high, unit="W/K",
+                        hint="a thermal conductance is > 0, inside its assumed bounds")
+        check_range("thermal.ambient_C", self.ambient_C, -20.0, 60.0, unit="C")
+        check_range("thermal.resistance_per_K", self.resistance_per_K, 0.0, 0.01, unit="1/K")
+        check_range("thermal.force_constant_per_K", self.force_constant_per_K, -0.01, 0.0, unit="1/K")
+
+    @property
+    def capacities_J_per_K(self) -> tuple[float, float, float]:
+        return self.winding_J_per_K, self.head_J_per_K, self.case_J_per_K
+
+    @property
+    def conductances_W_per_K(self) -> tuple[float, float, float]:
+        """Node i to node i + 1, the last node to ambient."""
+        return self.winding_to_head_W_per_K, self.head_to_case_W_per_K, self.case_to_ambient_W_per_K
+
+
+@dataclass(frozen=True)
 class Control:
     """The controller software's settings (Sec. 3.3, 4.2); see ``controllers.StageControllerConfig``."""
 
@@ -253,8 +348,12 @@ class Control:
     transconductance_A_per_V: float | None = _v(None, "None = drive.transconductance_A_per_V, as measured (Sec. 3.1)")
     drive_offset_A: float | None = _v(None, "None = drive.offset_A, as measured (Sec. 3.1)")
     sample_time_s: float = _v(1e-3, "Sec. 3.1: 1 kHz")
+    force_constant_scale: float = _v(1.0, "the controller's Kf over its table's (and the average's): 1; a "
+                                          "temperature compensation sets 1 + thermal.force_constant_per_K x (its "
+                                          "estimate of the magnets' temperature - 20 C)")
 
     def __post_init__(self) -> None:
+        check_range("control.force_constant_scale", self.force_constant_scale, 0.5, 1.5)
         check_range("control.sample_time_s", self.sample_time_s, 1e-5, 0.1, unit="s", hint="the paper's loop runs at 1 ms")
         for name in ("kp", "ki", "kd", "derivative_filter_per_s", "ecoil_kp", "ecoil_ki"):
             check_gain(f"control.{name}", getattr(self, name))
@@ -293,7 +392,7 @@ class Safety:
 
 SECTIONS = {"mechanics": Mechanics, "coil": Coil, "drive": CurrentDrive, "dac": Dacs,
             "summing": SummingAmplifier, "encoder": Encoder, "disturbances": Disturbances, "control": Control,
-            "safety": Safety}
+            "safety": Safety, "micro_coil": MicroCoil, "thermal": CoilThermal}
 
 
 @dataclass(frozen=True)
@@ -309,6 +408,8 @@ class TwinParams:
     disturbances: Disturbances = Disturbances()
     control: Control = Control()
     safety: Safety = Safety()
+    micro_coil: MicroCoil = MicroCoil()
+    thermal: CoilThermal = CoilThermal()
 
     @classmethod
     def default(cls) -> "TwinParams":

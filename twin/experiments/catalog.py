@@ -82,6 +82,7 @@ class Experiment:
     listed: bool = True  # in ``twin experiment --list`` (the design equations are ``twin design``)
     writes_traces: bool = False  # ``--out`` also writes every kept trace (a study's --keep-traces)
     role: Callable[[dict], str] | None = None  # a result row's place in the calibration
+    design_claim: bool = False  # a study of the paper's design claims: in ``twin reproduce --design`` only
 
     @property
     def in_report(self) -> bool:
@@ -119,7 +120,7 @@ def register(experiment: Experiment) -> Experiment:
     return experiment
 
 
-_SCAFFOLDING = {"catalog", "result", "phases", "sections", "panels"}  # modules of the package that are no experiment
+_SCAFFOLDING = {"catalog", "result", "phases", "sections", "panels", "claims"}  # modules of the package that are no experiment
 
 
 def catalog() -> dict[str, Experiment]:
@@ -143,9 +144,11 @@ def listed() -> list[str]:
     return sorted(n for n, e in catalog().items() if e.listed)
 
 
-def report_order() -> list[str]:
-    """The experiments ``twin reproduce`` runs, in order (the design equations come first, computed)."""
-    return [n for n, e in catalog().items() if e.in_report and e.name != "design"]
+def report_order(design_claims: bool = False) -> list[str]:
+    """The experiments ``twin reproduce`` runs, in order (the design equations come first, computed); the
+    design-claim studies only with ``design_claims`` (``twin reproduce --design``)."""
+    return [n for n, e in catalog().items() if e.in_report and e.name != "design"
+            and (design_claims or not e.design_claim)]
 
 
 def experiment_list() -> list[str]:

@@ -33,7 +33,7 @@ def run_all(configs: list[Scenario], context: Context) -> list[SweepOutcome]:
     return outcomes
 
 
-def code_phase_offsets(quick: bool, overrides: dict | None = None) -> list[float]:
+def code_phase_offsets(quick: bool, overrides: dict | None = None, count: int | None = None) -> list[float]:
     """Position offsets (m, >= 0) that spread the holding force evenly over one DAC1 code.
 
     At standstill the coil-only loop dithers between the two DAC1 codes around the force it needs, and the
@@ -44,13 +44,13 @@ def code_phase_offsets(quick: bool, overrides: dict | None = None) -> list[float
     13.5 N/A / 1691 N/m = 1.03 um with the paper's values); each offset is a whole number of encoder counts, so
     that the reference stays on the encoder's grid. Table 1, the step, the resolution and the gain sweep run at
     each offset and pool the RMSE, and take the median of the MAXE and the error band (docs/design.md,
-    Experiments and metrics).
+    Experiments and metrics). ``count`` replaces the number of phases (the design studies take fewer).
     """
     p = TwinParams.default().with_overrides(overrides)
     code_m = min_open_loop_step(p.control.model_stiffness_N_per_m, p.control.average_N_per_A,
                                 p.drive.transconductance_A_per_V, p.dac.bits, p.dac.half_range_V)
     count_m = p.encoder.resolution_m
-    n = CODE_PHASES_QUICK if quick else CODE_PHASES
+    n = count or (CODE_PHASES_QUICK if quick else CODE_PHASES)
     return [round(code_m * j / n / count_m) * count_m for j in range(n)]
 
 

@@ -5,8 +5,9 @@
 - ``SummingAmplifier``: U1, U2 buffers (noise/offset d2) and the U3 inverting summer of Eq. 4,
   V_drive = -(V1 RF/R1 + V2 RF/R2) + d7, clipped at the +-15 V rails. With R2 = A RF the e-coil's
   DAC2 voltage is attenuated by exactly the software gain A (docs/design.md, D5); resistor tolerance optional.
-- ``CurrentDriveModel``: I = T V + I0 + d3 (T = 0.4217 A/V, I0 = -0.005 A, Sec. 3.1), limited to +-4 A and
-  to the drive's voltage compliance |R i + Kf v| <= V_c (back-EMF Kf v of the moving coil).
+- ``CurrentDriveModel``: I = T V + I0 + d3 (T = 0.4217 A/V, I0 = -0.005 A, Sec. 3.1), optionally through a
+  dead band of half-width D (``dead_band``: 0 for |I| <= D, I -+ D beyond), limited to +-4 A and to the
+  drive's voltage compliance |R i + Kf v| <= V_c (back-EMF Kf v of the moving coil).
 - ``DriveLag``: the drive's 5 kHz bandwidth, a first-order lag (tau = 31.8 us) from the commanded current to
   the coil current, integrated exactly over each sample, and the current each physics step applies (below).
 
@@ -34,14 +35,15 @@ from twin.params import CurrentDrive, Dacs, SummingAmplifier
 
 
 class Dac:
-    """One 16-bit bipolar DAC channel."""
+    """One bipolar DAC channel (16 bit unless ``bits`` says otherwise: DAC2's ``dac.dac2_bits``)."""
 
-    def __init__(self, params: Dacs, rng: np.random.Generator | None = None) -> None:
-        self.scale = DacScale(params.bits, params.half_range_V)
+    def __init__(self, params: Dacs, rng: np.random.Generator | None = None, *, bits: int | None = None) -> None:
+        bits = params.bits if bits is None else bits
+        self.scale = DacScale(bits, params.half_range_V)
         self.error_V: np.ndarray | None = None
         if params.inl_lsb or params.dnl_lsb:
             codes = np.arange(self.scale.code_min, self.scale.code_max + 1)
-            u = codes / 2 ** (params.bits - 1)
+            u = codes / 2 ** (bits - 1)
             err = params.inl_lsb * (1.0 - u * u)  # bow: zero at the ends, inl_lsb at mid-scale
             if params.dnl_lsb:
                 if rng is None:
@@ -82,6 +84,15 @@ class SummingAmplifierModel:
         return v, False
 
 
+def dead_band(current_A: float, half_width_A: float) -> float:
+    """A crossover dead band: no output for |current| <= half-width, the output short by it beyond (A)."""
+    if current_A > half_width_A:
+        return current_A - half_width_A
+    if current_A < -half_width_A:
+        return current_A + half_width_A
+    return 0.0
+
+
 @dataclass(frozen=True)
 class CurrentDriveModel:
     """The TA115 transconductance, current limit and voltage compliance."""
@@ -95,6 +106,8 @@ class CurrentDriveModel:
         ``compliance_voltage_V`` replaces the parameter's (a sagging supply)."""
         p = self.params
         i = p.transconductance_A_per_V * drive_voltage_V + p.offset_A + noise_A
+        if p.deadband_A:
+            i = dead_band(i, p.deadband_A)
         r = self.coil_resistance_ohm
         vc = p.compliance_voltage_V if compliance_voltage_V is None else compliance_voltage_V
         high = min(p.current_limit_A, (vc - back_emf_V) / r)

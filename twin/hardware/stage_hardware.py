@@ -32,6 +32,7 @@ from twin.plant.coil_current import CoilCurrentSteps, stepped_in_c
 from twin.hardware.electronics import CurrentDriveModel, Dac, DriveLag, SummingAmplifierModel
 from twin.hardware.encoder import EncoderModel
 from twin.hardware.faults import Fault, FaultSchedule
+from twin.hardware.micro_coil import MicroCoilDrive
 from twin.plant.model import StagePhysics, physics_steps_per_sample
 from twin.plant.wire import DahlHysteresis
 from twin.params import TwinParams
@@ -100,7 +101,11 @@ class StageHardware:
         self.wire = DahlHysteresis(mech.wire_hysteresis_N, mech.wire_hysteresis_length_m) \
             if mech.wire_hysteresis_N > 0 else None
         self.dac1 = Dac(params.dac, self.rng)
-        self.dac2 = Dac(params.dac, self.rng)
+        self.dac2 = Dac(params.dac, self.rng, bits=params.dac.dac2_bits)
+        # DAC2 wired to a micro coil's own drive instead of the summer (off by default); its drive's noise has
+        # d3's level, from a generator of its own so that the other disturbances' draws stay as they are
+        self.micro_coil = MicroCoilDrive(params.micro_coil, ts) if params.micro_coil.enabled else None
+        self._micro_rng = self.rng.spawn(1)[0] if self.micro_coil is not None else None
         self.summer = SummingAmplifierModel(params.summing, summer_r2_ohm, self.rng)
         self.drive = CurrentDriveModel(params.drive, params.coil.resistance_ohm)
         lag = self.drive_lag = DriveLag(params.drive.time_constant_s, model.opt.timestep, self.substeps)
@@ -169,8 +174,15 @@ class StageHardware:
             self._held_codes = self.codes
         v1, clip1 = self.dac1.volts(self.codes[0])
         v2, clip2 = self.dac2.volts(self.codes[1])
-        vd, rail = self.summer.drive_voltage(v1 + d1, v2 + d6, d2a, d2b, d7)
         ph = self.physics
+        micro_N = 0.0
+        if self.micro_coil is not None:
+            d3_level = self._noise_level[NOISE_COLUMNS.index("d3")]
+            micro_N, micro_limited = self.micro_coil.force_N(
+                v2 + d6, d3_level * self._micro_rng.standard_normal() if d3_level else 0.0, ph.head_position_m)
+            clip2 = clip2 or micro_limited
+            v2 = d6 = 0.0  # the summer's DAC2 input is unconnected
+        vd, rail = self.summer.drive_voltage(v1 + d1, v2 + d6, d2a, d2b, d7)
         back_emf = self._force_constant() * ph.head_velocity_m_per_s
         if faults:
             current, limited = self.drive.current(vd, d3, back_emf, faults.compliance_voltage_V(
@@ -181,7 +193,7 @@ class StageHardware:
         else:
             current, limited = self.drive.current(vd, d3, back_emf)
         wire = self.wire.force_on_head(ph.head_position_m) if self.wire is not None else 0.0
-        ph.xfrc_applied[ph.head_body, 0] = d5 + wire  # held over the sample, like d5
+        ph.xfrc_applied[ph.head_body, 0] = d5 + wire + micro_N  # held over the sample, like d5
         if stepped_in_c():  # one mj_step: coil_current.c sets each step's current from the lag's weights
             self._coil_steps.step_sample(*self.drive_lag.hold(current))
         else:  # the reference: the same currents set from Python, one step at a time while they settle

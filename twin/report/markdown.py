@@ -88,7 +88,7 @@ def _parameters_line(results: dict[str, Any]) -> str:
 def render_markdown(results: dict[str, dict], *, quick: bool, elapsed_s: float) -> str:
     """The report's text from the results (a dict of experiment name -> data); missing ones show "not run"."""
     prov = results.get("provenance") or {}
-    order = registry.report_order()
+    order = registry.report_order(results.get("design_claims", False))
     done = sum(1 for name in order if results.get(name))
     out = ["# Twin vs paper: reproduction report", "",
            f"stage twin {prov.get('version', '?')}, commit {prov.get('commit') or 'unknown'}; seed "
@@ -103,7 +103,7 @@ def render_markdown(results: dict[str, dict], *, quick: bool, elapsed_s: float) 
     out += ["## Calibration: fit set, validation set, predictions", "",
             "Each compared number is marked: **fitted** (the calibration saw it), **validated** (it never did) or "
             "**predicted** (the paper withholds it; the twin's number is its prediction).", ""] + _calibration_summary()
-    for exp in (e for e in registry.catalog().values() if e.in_report):
+    for exp in (e for e in registry.catalog().values() if e.in_report and (e.name in order or e.name == "design")):
         out += [f"## {exp.title}", ""] + (exp.render(results[exp.name]) if results.get(exp.name) else ["not run", ""])
     out += ["## Table 2: comparison with previous works (this work's row)", ""]
     out += _table2(results) if results.get("resolution") and results.get("identify") else ["not run", ""]

@@ -62,25 +62,29 @@ def not_applied(overrides: dict[str, Any]) -> dict[str, list[str]]:
 
 def reproduce(out_dir: Path, *, quick: bool, workers: int | None = None, executor: Executor | None = None,
               progress_enabled: bool = True, overrides: dict[str, Any] | None = None, seed: int = 0,
-              svg: bool = False, on_result: Callable[[ExperimentResult], None] | None = None) -> dict:
+              svg: bool = False, on_result: Callable[[ExperimentResult], None] | None = None,
+              design_claims: bool = False) -> dict:
     """Run every experiment of the report into ``DIR.partial``, then put it in place of ``out_dir``; returns the
     results.
 
     ``executor`` (e.g. a Dask cluster's) runs every sweep instead of a local pool of ``workers``;
     ``overrides`` (dotted parameter keys) apply to every experiment that uses them (``overrides_not_applied``
     in the results lists the others); ``seed`` seeds every run's noise; ``svg`` adds SVG figures to the PNGs;
-    ``on_result`` sees each experiment's result as it finishes (the CLI streams it to Rerun). A folder that
+    ``on_result`` sees each experiment's result as it finishes (the CLI streams it to Rerun); ``design_claims``
+    adds the design-claim studies (``--design``; results.json then says ``"design_claims": true``). A folder that
     holds other files than a report's, or one another reproduce is writing, is a ``ConfigError``.
     """
     from twin.progress import Progress
     out_dir = Path(out_dir).resolve()  # "." or "x/.." has no name to build DIR.partial and the lock from
     overrides = dict(overrides or {})
-    experiments, order = registry.catalog(), registry.report_order()
+    experiments, order = registry.catalog(), registry.report_order(design_claims)
     with locked(out_dir) as staging:
         start = time.monotonic()
         results: dict[str, Any] = {
             "provenance": provenance(), "quick": quick, "seed": seed, "overrides": overrides,
             "overrides_not_applied": not_applied(overrides), "design": experiments["design"]().data}
+        if design_claims:
+            results["design_claims"] = True
 
         def flush() -> None:
             atomic_write(staging / "results.json", json.dumps(results, indent=1))

@@ -28,6 +28,7 @@ from controllers import (CurrentToVoltage, DacScale, ForceConstantTable, MassSpr
                          StageController, StageControllerConfig)
 from controllers.errors import ConfigError, check_range
 from controllers.ilc import IlcSettings, IterativeLearningController
+from controllers.stage_controller import MicroCoilOutput
 from controllers.open_loop import OpenLoopCurrent
 from controllers.protocol import Controller, LearningController
 from controllers.safety import SafetyLimits, SafetyMonitor, SafetyTrip
@@ -122,6 +123,8 @@ class Twin:
         ct = self.params.control.force_table
         self.controller_table = (ForceConstantTable.from_csv(self.params.resolve(ct)).check_covers(stroke) if ct
                                  else self.plant_table)
+        if self.params.control.force_constant_scale != 1.0:  # a temperature compensation's Kf estimate
+            self.controller_table = self.controller_table.scaled(self.params.control.force_constant_scale)
         self.model: mujoco.MjModel = build_model(self.params, self.plant_table)  # physical, with meshes
         self.stepping_model: mujoco.MjModel = build_stepping_model(self.params, self.plant_table)
         self._variants: OrderedDict[tuple[tuple[str, Any], ...], Twin] = OrderedDict()
@@ -156,11 +159,14 @@ class Twin:
             model=MassSpringDamper(c.model_mass_kg, c.model_damping_N_s_per_m, c.model_stiffness_N_per_m),
             feedforward_scheme=c.feedforward_scheme,
             force_to_current=c.force_to_current,
-            average_N_per_A=c.average_N_per_A,
+            average_N_per_A=c.average_N_per_A * c.force_constant_scale,
             drive=CurrentToVoltage(pick(c.transconductance_A_per_V, p.drive.transconductance_A_per_V),
                                    pick(c.drive_offset_A, p.drive.offset_A)),
             dac=DacScale(p.dac.bits, p.dac.half_range_V),
             encoder_resolution_m=p.encoder.resolution_m,
+            dac2=None if p.dac.dac2_bits is None else DacScale(p.dac.dac2_bits, p.dac.half_range_V),
+            micro_coil=MicroCoilOutput(p.micro_coil.force_constant_N_per_A, p.micro_coil.transconductance_A_per_V)
+            if p.micro_coil.enabled else None,
         )
 
     def hardware(self, *, seed: int = 0, faults: tuple = ()) -> StageHardware:
