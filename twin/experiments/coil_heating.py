@@ -34,7 +34,7 @@ from twin.sim.trajectories import Sine, Step
 from twin.viz.plots import new_figure
 
 INSTANTS_MIN = (0.0, 1.0, 2.0, 5.0, 10.0, 20.0, 30.0)  # then every 30 min: the slowest time constant is ~10 min
-MINUTES, QUICK_MINUTES, MAX_MINUTES = 30, 10, 7 * 24 * 60
+MINUTES, QUICK_MINUTES, MAX_MINUTES = 30, 10, 366 * 24 * 60
 THERMAL_STEP_S = 1.0
 PHASES, QUICK_PHASES = 4, 2
 WALL_S_PER_SIMULATED_S = 0.14  # the loop's cost on one core of the 2-core machine the timings were taken on
@@ -56,12 +56,11 @@ def estimated_wall_s(minutes: float, quick: bool, workers: int | None) -> float:
 
 def check_minutes(minutes: int, quick: bool, workers: int | None, yes: bool) -> float:
     if isinstance(minutes, bool) or not isinstance(minutes, (int, float)) or not 1 <= minutes <= MAX_MINUTES:
-        raise ConfigError(f"coil-heating: --minutes must be in [1, {MAX_MINUTES}] (a week), got {minutes!r}")
+        raise ConfigError(f"coil-heating: --minutes must be in [1, {MAX_MINUTES}] (a year), got {minutes!r}")
     wall = estimated_wall_s(minutes, quick, workers)
     if wall > CONFIRM_ABOVE_S and not yes:
         raise ConfigError(f"coil-heating: {minutes:g} simulated minutes would take about {wall / 3600:.1f} h of wall "
-                          f"time ({len(instants_min(minutes))} instants); give --yes to run it, or --minutes <= "
-                          f"{MINUTES * 48}")
+                          f"time ({len(instants_min(minutes))} instants); give --yes to run it, or fewer --minutes")
     return float(minutes)
 
 
