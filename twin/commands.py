@@ -282,7 +282,7 @@ def cmd_reproduce(args: argparse.Namespace) -> None:
     params = _twin(args).params
     check_report_folder(out)
     target = rerun_target(args)
-    for name in report_order(args.design):
+    for name in (report_order(True) if args.design else report_order()):
         if fixed := catalog()[name].fixed_overrides(overrides):
             _note(f"twin: warning: {', '.join(fixed)} not applied in {name}: {why_fixed(fixed)}")
     finished: list[str] = []

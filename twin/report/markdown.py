@@ -88,7 +88,7 @@ def _parameters_line(results: dict[str, Any]) -> str:
 def render_markdown(results: dict[str, dict], *, quick: bool, elapsed_s: float) -> str:
     """The report's text from the results (a dict of experiment name -> data); missing ones show "not run"."""
     prov = results.get("provenance") or {}
-    order = registry.report_order(results.get("design_claims", False))
+    order = registry.report_order(True) if results.get("design_claims") else registry.report_order()
     done = sum(1 for name in order if results.get(name))
     out = ["# Twin vs paper: reproduction report", "",
            f"stage twin {prov.get('version', '?')}, commit {prov.get('commit') or 'unknown'}; seed "

@@ -77,7 +77,8 @@ def reproduce(out_dir: Path, *, quick: bool, workers: int | None = None, executo
     from twin.progress import Progress
     out_dir = Path(out_dir).resolve()  # "." or "x/.." has no name to build DIR.partial and the lock from
     overrides = dict(overrides or {})
-    experiments, order = registry.catalog(), registry.report_order(design_claims)
+    experiments = registry.catalog()
+    order = registry.report_order(True) if design_claims else registry.report_order()
     with locked(out_dir) as staging:
         start = time.monotonic()
         results: dict[str, Any] = {
