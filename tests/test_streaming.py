@@ -117,9 +117,9 @@ def test_stdout_carries_the_recording_alone_and_save_gets_it_too(tmp_path):
                              timeout=120)
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stderr)["rmse_m"] > 0  # the result goes to stderr when stdout carries the recording
+    # one recording, the same sinks' kind (a FileSink each): the same chunks, the recording's properties too
     (rows, widths, last), (saved_rows, saved_widths, saved_last) = _read(piped), _read(saved)
-    del rows["static /__properties"]  # the recording's properties, which the stream carries and the file does not
-    assert (rows, widths, last) == (saved_rows, saved_widths, saved_last) and rows["/signals/position"] == 500
+    assert rows["static /__properties"] > 0 and (rows, widths, last) == (saved_rows, saved_widths, saved_last) and rows["/signals/position"] == 500
 
 
 def test_a_pipe_closed_early_ends_the_program_cleanly(tmp_path):

@@ -23,8 +23,8 @@ of wall time (``SEND_PERIOD_S``) and at the run's end (also one cut short by an 
 With no target nothing is streamed and nothing costs. The flags combine: every one given is a sink of the one
 recording (``set_sinks``). ``--serve`` starts the ``rerun`` binary as a gRPC server bound to 127.0.0.1
 (loopback) and leaves it running for viewers. ``--connect`` is refused before the run when no viewer listens
-(``check_viewer``). ``--stdout`` goes through a ``BinaryStream`` that a thread copies to stdout, so that a
-closed pipe (``| head -c 100``) stops the copy, not the run. Rerun's problems never lose a run's result: the
+(``check_viewer``). ``--stdout`` is a ``FileSink`` into a pipe that threads copy to stdout (one RRD stream
+whatever the load, ``_StdoutCopy``), so that a closed pipe (``| head -c 100``) stops the copy, not the run. Rerun's problems never lose a run's result: the
 final flush waits at most ``FLUSH_TIMEOUT_S`` and a failure is a warning on stderr.
 """
 from __future__ import annotations
@@ -32,7 +32,9 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import os
+import queue
 import re
+import select
 import shutil
 import socket
 import subprocess
@@ -403,21 +405,43 @@ def check_viewer(url: str | None) -> None:
 
 
 class _StdoutCopy:
-    """Copies a ``BinaryStream`` to stdout from a thread; a closed pipe ends the copy (one warning), not the run."""
+    """Copies a recording to stdout from threads; a closed pipe ends the copy (one warning), not the run.
 
-    def __init__(self, stream: rr.BinaryStream) -> None:
-        self.stream = stream
+    Rerun writes the recording as one RRD stream (one header, one footer) with a ``FileSink`` into a pipe of
+    ours; one thread drains the pipe into memory (Rerun's writer never waits on stdout), another copies that to
+    stdout. A ``BinaryStream`` read periodically would not do: each read is an RRD stream of its own, footer
+    and all, and two of them end to end are a file Rerun refuses (``CRC check failed``, ``rerun rrd verify``:
+    corrupt manifest); how many reads a run took depended on the machine's load."""
+
+    def __init__(self) -> None:
+        self._read_fd, self._write_fd = os.pipe()
+        self.sink = rr.FileSink(f"/dev/fd/{self._write_fd}")
         self.closed = False
-        self._done = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="rrd-to-stdout", daemon=True)
-        self._thread.start()
+        self._done = threading.Event()  # set once Rerun wrote everything: the pipe then holds the rest
+        self._chunks: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
+        self._reader = threading.Thread(target=self._drain, name="rrd-pipe", daemon=True)
+        self._writer = threading.Thread(target=self._write, name="rrd-to-stdout", daemon=True)
+        self._reader.start()
+        self._writer.start()
 
-    def _run(self) -> None:
-        while not self._done.wait(0.2):
-            self._copy(self.stream.read(flush=False))
+    def _drain(self) -> None:
+        while True:
+            done = self._done.is_set()  # read before looking at the pipe: all was written before it was set
+            if select.select([self._read_fd], [], [], 0.0 if done else 0.2)[0]:
+                data = os.read(self._read_fd, 1 << 20)
+                if not data:
+                    break  # every write end closed
+                self._chunks.put(data)
+            elif done:
+                break
+        self._chunks.put(None)
 
-    def _copy(self, data: bytes | None) -> None:
-        if not data or self.closed:
+    def _write(self) -> None:
+        while (data := self._chunks.get()) is not None:
+            self._copy(data)
+
+    def _copy(self, data: bytes) -> None:
+        if self.closed:
             return  # after the pipe closed the data is read and dropped, so that it does not pile up
         try:
             sys.stdout.buffer.write(data)
@@ -430,10 +454,12 @@ class _StdoutCopy:
             print("twin: warning: stdout closed; the recording stops there, the run goes on", file=sys.stderr)
 
     def close(self) -> None:
-        """Stop the thread and copy what the recording still holds (flushed by the caller)."""
+        """Copy the rest and stop the threads; called once the recording's sinks are closed (its footer written)."""
+        os.close(self._write_fd)
         self._done.set()
-        self._thread.join()
-        self._copy(self.stream.read(flush=False))
+        self._reader.join()
+        self._writer.join()
+        os.close(self._read_fd)
 
 
 def _sinks(target: RerunTarget, rec: rr.RecordingStream) -> tuple[list, _StdoutCopy | None]:
@@ -450,9 +476,8 @@ def _sinks(target: RerunTarget, rec: rr.RecordingStream) -> tuple[list, _StdoutC
         sinks.append(rr.FileSink(target.save))
     copier = None
     if target.stdout:
-        stream = rec.binary_stream()
-        sinks.append(stream)
-        copier = _StdoutCopy(stream)
+        copier = _StdoutCopy()
+        sinks.append(copier.sink)
     return sinks, copier
 
 
@@ -474,9 +499,9 @@ def _recording(target: RerunTarget, bp: rrb.Blueprint | None) -> Iterator[rr.Rec
         except RuntimeError as exc:  # a viewer gone or mute: the run's result matters more than its recording
             print(f"twin: warning: the recording did not reach every sink: {exc}", file=sys.stderr)
             flushed = False
+        _disconnect(rec, wait_s=None if flushed else 1.0)  # closes the sinks: the file's and stdout's footers
         if copier is not None:
             copier.close()
-        _disconnect(rec, wait_s=None if flushed else 1.0)
 
 
 def _disconnect(rec: rr.RecordingStream, *, wait_s: float | None) -> None:
