@@ -2,6 +2,7 @@
 no Dask listens, SIGTERM to a command with a worker pool, booleans given as numbers, the API's own mistakes."""
 import contextlib
 import http.server
+import json
 import os
 import socket
 import subprocess
@@ -118,3 +119,88 @@ def test_a_real_scheduler_passes_the_probe():
     from twin.sim.cluster import check_scheduler
     with LocalCluster(n_workers=0, processes=False, dashboard_address=None, scheduler_port=0) as cluster:
         check_scheduler(cluster.scheduler_address)  # no ConfigError: the handshake is Dask's
+
+
+# --- D2: SIGTERM to a command with a worker pool ----------------------------------------------------------------
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for task in os.listdir(f"/proc/{pid}/task"):
+        with contextlib.suppress(FileNotFoundError):
+            out += [int(c) for c in open(f"/proc/{pid}/task/{task}/children").read().split()]
+    return out
+
+
+def _alive(pid: int) -> bool:
+    """A process that exists and is not a zombie (an orphan re-parented to PID 1 counts as alive)."""
+    try:
+        return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def _start_and_signal(tmp_path, args: list[str], *, when: str, sig: int) -> tuple[int, str, list[int], float]:
+    """Start ``twin ARGS`` with its own pipes, wait until its two pool workers exist and ``when`` is on stderr,
+    send ``sig`` to the main process alone; the exit status, stderr, the workers and the seconds until EOF."""
+    proc = subprocess.Popen([sys.executable, "-m", "twin", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, cwd=tmp_path, start_new_session=True)
+    err: list[str] = []
+    reader = threading.Thread(target=lambda: err.extend(proc.stderr), daemon=True)
+    reader.start()
+    eof = threading.Thread(target=proc.stdout.read, daemon=True)  # returns at EOF: every holder of the
+    eof.start()                                                   # pipe (the workers too) has gone
+    try:
+        deadline = time.monotonic() + 120
+        while not (len(_children(proc.pid)) >= 2 and when in "".join(err)):
+            assert proc.poll() is None and time.monotonic() < deadline, "".join(err)
+            time.sleep(0.05)
+        workers = _children(proc.pid)
+        os.kill(proc.pid, sig)
+        start = time.monotonic()
+        eof.join(60)
+        reader.join(60)
+        eof_s = time.monotonic() - start
+        assert not eof.is_alive(), f"no EOF 60 s after signal {sig}: a process holds the pipes; {''.join(err)}"
+        proc.wait(60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    return proc.returncode, "".join(err), workers, eof_s
+
+
+pytestmark_linux = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc and PR_SET_PDEATHSIG")
+
+
+@pytestmark_linux
+def test_sigterm_to_reproduce_stops_its_workers_keeps_the_finished_experiment_and_exits_143(tmp_path):
+    import signal
+    status, err, workers, eof_s = _start_and_signal(
+        tmp_path, ["reproduce", "--quick", "--workers", "2", "--out", "rep"], when="[2/9] table1", sig=signal.SIGTERM)
+    assert status == 143 and "Traceback" not in err, err
+    assert err.splitlines()[-1] == (f"twin: terminated (SIGTERM): 1 finished experiment(s) kept in "
+                                    f"{tmp_path / 'rep.partial'}; rep keeps its previous report, if it had one")
+    assert "identify" in json.loads((tmp_path / "rep.partial" / "results.json").read_text())
+    assert len(workers) == 2 and not [w for w in workers if _alive(w)] and eof_s < 30
+
+
+@pytestmark_linux
+def test_sigterm_to_a_monte_carlo_study_stops_its_workers_and_exits_143(tmp_path):
+    import signal
+    status, err, workers, _ = _start_and_signal(
+        tmp_path, ["experiment", "monte-carlo", "--runs", "40", "--workers", "2"], when="1/40 runs",
+        sig=signal.SIGTERM)
+    assert status == 143 and "Traceback" not in err and err.splitlines()[-1] == "twin: terminated (SIGTERM)", err
+    assert len(workers) == 2 and not [w for w in workers if _alive(w)]
+
+
+@pytestmark_linux
+def test_pool_workers_die_with_a_parent_killed_outright(tmp_path):
+    import signal
+    status, err, workers, eof_s = _start_and_signal(
+        tmp_path, ["experiment", "monte-carlo", "--runs", "40", "--workers", "2"], when="1/40 runs",
+        sig=signal.SIGKILL)
+    assert status == -signal.SIGKILL and len(workers) == 2
+    deadline = time.monotonic() + 10  # the kernel's death signal: at once; reaping by PID 1 may take a moment
+    while [w for w in workers if _alive(w)] and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not [w for w in workers if _alive(w)] and eof_s < 30

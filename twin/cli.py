@@ -794,16 +794,19 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(_join_negative_values(sys.argv[1:] if argv is None else argv))
-    try:
-        args.func(args)
-    except ConfigError as exc:
-        print(f"twin: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt as exc:
-        print("twin: interrupted" + (f": {exc}" if str(exc) else ""), file=sys.stderr)
-        return 130
-    except BrokenPipeError:
-        return 0
+    from twin.sim.termination import sigterm_as_interrupt
+    with sigterm_as_interrupt() as sigterm:  # SIGTERM as Ctrl-C: workers stopped, what finished kept, exit 143
+        try:
+            args.func(args)
+        except ConfigError as exc:
+            print(f"twin: error: {exc}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt as exc:
+            print(f"twin: {'terminated (SIGTERM)' if sigterm.received else 'interrupted'}"
+                  + (f": {exc}" if str(exc) else ""), file=sys.stderr)
+            return 143 if sigterm.received else 130
+        except BrokenPipeError:
+            return 0
     return 0
 
 

@@ -18,14 +18,23 @@ failed if they fail again; the study completes either way.
 Each worker keeps one default twin, whose variants (``Twin.variant``) are compiled once per distinct
 overrides, so a sweep over gains or trajectories compiles the model once per worker; the own pool's workers
 fork from this process after it built its default twin, so they start with it (where processes fork).
+
+The own pool's workers die with this process (``_worker_init``: on Linux ``PR_SET_PDEATHSIG``), so that no
+orphan outlives a killed study holding its pipes and lock; ``twin.sim.termination`` (the CLI's) turns SIGTERM
+into what Ctrl-C does: the workers stopped, ``KeyboardInterrupt`` in the main thread (what finished is kept).
 """
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import functools
 import multiprocessing
 import os
+import signal
+import sys
 import threading
 import traceback
+import weakref
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
@@ -104,7 +113,7 @@ def sweep(configs: Sequence[Scenario], *, executor: Executor | None = None, work
     if executor is None and multiprocessing.get_start_method() == "fork":  # built before the pool forks, so
         with _RUN_LOCK:  # that every worker starts with it compiled
             _default_twin()
-    lost = _collect(executor or ProcessPoolExecutor(max_workers=n), executor is None, task, configs,
+    lost = _collect(executor or _process_pool(n), executor is None, task, configs,
                     range(len(configs)), outcomes, report, final=False)
     if lost:  # once more, each in a fresh process of its own (a run that kills its worker harms no other)
         retry = executor or _IsolatedProcesses(min(n, len(lost)))
@@ -130,6 +139,10 @@ def _collect(pool: Executor, own: bool, task: Callable[[Scenario], SweepOutcome]
                     continue
                 outcomes[i] = SweepOutcome(configs[i], None, f"{WORKER_DIED} twice ({type(exc).__name__}: {exc})")
             report(outcomes[i])
+    except BaseException:  # Ctrl-C, SIGTERM (twin.sim.termination), a bug: no run of ours may go on
+        if own:
+            stop_pools()
+        raise
     finally:
         if own:
             pool.shutdown(wait=True, cancel_futures=True)
@@ -150,8 +163,50 @@ class _IsolatedProcesses(Executor):
 
 
 def _in_own_process(fn: Callable, *args: Any, **kwargs: Any) -> Any:
-    with ProcessPoolExecutor(max_workers=1) as pool:
+    with _process_pool(1) as pool:
         return pool.submit(fn, *args, **kwargs).result()
+
+
+_POOLS: weakref.WeakSet[ProcessPoolExecutor] = weakref.WeakSet()  # the pools this process started, alive
+
+
+def _process_pool(workers: int) -> ProcessPoolExecutor:
+    pool = ProcessPoolExecutor(max_workers=workers, initializer=_worker_init, initargs=(os.getpid(),))
+    _POOLS.add(pool)
+    return pool
+
+
+def stop_pools() -> None:
+    """Kill the workers of every pool this process started, and let each pool's manager thread end.
+
+    A worker killed while it sends a result leaves part of a message in the result pipe, and the manager
+    thread would wait for the rest for ever (with it ``shutdown(wait=True)`` and the interpreter's exit, which
+    joins it): closing this process's write end of that pipe, the last one once the workers are dead, turns
+    the wait into an end of file, i.e. a broken pool. (``ProcessPoolExecutor`` has no public way before
+    Python 3.14's ``kill_workers``; hence its ``_processes`` and ``_result_queue``.)"""
+    for pool in list(_POOLS):
+        for proc in list((getattr(pool, "_processes", None) or {}).values()):
+            with contextlib.suppress(Exception):
+                proc.kill()
+        with contextlib.suppress(Exception):
+            pool._result_queue._writer.close()
+
+
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+
+
+def _worker_init(parent_pid: int) -> None:
+    """A pool worker dies with its parent (SIGKILL from the kernel, on Linux: prctl(PR_SET_PDEATHSIG)), takes
+    SIGTERM's default action (a forked worker inherits the parent's handler) and exits at once if the parent
+    is already gone. (The death signal follows the thread that forked the worker: the pools' submitting
+    threads outlive their workers.)"""
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    if os.getppid() != parent_pid:  # the parent died before the death signal was armed
+        os._exit(1)
 
 
 def _reporter(progress: Callable[[float], None] | None, total: int) -> Callable[[SweepOutcome], None]:
