@@ -12,14 +12,22 @@ class ConfigError(ValueError):
     """A parameter or input outside what the stage, the controller or the twin accepts."""
 
 
+def as_number(name: str, value: object, expected: str = "a number") -> float:
+    """``value`` as float; a boolean is refused (``True`` is not 1 s, 1 m or a gain of 1: TOML's ``true``, a
+    Python ``True``), as is anything ``float`` does not take. The one type check of every numeric field."""
+    if isinstance(value, bool) or type(value).__name__ in ("bool", "bool_"):  # numpy.bool_ too
+        raise ConfigError(f"{name} must be {expected}, got the boolean {bool(value)}; give a number")
+    try:
+        return float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name} must be {expected}, got {value!r}") from None
+
+
 def check_range(name: str, value: float, low: float, high: float, *, unit: str = "", hint: str = "") -> float:
     """Return ``value`` as float if ``low <= value <= high`` (and finite), else raise ``ConfigError``."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{name} must be a number, got {value!r}") from None
+    u = f" {unit}" if unit else ""
+    v = as_number(name, value, f"a number in [{low:g}, {high:g}]{u}")
     if not (low <= v <= high):  # also false for NaN
-        u = f" {unit}" if unit else ""
         msg = f"{name} must be in [{low:g}, {high:g}]{u}, got {v:g}{u}"
         raise ConfigError(msg + (f"; {hint}" if hint else ""))
     return v
@@ -27,12 +35,9 @@ def check_range(name: str, value: float, low: float, high: float, *, unit: str =
 
 def check_positive(name: str, value: float, *, unit: str = "", hint: str = "") -> float:
     """Return ``value`` as float if it is finite and > 0, else raise ``ConfigError``."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{name} must be a number, got {value!r}") from None
+    u = f" {unit}" if unit else ""
+    v = as_number(name, value, f"a positive, finite number{u}")
     if not (v > 0 and v < float("inf")):
-        u = f" {unit}" if unit else ""
         msg = f"{name} must be positive and finite, got {v:g}{u}"
         raise ConfigError(msg + (f"; {hint}" if hint else ""))
     return v

@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 import re
 
-from controllers.errors import ConfigError
+from controllers.errors import ConfigError, as_number
 
 UNITS = {
     "length": {"m": 1.0, "mm": 1e-3, "um": 1e-6, "µm": 1e-6, "nm": 1e-9},
@@ -25,8 +25,8 @@ _NUMBER = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([^\s\d
 
 def parse_quantity(text: str | float, dimension: str, *, name: str = "value") -> float:
     """SI value of ``text`` for a quantity of ``dimension`` (a key of ``UNITS``)."""
-    if isinstance(text, (int, float)):
-        value = float(text)
+    if isinstance(text, (bool, int, float)):
+        value = as_number(name, text, f"a number (examples: {_examples(dimension)})")  # not TOML's true
     else:
         match = _NUMBER.match(str(text))
         if not match:
