@@ -204,3 +204,73 @@ def test_pool_workers_die_with_a_parent_killed_outright(tmp_path):
     while [w for w in workers if _alive(w)] and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not [w for w in workers if _alive(w)] and eof_s < 30
+
+
+# --- D3: booleans are not numbers -------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("table, line, key", [("run", 'duration = true', "duration"),
+                                              ("run", 'transient = true', "transient"),
+                                              ("controller", "kp = true", "kp"),
+                                              ("trajectory", "amplitude = true", "amplitude")])
+def test_a_scenario_file_refuses_a_boolean_where_a_number_goes(tmp_path, table, line, key):
+    run = {"run": 'duration = "0.5s"', "controller": "", "trajectory": ""}
+    text = (f'[trajectory]\nkind = "sine"\n{line if table == "trajectory" else ""}\n'
+            f'[run]\n{run["run"] if key != "duration" else ""}\n{line if table == "run" else ""}\n'
+            f'[controller]\n{line if table == "controller" else ""}\n')
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    out = run_cli("run", "scenario", str(path), "--quiet")
+    assert out.returncode == 2 and out.stdout == "", out.stderr
+    assert out.stderr.startswith(f"twin: error: {path}: {key} must be a number") and "the boolean True" in out.stderr
+    assert len(out.stderr.splitlines()) == 1 and "Traceback" not in out.stderr
+
+
+@pytest.mark.parametrize("make", [lambda: __import__("twin").Sine(amplitude=True),
+                                  lambda: __import__("twin").Sine(frequency=True),
+                                  lambda: __import__("twin").Step(height=True),
+                                  lambda: __import__("twin").Sine(amplitude=__import__("numpy").bool_(True))],
+                         ids=["sine-amplitude", "sine-frequency", "step-height", "numpy-bool"])
+def test_python_trajectories_refuse_a_boolean_as_a_number(make):
+    with pytest.raises(ConfigError, match="got the boolean True; give a number"):
+        make()
+
+
+def test_a_number_is_still_a_number():
+    from twin import Sine
+    from twin.units import parse_quantity
+    assert Sine(amplitude=1e-4).amplitude == 1e-4 and parse_quantity(2, "time") == 2.0
+
+
+# --- D13: the API's own mistakes ----------------------------------------------------------------------------------
+
+def test_ecoil_none_is_refused_rather_than_run_coil_only():
+    from twin import Sine
+    from twin.sim.scenario import Scenario
+    with pytest.raises(ConfigError, match=r"ecoil must be True .* or False .*, got None"):
+        Scenario(Sine(), 1.0, ecoil=None)
+
+
+def test_a_single_fault_string_is_one_fault():
+    from twin import Sine
+    from twin.hardware.faults import Fault
+    from twin.sim.scenario import Scenario
+    one = Scenario(Sine(), 1.0, faults="coil-open@0.5s").faults
+    assert one == Scenario(Sine(), 1.0, faults=["coil-open@0.5s"]).faults
+    assert len(one) == 1 and isinstance(one[0], Fault) and one[0].kind == "coil-open" and one[0].start_s == 0.5
+
+
+@pytest.mark.parametrize("configs, message", [([1, 2], r"configs\[0\] is int 1, not a Scenario"),
+                                              (5, "sweep takes a list of Scenarios, got int")])
+def test_sweep_names_what_is_not_a_scenario(configs, message):
+    from twin.sweep import sweep
+    with pytest.raises(ConfigError, match=message):
+        sweep(configs)
+
+
+@pytest.mark.parametrize("workers", [0, -1, 1.5, True])
+def test_sweep_refuses_workers_the_cli_refuses(workers):
+    from twin import Sine
+    from twin.sim.scenario import Scenario
+    from twin.sweep import sweep
+    with pytest.raises(ConfigError, match=r"workers must be a whole number >= 1"):
+        sweep([Scenario(Sine(), 0.01)], workers=workers)

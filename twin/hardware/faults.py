@@ -119,6 +119,8 @@ def parse_fault(text: str, where: str = "") -> Fault:
 def faults_from(items) -> tuple[Fault, ...]:
     """Faults given as ``Fault``s, their command-line strings or JSON-like dicts, as a tuple ordered by start."""
     out = []
+    if isinstance(items, (str, Fault, dict)):  # one fault given alone: 'coil-open@0.5s' is not seven faults
+        items = (items,)
     for item in items or ():
         if isinstance(item, Fault):
             out.append(item)

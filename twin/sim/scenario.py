@@ -86,10 +86,11 @@ class Scenario:
             raise ConfigError(f"duration must be a number of seconds, got {self.duration!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ConfigError(f"seed must be a non-negative integer, got {self.seed!r}")
-        for name in ("ecoil", "force_to_current"):
-            value = getattr(self, name)
-            if value is not None and not isinstance(value, bool):
-                raise ConfigError(f"{name} must be true or false, got {value!r}")
+        if not isinstance(self.ecoil, bool):  # None is not "off": it would run coil-only without a word
+            raise ConfigError(f"ecoil must be True (coil + e-coil, the default) or False (coil only), got "
+                              f"{self.ecoil!r}")
+        if self.force_to_current is not None and not isinstance(self.force_to_current, bool):
+            raise ConfigError(f"force_to_current must be true or false, got {self.force_to_current!r}")
         for name in ("kp", "ki", "kd", "gain_A", "transient_s"):
             value = getattr(self, name)
             if value is None:

@@ -98,7 +98,17 @@ def sweep(configs: Sequence[Scenario], *, executor: Executor | None = None, work
     ``progress`` is called with the fraction done; if it has a ``runs(done, total, failed)`` method
     (``twin.progress.Progress``), that is called instead, with the failures so far.
     """
+    if isinstance(configs, (Scenario, str, bytes)) or not hasattr(configs, "__iter__"):
+        raise ConfigError(f"sweep takes a list of Scenarios, got {type(configs).__name__}; give "
+                          "[Scenario(Sine(...), 3.0), ...]")
     configs = list(configs)
+    for i, cfg in enumerate(configs):
+        if not isinstance(cfg, Scenario):
+            raise ConfigError(f"sweep: configs[{i}] is {type(cfg).__name__} {cfg!r:.40}, not a Scenario; give "
+                              "Scenario(trajectory, duration, ...) for each run")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise ConfigError(f"workers must be a whole number >= 1 (1: serial in this process), got {workers!r}; "
+                          "or None for one per core")
     if not configs:
         return []
     outcomes: list[SweepOutcome | None] = [None] * len(configs)
