@@ -11,6 +11,7 @@ import textwrap
 import threading
 import time
 
+import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
@@ -274,3 +275,16 @@ def test_sweep_refuses_workers_the_cli_refuses(workers):
     from twin.sweep import sweep
     with pytest.raises(ConfigError, match=r"workers must be a whole number >= 1"):
         sweep([Scenario(Sine(), 0.01)], workers=workers)
+
+
+# --- D17: a metric needs a window of a few samples --------------------------------------------------------------
+
+def test_a_metrics_window_of_fewer_than_ten_samples_is_refused_and_ten_are_measured(twin):
+    from twin import Sine
+    with pytest.raises(ConfigError, match=r"metrics window holds 9 sample\(s\) .* at least 10 \(10 ms\)"):
+        twin.run(Sine(), duration=0.009)
+    with pytest.raises(ConfigError, match=r"metrics window holds 4 sample\(s\)"):
+        twin.run(Sine(), duration=1.004, transient_s=1.0)  # 1.000 ... 1.003 s after the transient
+    result = twin.run(Sine(), duration=0.010)
+    e = result.trace.error_m  # the window is the whole run: 10 samples, recomputed here
+    assert len(e) == 10 and result.rmse == pytest.approx(float(np.sqrt(np.mean(e ** 2))), rel=1e-12)

@@ -44,6 +44,7 @@ from twin.sim.trajectories import Trajectory
 DEFAULT_TRANSIENT_S = 1.0  # s excluded from the metrics: the integrator's start-up (the 1 Hz sines' first period)
 CONTROLLERS: dict[str, Callable[[StageControllerConfig, ForceConstantTable], Controller]] = {
     "pid": StageController, "zpetc": ZpetcController, "ilc": IterativeLearningController}
+MIN_METRIC_SAMPLES = 10  # RMSE/MAXE of one sample are 0 (the loop starts on the reference): 10 ms at 1 kHz
 DEFAULT_TRIALS = 10  # a learning controller's trials unless told: the issue's "after <= 10 trials"
 MAX_TRIALS = 1000
 MAX_VARIANTS = 4  # compiled variants a twin keeps (about 1 MB each; a study draws new ones per run)
@@ -234,6 +235,13 @@ class Twin:
         config = self.controller_config(ecoil=sc.ecoil, kp=sc.kp, ki=sc.ki, kd=sc.kd, gain_A=sc.gain_A,
                                         force_to_current=sc.force_to_current)
         ctrl, name = self._controller(sc.controller, config)
+        window = n - int(math.ceil(transient_s / ts - 1e-9))  # the samples metrics() keeps (t >= transient)
+        if window < MIN_METRIC_SAMPLES:
+            raise ConfigError(f"the metrics window holds {max(window, 0)} sample(s) ({sc.duration:g} s run, "
+                              f"{transient_s:g} s transient, {ts * 1e3:g} ms per sample); RMSE and MAXE need at "
+                              f"least {MIN_METRIC_SAMPLES} ({MIN_METRIC_SAMPLES * ts * 1e3:g} ms): run longer, "
+                              f"e.g. --duration {(MIN_METRIC_SAMPLES * ts + transient_s) * 1e3:g}ms, or shorten "
+                              "the transient")
         learning = isinstance(ctrl, LearningController)
         trials = _trials(sc.iterations, learning, name, trajectory, sc.duration)
 
