@@ -197,3 +197,15 @@ def test_dac1_stuck_at_1_3_s_trips_as_the_readme_says(twin, ecoil, trip_ms):
     assert r.safety_trip is not None and round((r.safety_trip.t_s - 1.3) * 1e3) == trip_ms
     early = _run(twin, "dac1-stuck@0.5s", duration=2.5, ecoil=ecoil)
     assert round((early.safety_trip.t_s - 0.5) * 1e3) == {False: 14, True: 20}[ecoil]
+
+
+def test_encoder_dropout_freezes_the_count_and_trips_in_the_same_sample(twin):
+    """README: "dropout trips in the same sample". The sine crosses zero at 3.14 mm/s at 0.5 s, so the count of
+    the sample before (0.499 s) differs from every later true count by hundreds of counts."""
+    r = _run(twin, "encoder-dropout@0.5s")
+    ts = twin.params.control.sample_time_s
+    k = int(round(0.5 / ts))  # the fault's first sample
+    m = r.trace.measured_m
+    assert r.trace.t_s[k] == pytest.approx(0.5) and m[k - 1] != m[k - 2]  # live before the fault
+    assert np.all(m[k:] == m[k - 1])  # frozen at the last count read, from the fault's own sample
+    assert r.safety_trip.t_s == pytest.approx(0.5, abs=1e-9)

@@ -131,3 +131,19 @@ def test_realtime_pacing_holds_each_batch_until_the_wall_clock_catches_up():
         assert waits == pytest.approx([first, later, later])
     with pytest.raises(ConfigError, match="pace speed"):
         WallClockPace(speed=0.0)
+
+
+def test_to_pandas_columns_are_the_trace_arrays_in_their_units(result):
+    """Every column is its trace array (the units its name says), and two physical relations hold in metres."""
+    trace = result.trace
+    df = trace.to_pandas()
+    np.testing.assert_array_equal(df.index.to_numpy(), trace.t_s)
+    for name, array in trace.columns().items():
+        if name != "t_s":
+            np.testing.assert_array_equal(df[name].to_numpy(), array, err_msg=name)
+    # the encoder reads the head's true position to within one 10 nm count (it rounds; on the axis, no Abbe arm)
+    assert np.max(np.abs(df["true_position_m"] - df["measured_m"])) <= 10e-9
+    # the flexure stage sits between the ground (0) and the head: same sign, smaller displacement
+    far = np.abs(df["true_position_m"]) > 0.1e-3
+    ratio = df["intermediate_position_m"][far] / df["true_position_m"][far]
+    assert far.sum() > 100 and ((ratio > 0) & (ratio < 1)).all()
