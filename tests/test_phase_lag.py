@@ -103,8 +103,9 @@ def test_ilc_reference_must_repeat_and_iterations_in_range(twin):
 
 
 def test_cli_bad_inputs_and_divergence_warning():
-    out = run_cli("run", "sine", "--duration", "1ms", "--controller", "zpetc", "--quiet")
-    assert out.returncode == 2 and "preview of 4 samples is longer than the reference" in out.stderr
+    # 20 samples: enough for the metrics window (10, D17), not for a preview of 30
+    out = run_cli("run", "sine", "--duration", "20ms", "--controller", "zpetc", "--preview", "30", "--quiet")
+    assert out.returncode == 2 and "preview of 30 samples is longer than the reference (20 samples)" in out.stderr
     out = run_cli("run", "sine", "--controller", "ilc", "--iterations", "0", "--quiet")
     assert out.returncode == 2 and "twin: error: iterations must be" in out.stderr
     out = run_cli("run", "sine", "--controller", "foo", "--quiet")
