@@ -261,7 +261,8 @@ class MicroCoil:
                                     "the effective air gap")
     fringe_m: float = _v(3.6e-3, "assumed: the gap field falls from full to zero over one radial gap width "
                                  "(magnet 17.2 mm to centre pole 13.6 mm) about each magnet end")
-    transconductance_A_per_V: float = _v(0.4217, "assumed: a second TA115 like the main one (Sec. 3.1)")
+    transconductance_A_per_V: float = _v(CurrentDrive.transconductance_A_per_V,
+                                         "assumed: a second TA115 like the main one (Sec. 3.1)")
     current_limit_A: float = _v(4.0, "assumed: a TA115 (Sec. 3.3)")
     bandwidth_hz: float = _v(5000.0, "assumed: a TA115 (Sec. 3.1)")
 

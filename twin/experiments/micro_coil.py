@@ -14,7 +14,7 @@ from twin.experiments.panels import finish
 from twin.experiments.result import ExperimentResult
 from twin.experiments.sections import nm, table
 from twin.experiments.table1 import FIT_ROWS, PAPER_KP
-from twin.params import TwinParams
+from twin.params import MicroCoil, TwinParams
 from twin.plant.micro_coil import micro_force_constant
 from twin.viz.plots import new_figure
 
@@ -80,7 +80,8 @@ def draw(result: ExperimentResult, status: str | None = None) -> dict[str, objec
     x = np.array(d["stroke_m"]) * 1e3
     for i, (name, kf) in enumerate(d["kf_micro_N_per_A"].items()):
         left.plot(x, kf, color=f"C{i + 2}", label=name)
-    left.axhline(0.29, color="k", ls="--", lw=0.8, label="Eq. 2: 0.29 N/A")
+    eq2 = MicroCoil.force_constant_N_per_A
+    left.axhline(eq2, color="k", ls="--", lw=0.8, label=f"Eq. 2: {eq2:g} N/A")
     left.set_xlabel("head position (mm)")
     left.set_ylabel("Kf_micro (N/A)")
     left.set_ylim(0, 0.35)

@@ -262,15 +262,9 @@ class Twin:
             ramp = trajectory.ramp_in_s
             transient_s = ramp + (DEFAULT_TRANSIENT_S if sc.duration - ramp >= 2 * DEFAULT_TRANSIENT_S else 0.0)
         check_range("transient_s", transient_s, 0.0, sc.duration, unit="s")
+        _check_metrics_window(len(reference), transient_s, sc.duration, self.params.control.sample_time_s)
         config = self.controller_config(ecoil=sc.ecoil)
         ctrl, name = self._controller(sc.controller, config)
-        window = n - int(math.ceil(transient_s / ts - 1e-9))  # the samples metrics() keeps (t >= transient)
-        if window < MIN_METRIC_SAMPLES:
-            raise ConfigError(f"the metrics window holds {max(window, 0)} sample(s) ({sc.duration:g} s run, "
-                              f"{transient_s:g} s transient, {ts * 1e3:g} ms per sample); RMSE and MAXE need at "
-                              f"least {MIN_METRIC_SAMPLES} ({MIN_METRIC_SAMPLES * ts * 1e3:g} ms): run longer, "
-                              f"e.g. --duration {(MIN_METRIC_SAMPLES * ts + transient_s) * 1e3:g}ms, or shorten "
-                              "the transient")
         learning = isinstance(ctrl, LearningController)
         trials = _trials(sc.iterations, learning, name, trajectory, sc.duration)
 
@@ -377,6 +371,17 @@ def controller_choice(name: str = "pid", *, preview: int | None = None, learning
                                q_cutoff_hz=d.q_cutoff_hz if q_cutoff_hz is None else q_cutoff_hz)
         return functools.partial(IterativeLearningController, settings=settings)
     return name
+
+
+def _check_metrics_window(samples: int, transient_s: float, duration_s: float, ts: float) -> None:
+    """Refuse a run whose metrics window (t >= transient) holds fewer than ``MIN_METRIC_SAMPLES`` samples."""
+    window = samples - int(math.ceil(transient_s / ts - 1e-9))
+    if window < MIN_METRIC_SAMPLES:
+        raise ConfigError(f"the metrics window holds {max(window, 0)} sample(s) ({duration_s:g} s run, "
+                          f"{transient_s:g} s transient, {ts * 1e3:g} ms per sample); RMSE and MAXE need at "
+                          f"least {MIN_METRIC_SAMPLES} ({MIN_METRIC_SAMPLES * ts * 1e3:g} ms): run longer, "
+                          f"e.g. --duration {(MIN_METRIC_SAMPLES * ts + transient_s) * 1e3:g}ms, or shorten "
+                          "the transient")
 
 
 def trial_seed(seed: int, trial: int) -> int:

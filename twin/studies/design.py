@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 
-from twin.params import TwinParams
+from twin.params import MicroCoil, TwinParams
 
 E_PA = 70.6e9  # Al 2A21, Sec. 2.1
 B, H, L, L1 = 4e-3, 0.4e-3, 22e-3, 18e-3  # Sec. 2.1
@@ -69,7 +69,8 @@ def design_values(params: TwinParams | None = None) -> dict:
                                                                       bits, v_dac),
                                                    None, "m", f"K = {identified_k:g}, T = {transconductance:g}, "
                                                    f"Kf = {measured_kf:g}"),
-        "micro_coil_force_constant_N_per_A": row(kf_micro, 0.29, "N/A", "20 nm per LSB by Eq. 2"),
+        "micro_coil_force_constant_N_per_A": row(kf_micro, MicroCoil.force_constant_N_per_A, "N/A",
+                                                 "20 nm per LSB by Eq. 2"),
         "micro_coil_turns": row(turns * kf_micro / KF_INDICATIVE, 12.0, "turns",
                                 f"scaled from {turns} turns / 12.6 N/A"),
         "amplification_A_eq3": row(KF_INDICATIVE / kf_micro_printed, 43.4, "",
