@@ -163,3 +163,29 @@ def test_wheel_installs_and_runs_from_another_folder(tmp_path):
     results = json.loads((elsewhere / "X" / "results.json").read_text())
     assert results["provenance"]["version"] == version.stdout.split()[1]
     assert results["provenance"]["commit"] is None  # an installed wheel is no checkout
+
+
+def _decisions(node: ast.AST) -> int:
+    """Decision points of a function: if/elif, loops, except clauses, ternaries, comprehension clauses and each
+    extra operand of and/or."""
+    count = 0
+    for sub in ast.walk(node):
+        if isinstance(sub, (ast.If, ast.For, ast.While, ast.ExceptHandler, ast.IfExp, ast.comprehension)):
+            count += 1
+        elif isinstance(sub, ast.BoolOp):
+            count += len(sub.values) - 1
+    return count
+
+
+def test_no_function_is_over_80_lines_or_25_decisions():
+    """One job per function (issue 23's bar: 80 lines, ~20 branches; comprehension clauses count here too)."""
+    long = []
+    for d in ("twin", "controllers", "benchmarks"):
+        for path in (ROOT / d).rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                    lines = node.end_lineno - node.lineno + 1
+                    if lines > 80 or _decisions(node) > 25:
+                        long.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name} ({lines} lines, "
+                                    f"{_decisions(node)} decisions)")
+    assert not long, "split these: " + "; ".join(long)
