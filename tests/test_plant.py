@@ -369,7 +369,7 @@ def test_the_coil_force_is_smooth_in_the_current(twin):
         eps = 1e-9  # A: F(eps) / eps and F(-eps) / -eps are the one-sided slopes at i = 0
         assert force_constant(twin.model, x, eps) == pytest.approx(0.5 * (p + q), rel=1e-4)
         assert force_constant(twin.model, x, -eps) == pytest.approx(0.5 * (p + q), rel=1e-4)
-        gaps = [force_constant(twin.model, x, -i) - force_constant(twin.model, x, i) for i in (1e-5, 1e-3, 1e-2, 1.0)]
+        gaps = [force_constant(twin.model, x, -i) - force_constant(twin.model, x, i) for i in (1e-7, 1e-3, 1e-2, 1.0)]
         assert gaps == sorted(gaps) and gaps[0] < gaps[-1] / 100
         assert gaps[-1] == pytest.approx(q - p, rel=1e-9)
 

@@ -370,8 +370,8 @@ def _add_files(sub, commands) -> None:
 CALIBRATE_HELP = ("Calibrate, once and globally, what the paper leaves open: the wires' stiffness and the plant's "
                   "damping (on the identification's k and c), the force table's push/pull asymmetry (on the "
                   "ablation), the derivative filter N and the wires' hysteresis (a grid on Table 1's 1 Hz coil-only "
-                  "rows, the resolution, the ablation and the identification), the asymmetry's knee current (a "
-                  "grid on the same fit set); then measure the validation set "
+                  "rows, the resolution, the ablation and the identification), the asymmetry's knee current (the "
+                  "largest that keeps the e-coil's 10 nm resolution); then measure the validation set "
                   "(Table 1's 5 and 10 Hz coil-only rows, the step band). Writes force_constant.csv, calibrated.toml "
                   "and calibration.json; about 16 minutes on 2 cores (docs/design.md, Calibration protocol).")
 

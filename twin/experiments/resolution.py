@@ -77,6 +77,20 @@ def stairs_duration(staircase: Staircase) -> float:
     return staircase.start + (2 * staircase.steps + 1) * staircase.dwell
 
 
+def ten_nm_resolved_fraction(context: Context) -> float:
+    """The fraction of the e-coil's 10 nm staircases over the code phases that are resolved (the calibration's
+    check of the e-coil resolution alone)."""
+    dwell = protocol(context).staircase_dwell_s
+
+    def staircase(_, j: int, offset: float) -> Scenario:
+        st = stairs(10e-9, context.quick, dwell, offset)
+        return Scenario(st, stairs_duration(st), ecoil=True, seed=context.seed, kp=context.kp, transient_s=st.start,
+                        overrides=context.overrides_key(), label=phase_label("10 nm coil+ecoil", j))
+
+    [(_, runs)] = over_phases([None], staircase, context)
+    return sum(staircase_resolved(r.trace, cfg.trajectory)[0] for cfg, r in runs) / len(runs)
+
+
 def run(context: Context) -> ExperimentResult:
     heights = [h for h in HEIGHTS_M if not context.quick or h in QUICK_HEIGHTS_M]
     ov, proto = context.overrides_key(), protocol(context)

@@ -13,14 +13,14 @@ controller carries the identified model (0.085 kg, 9.243 N s/m, 1691 N/m) and th
 - on the ablation (Sec. 3.2, Fig. 6b): the push/pull asymmetry of the force-constant table (bisection on the
   RMSE without the force-to-current block);
 - on the rest of the fit set (Table 1's 1 Hz coil-only rows, the 50 / 10 nm resolution, the ablation, the
-  identification's fit %): the derivative filter N and the wires' Dahl hysteresis, then the knee current of the
-  smooth push/pull asymmetry (``fit_knee``, docs/design.md, D7), on grids, minimizing
+  identification's fit %): the derivative filter N and the wires' Dahl hysteresis, on a grid, minimizing
   the mean squared log-ratio twin / paper, first with the quick experiments; the grid points within
   ``SHORTLIST`` of the lowest quick cost are measured again with the full-length ones, and on those costs each N
   takes its best hysteresis, and of the N within ``COST_TIE`` of the lowest cost the one with the most phase
   margin at the paper's Kp 175 coil-only is kept (measured on the twin, ``analyze_loop``). The grid runs on the
   asymmetry bisected before it (N = 150, no hysteresis); the asymmetry is bisected again on the chosen values.
-  ``calibration.json`` keeps the grid's and the shortlist's costs.
+  ``calibration.json`` keeps the grid's and the shortlist's costs. Then the knee current of the smooth push/pull
+  asymmetry (``fit_knee``, docs/design.md, D7): the largest of its grid that keeps the e-coil's 10 nm resolution.
 
 The validation set (Table 1's 5 and 10 Hz coil-only rows, the step band) is never looked at here until the
 end, where every target is measured once with the full-length experiments and written, fit and validation
@@ -53,15 +53,15 @@ BOUNDS = {  # physically plausible ranges (docs/design.md, Calibration protocol)
     "mechanics.damping_N_s_per_m": (5.0, 15.0),  # around the identified 9.243 N s/m
     "mechanics.wire_hysteresis_N": (0.0, 2e-3),  # up to a few mN: the wires are "supple" (Sec. 2.5)
     "control.derivative_filter_per_s": (50.0, 600.0),  # N Ts < 2 with margin
-    # the push/pull gap's knee current (D7): above the drive's 0.13 mA per DAC1 code, below the 63 mA peak of the
-    # 0.5 mm 1 Hz row, whose error needs the table's asymmetry at its current (5 mA: 1.29x the paper's RMSE)
-    "coil.asymmetry_knee_A": (0.5e-3, 30e-3),
+    # the push/pull gap's knee current (D7): below the 63 mA peak of the 0.5 mm 1 Hz row, whose error needs the
+    # table's asymmetry at its current (5 mA: 1.29x the paper's RMSE); above 10 uA, where it is a hard switch
+    "coil.asymmetry_knee_A": (10e-6, 30e-3),
 }
 # paper values the calibration holds, overriding whatever an earlier calibrated.toml said; it does not write them
 HELD = {"disturbances.d4.offset": PAPER.disturbances.d4.offset}  # the table is the measured force constant
 N_GRID = [100.0, 150.0, 200.0, 300.0]
 HYSTERESIS_GRID = [0.0, 0.1e-3, 0.25e-3, 0.5e-3, 1e-3]
-KNEE_GRID = [0.5e-3, 1e-3, 2e-3, 3e-3, 5e-3, 10e-3]
+KNEE_GRID = [20e-6, 50e-6, 0.1e-3, 0.2e-3, 0.5e-3, 2e-3]
 # assumed: derivative filters whose best fit cost is within this fraction of the lowest are equivalent (the
 # grid's costs move by a few % when a MAXE moves by one encoder count, and by more when a resolution moves by a
 # grid step). Among them the calibration keeps the N that leaves the paper's Kp 175 coil-only loop the most phase
@@ -208,13 +208,18 @@ def _most_robust_filter(grid: list[tuple[float, float, float]], ov: dict, say: C
 
 
 def fit_knee(ov: dict, say: Callable[[str], None]) -> tuple[float, list[dict[str, float]]]:
-    """The asymmetry's knee current (A) of ``KNEE_GRID`` with the lowest quick fit cost at ``ov``, and the grid."""
+    """The asymmetry's knee current (A): the largest of ``KNEE_GRID`` (the smoothest force) at which the fit set's
+    e-coil resolution holds, i.e. at least half of the full-length 10 nm staircases (64 code phases) are resolved.
+    A staircase near x = 0 runs at currents of 0.1 mA and less, where a knee above them removes the push/pull
+    asymmetry the controller's block still corrects; 4 quick code phases cannot see it (every knee up to 3 mA
+    resolved them). Returns the knee and the grid's resolved fractions."""
     grid = []
     for knee in KNEE_GRID:
-        c = cost(fit_targets({**ov, "coil.asymmetry_knee_A": knee}))
-        say(f"asymmetry knee {knee * 1e3:g} mA: fit cost {c:.4f}")
-        grid.append({"knee_A": knee, "fit_cost": c})
-    return min(grid, key=lambda g: g["fit_cost"])["knee_A"], grid
+        fraction = resolution.ten_nm_resolved_fraction(Context(overrides={**ov, "coil.asymmetry_knee_A": knee}))
+        say(f"asymmetry knee {knee * 1e3:g} mA: 10 nm e-coil staircases resolved {fraction:.3f}")
+        grid.append({"knee_A": knee, "ecoil_10nm_resolved_fraction": fraction})
+    kept = [g["knee_A"] for g in grid if g["ecoil_10nm_resolved_fraction"] >= 0.5]
+    return (max(kept) if kept else min(KNEE_GRID)), grid
 
 
 def _calibrate(out_dir: Path, tmp: Path, log: Callable[[str], None]) -> dict:
