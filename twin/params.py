@@ -107,7 +107,7 @@ class Coil:
                                                        "on the ablation (docs/design.md, D7)")
     gap_widening_per_A: float = _v(0.0, "option (Sec. 2.4: saturation widens the push/pull gap at high "
                                         "current); off by default: the paper gives no number")
-    asymmetry_knee_A: float = _v(0.1e-3, f"{CALIBRATED} (docs/design.md, D7): the push/pull gap grows from 0 at "
+    asymmetry_knee_A: float = _v(0.2e-3, f"{CALIBRATED} (docs/design.md, D7): the push/pull gap grows from 0 at "
                                         "i = 0 (a force even in i, Sec. 2.4) to the measured table's (Fig. 6a) "
                                         "above a few knee currents; 0 is a hard switch")
 
