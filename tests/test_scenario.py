@@ -46,7 +46,7 @@ def test_scenario_from_toml_with_units(tmp_path):
     ('[trajectory]\nkind = "sine"\namplitude = "3s"\nfrequency = 1\n[run]\nduration = 1\n', "not a length"),
     ('[trajectory]\nkind = "sine"\namplitude = 1e-4\nfrequency = 1\n[run]\nduration = 1\necoil = "ture"\n',
      "true or false"),
-    ('[trajectory]\nkind = "sine"\namplitude = 1e-4\nfrequency = 1\n[run]\n', "needs a duration"),
+    ('[trajectory]\nkind = "sine"\namplitude = 1e-4\nfrequency = 1\n[run]\nramp_in = "-1s"\n', "ramp-in must be"),
     ('[trajectory]\nkind = "sine"\namplitude = 1e-4\nfrequency = 1\n[run]\nduration = 1\nspeed = 2\n', "unknown key"),
 ])
 def test_bad_scenario_files_are_clear_errors(tmp_path, text, message):
@@ -99,3 +99,13 @@ def test_a_controller_choice_has_one_home_the_control_keys():
     assert Scenario(Sine(), 2.0, kp=175.0, overrides={"control.kp": 175.0}) == Scenario(Sine(), 2.0, kp=175.0)
     with pytest.raises(ConfigError, match="kp = 100.0 and the override control.kp = 175.0 disagree"):
         Scenario(Sine(), 2.0, kp=100.0, overrides={"control.kp": 175.0})
+
+
+def test_a_scenario_file_takes_a_ramp_in_and_the_cli_s_3_s_duration(tmp_path):
+    """[run] ramp_in gives the trajectory a smooth start (as --ramp-in); without [run] duration a file runs the
+    3 s of `twin run`."""
+    from twin.sim.trajectories import RampIn
+    path = tmp_path / "s.toml"
+    path.write_text('[trajectory]\nkind = "sine"\noffset = "3mm"\n[run]\nramp_in = "200ms"\n')
+    sc = Scenario.from_toml(path)
+    assert sc.duration == 3.0 and isinstance(sc.trajectory, RampIn) and sc.trajectory.ramp_in_s == 0.2

@@ -15,7 +15,7 @@ TOML form (numbers in SI units, or strings with a unit suffix as on the command 
     frequency = "10Hz"
 
     [run]
-    duration = "3s"
+    duration = "3s"          # optional, default 3s as for twin run; ramp_in = "0.2s" gives a smooth start
     ecoil = true
     seed = 0
     faults = ["wire-snag@1.5s:0.2s=5mN"]   # optional; safety = true/false (default: on with faults)
@@ -48,6 +48,7 @@ _DIMENSIONS = {"amplitude": "length", "offset": "length", "height": "length", "s
                "dwell": "time", "fade": "time"}
 
 MAX_DURATION_S = 3600.0
+DEFAULT_DURATION_S = 3.0  # s: a scenario file without [run] duration runs as long as `twin run` does by default
 
 
 def check_duration(duration_s: float, sample_time_s: float) -> float:
@@ -139,22 +140,22 @@ class Scenario:
             raise ConfigError(f"{path}: unknown table(s) {sorted(unknown)}; use [trajectory], [run], "
                               "[controller], [parameters]")
         run, ctrl = dict(data.get("run", {})), dict(data.get("controller", {}))
-        allowed_run = {"duration", "ecoil", "seed", "transient", "label", "faults", "safety"}
+        allowed_run = {"duration", "ecoil", "seed", "transient", "ramp_in", "label", "faults", "safety"}
         allowed_ctrl = {"kind", "kp", "ki", "kd", "gain_A", "force_to_current", "iterations"}
         for table, keys, allowed in (("run", run, allowed_run), ("controller", ctrl, allowed_ctrl)):
             if set(keys) - allowed:
                 raise ConfigError(f"{path}: unknown key(s) {sorted(set(keys) - allowed)} in [{table}]; "
                                   f"allowed: {sorted(allowed)}")
-        if "duration" not in run:
-            raise ConfigError(f"{path}: [run] needs a duration, e.g. duration = \"3s\"")
         bools = {k: parse_bool(v, f"{path}: {k}") for k, v in {**run, **ctrl}.items()
                  if k in ("ecoil", "force_to_current", "safety")}
         seed = run.get("seed", 0)
         if isinstance(seed, bool) or not isinstance(seed, int):
             raise ConfigError(f"{path}: seed must be a non-negative integer, got {seed!r}")
         try:
-            return cls(trajectory_from_table(dict(data.get("trajectory", {})), where=str(path), folder=path.parent),
-                       parse_quantity(run["duration"], "time", name="duration"),
+            trajectory = trajectory_from_table(dict(data.get("trajectory", {})), where=str(path), folder=path.parent)
+            ramp_in = parse_quantity(run.get("ramp_in", 0.0), "time", name="ramp_in")
+            return cls(trajectory.with_ramp_in(ramp_in),
+                       parse_quantity(run.get("duration", DEFAULT_DURATION_S), "time", name="duration"),
                        ecoil=bools.get("ecoil", True), seed=seed,
                        kp=_number(ctrl, "kp"), ki=_number(ctrl, "ki"), kd=_number(ctrl, "kd"),
                        gain_A=_number(ctrl, "gain_A"), force_to_current=bools.get("force_to_current"),
