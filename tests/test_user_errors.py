@@ -121,6 +121,8 @@ BAD = [
     (["reproduce", "--quick", "--out", "{tmp}/afile"], ["afile is a file"]),
     (["reproduce", "--quick", "--out", "/proc/x"], ["/proc/x: cannot write there"]),
     (["reproduce", "--quick", "--out", "{tmp}/other"], ["holds notes.txt", "empty or new folder"]),
+    (["reproduce", "--quick", "--uncertainty", "--draws", "5", "--out", "{tmp}/new"], ["--draws 5", "at least 19"]),
+    (["reproduce", "--quick", "--draws", "30", "--out", "{tmp}/new"], ["--draws applies with --uncertainty"]),
     (["run", "sine", "--connect", "--url", "rerun+http://127.0.0.1:{port}/proxy"], ["no Rerun viewer listens at"]),
     (["run", "sine", "--url", "notaurl", "--connect"], ["'notaurl' is not a Rerun URL"]),
     (["run", "sine", "--duration", "0.1s", "--connect", "--url", "rerun+http://127.0.0.1:99999/proxy"],

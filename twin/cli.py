@@ -301,6 +301,10 @@ def _add_tools(sub, commands) -> None:
                              "complete; meanwhile it is built in DIR.partial")
     _add_workers(rep)
     _add_seed(rep, "every run's noise")
+    from twin.report.intervals import DEFAULT_DRAWS, help_text
+    rep.add_argument("--uncertainty", action="store_true", help=help_text())
+    rep.add_argument("--draws", type=int, default=None, metavar="N",
+                     help=f"draws for --uncertainty (default {DEFAULT_DRAWS})")
     _add_common(rep)
     _add_rerun(rep)
     rep.set_defaults(func=commands.cmd_reproduce)
@@ -348,6 +352,10 @@ def _add_files(sub, commands) -> None:
     cal = sub.add_parser("calibrate", help="re-run the one global calibration of the unknowns (minutes)",
                          description=CALIBRATE_HELP)
     cal.add_argument("--out", metavar="DIR", help="write the calibration files here (default: the data folder)")
+    cal.add_argument("--uncertainty-only", action="store_true",
+                     help="only (re-)estimate the calibrated unknowns' uncertainty on calibration.json's values and "
+                          "store it there (7 quick fit-set evaluations, 4-8 minutes on 2 cores; a full calibrate "
+                          "ends with it)")
     cal.set_defaults(func=commands.cmd_calibrate)
     export = sub.add_parser("export", help="the stage behind its DAQ card for other tools: an FMI 2.0 co-simulation "
                             "FMU (pip install 'stage-twin[fmu]')",

@@ -320,6 +320,9 @@ def cmd_reproduce(args: argparse.Namespace) -> None:
     from twin.report.folder import check_report_folder, interrupted_report
     from twin.report.writer import reproduce
     from twin.viz.streaming import recording, rerun_target, stream_results
+    from twin.report.intervals import DEFAULT_DRAWS
+    if args.draws is not None and not args.uncertainty:
+        raise ConfigError("--draws applies with --uncertainty")
     out = Path(args.out or ("out/quick" if args.quick else "out/full"))
     overrides = overrides_from_args(args)
     params = _twin(args).params
@@ -337,7 +340,8 @@ def cmd_reproduce(args: argparse.Namespace) -> None:
     try:
         with _executor(args) as executor, recording(target) as rec:  # one recording for every experiment
             reproduce(out, quick=args.quick, workers=args.workers, executor=executor, progress_enabled=not args.quiet,
-                      overrides=overrides, seed=args.seed, svg=args.svg, on_result=on_result)
+                      overrides=overrides, seed=args.seed, svg=args.svg, on_result=on_result,
+                      draws=(DEFAULT_DRAWS if args.draws is None else args.draws) if args.uncertainty else None)
     except KeyboardInterrupt:
         raise KeyboardInterrupt(interrupted_report(out, finished)) from None
     _note(f"wrote {out / 'report.md'}, {out / 'results.json'} and figures")
@@ -395,4 +399,9 @@ def cmd_export(args: argparse.Namespace) -> None:
 def cmd_calibrate(args: argparse.Namespace) -> None:
     from twin.outputs import out_folder
     from twin.studies.calibration import calibrate
-    calibrate(out_folder(args.out) if args.out else None, log=lambda msg: print(msg, file=sys.stderr, flush=True))
+    from twin.studies.uncertainty import estimate
+    log = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
+    folder = out_folder(args.out) if args.out else None
+    if not args.uncertainty_only:
+        calibrate(folder, log=log)
+    estimate(folder, log=log)

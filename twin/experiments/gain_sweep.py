@@ -36,6 +36,8 @@ def run(context: Context) -> ExperimentResult:
                      "maxe_m": median_range([r.maxe for _, r in runs])[0],
                      **pooled_parts(runs, proto.staircase_transition_s)})
         result.keep(*first(runs), trace=False)
+        result.phase_values.update({(len(rows) - 1, "rmse_m"): [r.rmse for _, r in runs],
+                                    (len(rows) - 1, "maxe_m"): [r.maxe for _, r in runs]})
     return result
 
 

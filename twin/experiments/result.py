@@ -17,6 +17,9 @@ class ExperimentResult:
     data: dict[str, Any]
     traces: dict[str, Trace] = field(default_factory=dict)
     settings: dict[str, dict[str, Any]] = field(default_factory=dict)
+    # per (row index, metric key) the metric of each DAC1 code phase: the run-to-run spread a single measurement
+    # like the paper's samples once (twin.report.intervals); kept out of ``data`` (64 numbers per metric)
+    phase_values: dict[tuple[int, str], list[float]] = field(default_factory=dict)
 
     def keep(self, label: str, result: RunResult, *, trace: bool = True) -> None:
         if trace:

@@ -38,7 +38,11 @@ def run(context: Context) -> ExperimentResult:
     result = ExperimentResult("step", {"rows": rows, "settled_from_s": settle, "duration_s": duration,
                                        "code_phases": phase_count(context)})
     for ec, runs in over_phases([False, True], ramp, context):
-        band, band_range = median_range([error_band(r.trace, settle) for _, r in runs])
+        bands = [error_band(r.trace, settle) for _, r in runs]
+        band, band_range = median_range(bands)
+        result.phase_values.update({(len(rows), "error_band_m"): bands,
+                                    (len(rows), "rmse_m"): [r.rmse for _, r in runs],
+                                    (len(rows), "maxe_m"): [r.maxe for _, r in runs]})
         label, shown = first(runs)
         rows.append({"ecoil": ec, "error_band_m": band, "error_band_range_m": band_range,
                      "rmse_m": shown.rmse, "maxe_m": shown.maxe, "paper_error_band_m": PAPER_BAND_M[ec],

@@ -70,6 +70,8 @@ def run(context: Context, *, rows: list[tuple[float, float]] | None = None,
                          "paper_rmse_m": None if ec else paper[0] * 1e-6,
                          "paper_maxe_m": None if ec else paper[1] * 1e-6})
         result.keep(*first(runs))
+        result.phase_values.update({(len(out_rows) - 1, "rmse_m"): [r.rmse for _, r in runs],
+                                    (len(out_rows) - 1, "maxe_m"): [r.maxe for _, r in runs]})
     return result
 
 

@@ -12,6 +12,7 @@ from twin import resources
 import twin.experiments.catalog as registry
 from twin.experiments.catalog import FITTED, VALIDATED, Experiment
 from twin.experiments.sections import nm, table
+from twin.report import intervals
 
 
 def _calibration_summary() -> list[str]:
@@ -105,6 +106,7 @@ def render_markdown(results: dict[str, dict], *, quick: bool, elapsed_s: float) 
             "**predicted** (the paper withholds it; the twin's number is its prediction).", ""] + _calibration_summary()
     for exp in (e for e in registry.catalog().values() if e.in_report):
         out += [f"## {exp.title}", ""] + (exp.render(results[exp.name]) if results.get(exp.name) else ["not run", ""])
+    out += ["## Prediction intervals (90 %)", ""] + intervals.render(results)
     out += ["## Table 2: comparison with previous works (this work's row)", ""]
     out += _table2(results) if results.get("resolution") and results.get("identify") else ["not run", ""]
     out += ["## Table 3: sinusoidal tracking against Yang et al. (2022)", ""]

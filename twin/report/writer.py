@@ -16,11 +16,14 @@ from concurrent.futures import Executor
 from pathlib import Path
 from typing import Any, Callable
 
+from controllers.errors import ConfigError
 import twin.experiments.catalog as registry
 from twin.experiments.catalog import Context, Experiment
 from twin.experiments.result import ExperimentResult
+from twin.report import intervals
 from twin.report.folder import atomic_write, locked, swap_in
 from twin.report.markdown import render_markdown, render_section
+from twin.studies.uncertainty import min_draws
 from twin.version import provenance
 from twin.viz.plots import save_figure
 
@@ -62,20 +65,25 @@ def not_applied(overrides: dict[str, Any]) -> dict[str, list[str]]:
 
 def reproduce(out_dir: Path, *, quick: bool, workers: int | None = None, executor: Executor | None = None,
               progress_enabled: bool = True, overrides: dict[str, Any] | None = None, seed: int = 0,
-              svg: bool = False, on_result: Callable[[ExperimentResult], None] | None = None) -> dict:
+              svg: bool = False, on_result: Callable[[ExperimentResult], None] | None = None,
+              draws: int | None = None) -> dict:
     """Run every experiment of the report into ``DIR.partial``, then put it in place of ``out_dir``; returns the
     results.
 
     ``executor`` (e.g. a Dask cluster's) runs every sweep instead of a local pool of ``workers``;
     ``overrides`` (dotted parameter keys) apply to every experiment that uses them (``overrides_not_applied``
     in the results lists the others); ``seed`` seeds every run's noise; ``svg`` adds SVG figures to the PNGs;
-    ``on_result`` sees each experiment's result as it finishes (the CLI streams it to Rerun). A folder that
+    ``on_result`` sees each experiment's result as it finishes (the CLI streams it to Rerun); ``draws`` adds the
+    90 % intervals from that many draws of the calibration's uncertainty (``twin.report.intervals``). A folder that
     holds other files than a report's, or one another reproduce is writing, is a ``ConfigError``.
     """
     from twin.progress import Progress
     out_dir = Path(out_dir).resolve()  # "." or "x/.." has no name to build DIR.partial and the lock from
     overrides = dict(overrides or {})
     experiments, order = registry.catalog(), registry.report_order()
+    if draws is not None and draws < min_draws():  # refused before the hours of runs, not after
+        raise ConfigError(f"--draws {draws}: a 90 % interval needs at least {min_draws()} draws")
+    kept: dict[str, ExperimentResult] = {}
     with locked(out_dir) as staging:
         start = time.monotonic()
         results: dict[str, Any] = {
@@ -95,9 +103,16 @@ def reproduce(out_dir: Path, *, quick: bool, workers: int | None = None, executo
                               progress=Progress(f"reproduce [{i}/{len(order)}] {name}", enabled=progress_enabled))
             result = experiment(context)
             results[name] = result.data
+            if name in intervals.EXPERIMENTS:
+                kept[name] = result
             write_figures(experiment, result, staging, svg=svg)
             flush()
             if on_result is not None:
                 on_result(result)
+        if draws is not None:
+            results["uncertainty"] = intervals.uncertainty_pass(
+                results, kept, draws, quick=quick, seed=seed, overrides=overrides, executor=executor,
+                workers=workers, progress_enabled=progress_enabled)
+            flush()
         swap_in(staging, out_dir)
     return results

@@ -57,6 +57,7 @@ BOUNDS = {  # physically plausible ranges (docs/design.md, Calibration protocol)
     # 0.5 mm 1 Hz row, whose error needs the table's asymmetry at its current (5 mA: 1.29x the paper's RMSE)
     "coil.asymmetry_knee_A": (0.5e-3, 30e-3),
 }
+HALF_GAP_BOUNDS = (0.01, 0.25)  # the force table's push/pull half-gap (D7), as a fraction of the average: bisected within
 # paper values the calibration holds, overriding whatever an earlier calibrated.toml said; it does not write them
 HELD = {"disturbances.d4.offset": PAPER.disturbances.d4.offset}  # the table is the measured force constant
 N_GRID = [100.0, 150.0, 200.0, 300.0]
@@ -120,7 +121,7 @@ def ablation_off_rmse(ov: dict) -> float:
 
 
 def fit_asymmetry(ov: dict, tmp: Path) -> float:
-    lo, hi = 0.01, 0.25
+    lo, hi = HALF_GAP_BOUNDS
     for _ in range(12):
         mid = 0.5 * (lo + hi)
         if ablation_off_rmse({**ov, "coil.force_table": table_path(mid, tmp)}) < ablation.PAPER_RMSE_M[False]:

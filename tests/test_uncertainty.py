@@ -1,0 +1,133 @@
+"""The calibration's uncertainty (twin.studies.uncertainty) and the report's intervals (twin.report.intervals):
+the order-statistic interval's coverage, the Laplace covariance against closed-form regression, a
+simulation-based check on a linear-Gaussian stand-in (where the Laplace posterior is exact), the bounds, an older
+calibration file, and the report's refusals."""
+import json
+import math
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from controllers.errors import ConfigError
+from twin.experiments.result import ExperimentResult
+from twin.report import intervals
+from twin.studies import uncertainty
+
+
+def test_min_draws_is_the_closed_form_for_90_percent():
+    # [min, max] of n exchangeable draws covers a new one with probability (n - 1) / (n + 1): 18/20 at n = 19
+    assert uncertainty.min_draws(0.9) == 19
+    assert uncertainty.min_draws(0.8) == 9  # 8/10
+
+
+def test_interval_refuses_too_few_draws_naming_the_minimum():
+    with pytest.raises(ConfigError, match="at least 19"):
+        uncertainty.interval(list(range(18)))
+    assert uncertainty.interval(list(range(19))) == [0.0, 18.0]
+    assert uncertainty.interval(list(range(64))) == [2.0, 61.0]  # k = floor(65 x 0.05) = 3
+
+
+def test_interval_covers_a_new_draw_at_its_stated_rate():
+    # uniform draws: a new one falls in [x_(k), x_(n+1-k)] with probability (n + 1 - 2k) / (n + 1) = 19/21 at n = 20
+    rng = np.random.default_rng(1)
+    hits = [lo <= new <= hi for lo, hi, new in
+            ((*uncertainty.interval(rng.uniform(size=20)), rng.uniform()) for _ in range(4000))]
+    expected, sd = 19 / 21, math.sqrt(19 / 21 * 2 / 21 / 4000)
+    assert abs(np.mean(hits) - expected) < 4 * sd
+
+
+def test_laplace_is_ordinary_least_squares_covariance_for_a_line():
+    # y = a + b x: var(b) = s^2 / Sxx, var(a) = s^2 (1/n + xbar^2 / Sxx), cov = -xbar s^2 / Sxx, s^2 = RSS / (n - 2)
+    x = np.array([0.0, 1.0, 2.0, 3.0, 5.0, 8.0])
+    y = np.array([0.1, 0.9, 2.2, 2.8, 5.3, 7.9])
+    sxx, xbar = np.sum((x - x.mean()) ** 2), x.mean()
+    b = np.sum((x - xbar) * (y - y.mean())) / sxx
+    a = y.mean() - b * xbar
+    r0 = a + b * x - y
+    s2 = np.sum(r0 ** 2) / (len(x) - 2)
+    cov, got_s2 = uncertainty.laplace(r0, np.column_stack([np.ones_like(x), x]), np.array([1e9, 1e9]))
+    assert got_s2 == pytest.approx(s2)
+    assert cov[1, 1] == pytest.approx(s2 / sxx)
+    assert cov[0, 0] == pytest.approx(s2 * (1 / len(x) + xbar ** 2 / sxx))
+    assert cov[0, 1] == pytest.approx(-xbar * s2 / sxx)
+
+
+def _estimate():
+    return {u.key: math.sqrt(u.high * max(u.low, u.high / 100)) for u in uncertainty.UNKNOWNS}
+
+
+def test_simulation_based_check_on_a_linear_gaussian_stand_in():
+    """A synthetic "true stage" drawn from a posterior, its fit-set data generated (ln targets linear in the
+    unknowns' ln values, Gaussian misfit), the Laplace step of the calibration's code path repeated on it: the
+    true values fall inside their 90 % intervals at the rate the Student t with n - p degrees of freedom gives
+    (the Laplace interval uses the normal quantile with an estimated scale: P(|t_12| < 1.645) = 0.874)."""
+    rng = np.random.default_rng(7)
+    n, p, sigma = 18, len(uncertainty.UNKNOWNS), 0.1
+    x = rng.normal(size=(n, p))
+    centre = np.log(list(_estimate().values()))
+    keys = [u.key for u in uncertainty.UNKNOWNS]
+    inside, trials = 0, 0
+    for repeat in range(60):
+        truth = centre + rng.normal(scale=0.05, size=p)
+        data = x @ truth + rng.normal(scale=sigma, size=n)
+        fit = np.linalg.lstsq(x, data, rcond=None)[0]  # the synthetic stage's calibration (the minimum)
+        values = dict(zip(keys, np.exp(fit)))
+
+        def evaluate(v):
+            return [f"t{i}" for i in range(n)], x @ np.log([v[k] for k in keys]) - data
+
+        names, r0, jac = uncertainty.jacobian(values, evaluate, log=lambda msg: None)
+        sd = np.sqrt(np.diag(np.array(uncertainty.record(values, names, r0, jac)["cov_log"])))
+        z = stats.norm.ppf(0.95)
+        inside += int(np.sum(np.abs(truth - fit) <= z * sd))
+        trials += p
+    rate = 2 * stats.t.cdf(stats.norm.ppf(0.95), n - p) - 1
+    assert abs(inside / trials - rate) < 3 * math.sqrt(rate * (1 - rate) / trials)
+
+
+def test_draws_respect_the_bounds_and_keep_the_correlation():
+    est = _estimate()
+    keys = tuple(est)
+    p = len(keys)
+    corr = np.full((p, p), 0.6) + 0.4 * np.eye(p)
+    cov = 0.3 ** 2 * corr
+    post = uncertainty.Posterior(keys, tuple(est.values()), tuple(u.low for u in uncertainty.UNKNOWNS),
+                                 tuple(u.high for u in uncertainty.UNKNOWNS), tuple(map(tuple, cov)))
+    draws = post.draws(2000, seed=3)
+    assert len(draws) == 2000
+    for u in uncertainty.UNKNOWNS:
+        assert all(u.low <= d[u.key] <= u.high for d in draws)
+    logs = np.log([[d[k] for k in keys] for d in draws])
+    assert np.corrcoef(logs[:, 0], logs[:, 1])[0, 1] == pytest.approx(0.6, abs=0.08)  # se ~ 0.015
+
+
+def test_an_older_calibration_file_loads_without_uncertainty(tmp_path):
+    (tmp_path / "calibration.json").write_text(json.dumps({"values": {}, "half_gap_fraction": 0.07}))
+    assert uncertainty.load(tmp_path) is None
+
+
+def test_attach_pools_the_code_phases_of_every_draw():
+    def result(value, phases):
+        r = ExperimentResult("step", {"rows": [{"error_band_m": value, "paper_error_band_m": 5e-8}]})
+        r.phase_values[(0, "error_band_m")] = phases
+        return r
+    nominal = result(5e-8, [float(v) for v in range(30)])
+    draws = [{"step": result(float(d), [float(d), d + 0.5])} for d in range(20)]
+    intervals.attach({"step": nominal}, draws)
+    row = nominal.data["rows"][0]
+    assert row["error_band_m_p90_params"] == [0.0, 19.0]  # 20 draws: [x_(1), x_(20)]
+    assert row["error_band_m_p90_runs"] == [0.0, 29.0]  # 30 phases: k = floor(31 x 0.05) = 1
+    # 40 pooled values 0, 0.5, ..., 19.5: k = floor(41 x 0.05) = 2, the 2nd and the 39th
+    assert row["error_band_m_p90"] == [0.5, 19.0]
+
+
+def test_reproduce_refuses_too_few_draws_before_running(tmp_path):
+    from twin.report.writer import reproduce
+    with pytest.raises(ConfigError, match="at least 19"):
+        reproduce(tmp_path / "out", quick=True, draws=5)
+
+
+def test_the_report_says_the_intervals_are_unavailable():
+    lines = intervals.render({"uncertainty": {"available": False, "reason": "calibration.json holds none"}})
+    assert lines[0].startswith("Intervals unavailable")

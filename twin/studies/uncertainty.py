@@ -1,0 +1,233 @@
+"""How well the fit set determines the calibrated unknowns, and the 90 % intervals that follows from it.
+
+The posterior is a Laplace (Gauss-Newton) approximation in ln(value) space: the fit set's log-ratio residuals
+r = ln(twin / paper) (dimensionless) of the quick experiments (``calibration.fit_targets(quick=True)``) at the
+calibrated values and one forward step of each unknown give the Jacobian J (per unit of ln value); the residual
+scale is the fit set's own, s^2 = RSS / (n - p); the covariance of ln(values) is (J^T J / s^2 + P)^-1, where P is
+the precision of a weak Gaussian stand-in for the bounds (so an unknown the fit set does not see stays finite),
+and draws outside the bounds are rejected (a truncated normal). Why this and not MCMC or a grid posterior: the
+calibration costs 16 minutes and each fit-set evaluation 30-60 s on 2 shared cores, so p + 1 = 7 evaluations is
+what a re-run can afford, and the grids in calibration.json cover two of the six unknowns only. Why forward
+steps of 0.1-0.4 in ln(value): the residuals are quantization-limited and partly discrete (a MAXE moves by an
+encoder count, 1-3 % of the fit set's MAXE; the resolution by a height of its grid, 40 %), so a step must move
+the smooth targets by several counts to be a slope and not the quantization's noise; about one grid step of
+the calibration (N 150 -> 200 is 0.29, hysteresis 0.25 -> 0.5 mN is 0.69) is the most the fit set's curvature
+allows (docs/design.md, Calibration protocol: uncertainty).
+
+``estimate`` stores the posterior under "uncertainty" in calibration.json (``twin calibrate --uncertainty-only``
+re-runs it on the file's values); ``load`` returns it, or None for an older file; ``interval`` is the
+distribution-free 90 % interval of exchangeable draws (order statistics), which needs at least ``min_draws()``.
+"""
+from __future__ import annotations
+
+import json
+import math
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from controllers.errors import ConfigError
+from twin import resources
+from twin.params import TwinParams
+from twin.studies import calibration
+
+COVERAGE = 0.90
+HALF_GAP = "half_gap_fraction"  # the force table's push/pull half-gap: a table file (D7), not a parameter key
+KNEE = "coil.asymmetry_knee_A"
+
+
+@dataclass(frozen=True)
+class Unknown:
+    """A calibrated unknown: its key (a dotted parameter, or ``HALF_GAP``), its bounds in its own unit, and the
+    forward-difference step of the Jacobian in ln(value)."""
+
+    key: str
+    low: float
+    high: float
+    step_log: float
+
+
+UNKNOWNS = (
+    Unknown("control.derivative_filter_per_s", *calibration.BOUNDS["control.derivative_filter_per_s"], 0.3),
+    Unknown("mechanics.wire_hysteresis_N", *calibration.BOUNDS["mechanics.wire_hysteresis_N"], 0.4),
+    # the ablation's RMSE without the block is about proportional to the half-gap: 10 % is 10 % on that target
+    Unknown(HALF_GAP, *calibration.HALF_GAP_BOUNDS, 0.1),
+    Unknown(KNEE, *calibration.BOUNDS[KNEE], 0.4),  # the knee grid's 2 -> 3 mA
+    # 20 N/m of plant/model mismatch triples the 0.5 mm 1 Hz error (docs/design.md, D12): 0.2 is 8 N/m
+    Unknown("mechanics.wire_stiffness_N_per_m", *calibration.BOUNDS["mechanics.wire_stiffness_N_per_m"], 0.2),
+    Unknown("mechanics.damping_N_s_per_m", *calibration.BOUNDS["mechanics.damping_N_s_per_m"], 0.1),
+)
+# targets that are a height of a grid (10, 20, 30, 40, 50, 70, ... nm): their ln-ratio is a step function of
+# the unknowns (jumps of ln 2 or ln 1.4), whose finite difference is 0 or a jump over the step, never a slope;
+# they stay out of J and of s^2 (a jump of 0.69 over a step of 0.1 read as a slope of 6.9 pinned the half-gap
+# to 1 % in the first estimate)
+DISCRETE_TARGETS = ("resolution coil", "resolution coil+ecoil")
+# the bounds' stand-in prior: sd half the ln-width of [max(low, high / PRIOR_SPAN), high] (a zero low bound has
+# no logarithm); weak next to any target that sees the unknown
+PRIOR_SPAN = 100.0
+
+
+def min_draws(coverage: float = COVERAGE) -> int:
+    """The fewest exchangeable draws whose [min, max] covers a new one with probability >= ``coverage``:
+    (n - 1) / (n + 1) >= coverage, n >= (1 + coverage) / (1 - coverage) (19 for 90 %)."""
+    return math.ceil((1 + coverage) / (1 - coverage) - 1e-9)
+
+
+def interval(values: Sequence[float], coverage: float = COVERAGE) -> list[float]:
+    """[x_(k), x_(n+1-k)] of the sorted ``values``, k = floor((n + 1)(1 - coverage) / 2): a new exchangeable
+    value falls inside with probability (n + 1 - 2k) / (n + 1) >= ``coverage``. Fewer than ``min_draws`` values
+    are a ConfigError naming the minimum."""
+    x = sorted(float(v) for v in values)
+    k = math.floor((len(x) + 1) * (1 - coverage) / 2 + 1e-9)
+    if k < 1:
+        raise ConfigError(f"{len(x)} draws are too few for a {coverage:.0%} interval: at least "
+                          f"{min_draws(coverage)} are needed")
+    return [x[k - 1], x[len(x) - k]]
+
+
+def laplace(r0: np.ndarray, jac: np.ndarray, prior_sd: np.ndarray) -> tuple[np.ndarray, float]:
+    """Gauss-Newton covariance of the unknowns (ln space) from the residuals ``r0`` (n) at the estimate and
+    their Jacobian ``jac`` (n x p), with the residual variance s^2 = RSS / (n - p) and a Gaussian prior of
+    ``prior_sd`` (p) about the estimate; returns (covariance, s^2)."""
+    n, p = jac.shape
+    if n <= p:
+        raise ConfigError(f"{n} targets cannot estimate a residual scale for {p} unknowns")
+    s2 = float(r0 @ r0) / (n - p)
+    precision = jac.T @ jac / s2 + np.diag(1.0 / np.square(prior_sd))
+    return np.linalg.inv(precision), s2
+
+
+@dataclass(frozen=True)
+class Posterior:
+    """The stored posterior: each unknown's key, estimate, bounds, and the covariance of ln(values)."""
+
+    keys: tuple[str, ...]
+    estimate: tuple[float, ...]
+    low: tuple[float, ...]
+    high: tuple[float, ...]
+    cov_log: tuple[tuple[float, ...], ...]
+
+    def draws(self, n: int, seed: int) -> list[dict[str, float]]:
+        """``n`` draws (key -> value) from the normal in ln space, those outside the bounds rejected."""
+        rng = np.random.default_rng(seed)
+        mean, cov = np.log(self.estimate), np.array(self.cov_log)
+        low, high = np.array(self.low), np.array(self.high)
+        out: list[dict[str, float]] = []
+        for _ in range(1000):
+            values = np.exp(rng.multivariate_normal(mean, cov, size=max(n, 16)))
+            inside = values[np.all((values >= low) & (values <= high), axis=1)]
+            out += [dict(zip(self.keys, map(float, v))) for v in inside]
+            if len(out) >= n:
+                return out[:n]
+        raise ConfigError("the posterior lies almost wholly outside the bounds: no draws")
+
+
+def calibrated_values(report: dict) -> dict[str, float]:
+    """Each unknown's calibrated value from a calibration.json ``report`` (a knee the file predates: the
+    parameter set's)."""
+    values = {**report["values"], HALF_GAP: report["half_gap_fraction"]}
+    values.setdefault(KNEE, TwinParams.default().coil.asymmetry_knee_A)
+    return {u.key: float(values[u.key]) for u in UNKNOWNS}
+
+
+def overrides(values: dict[str, float], tmp: Path) -> dict:
+    """Parameter overrides for unknowns ``values`` (the half-gap as a force table written into ``tmp``) on top of
+    what the calibration holds."""
+    ov = {**calibration.HELD, **{k: v for k, v in values.items() if k != HALF_GAP}}
+    if HALF_GAP in values:
+        ov["coil.force_table"] = calibration.table_path(values[HALF_GAP], tmp)
+    return ov
+
+
+def residuals(ov: dict) -> tuple[list[str], np.ndarray]:
+    """The quick fit set's names and ln(twin / paper) at overrides ``ov``."""
+    targets = calibration.fit_targets(ov, quick=True)
+    return [name for name, _, _ in targets], np.array([math.log(t / p) for _, t, p in targets])
+
+
+def jacobian(values: dict[str, float], evaluate: Callable[[dict[str, float]], tuple[list[str], np.ndarray]],
+             log: Callable[[str], None]) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """(target names, residuals at ``values``, forward-difference Jacobian per unit of ln value), ``evaluate``
+    giving the names and residuals at unknowns' values."""
+    start = time.monotonic()
+    names, r0 = evaluate(values)
+    log(f"[{time.monotonic() - start:6.1f} s] residuals at the calibrated values: RSS {r0 @ r0:.4f}")
+    columns = []
+    for i, u in enumerate(UNKNOWNS, start=1):
+        if values[u.key] <= 0:
+            raise ConfigError(f"{u.key} = {values[u.key]:g}: the posterior is in ln(value) and needs it positive")
+        stepped = {**values, u.key: values[u.key] * math.exp(u.step_log)}
+        columns.append((evaluate(stepped)[1] - r0) / u.step_log)
+        log(f"[{time.monotonic() - start:6.1f} s] {i}/{len(UNKNOWNS)} {u.key} x exp({u.step_log:g}): "
+            f"|dr/dln| {np.linalg.norm(columns[-1]):.3f}; ETA "
+            f"{(time.monotonic() - start) / (i + 1) * (len(UNKNOWNS) - i):.0f} s")
+    return names, r0, np.array(columns).T
+
+
+def prior_sd() -> np.ndarray:
+    """The bounds' stand-in prior's sd per unknown (ln space)."""
+    return np.array([0.5 * math.log(u.high / max(u.low, u.high / PRIOR_SPAN)) for u in UNKNOWNS])
+
+
+def record(values: dict[str, float], names: list[str], r0: np.ndarray, jac: np.ndarray) -> dict:
+    """The JSON record of the posterior (what calibration.json keeps under "uncertainty"); the targets of
+    ``DISCRETE_TARGETS`` are kept in it but not used."""
+    used = np.array([name not in DISCRETE_TARGETS for name in names])
+    cov, s2 = laplace(r0[used], jac[used], prior_sd())
+    sd = np.sqrt(np.diag(cov))
+    return {"method": "Laplace (Gauss-Newton) in ln(value) from a forward-difference Jacobian of the quick fit "
+                      "set's ln(twin / paper); s^2 = RSS / (n - p); draws truncated to the bounds",
+            "keys": [u.key for u in UNKNOWNS], "estimate": [values[u.key] for u in UNKNOWNS],
+            "low": [u.low for u in UNKNOWNS], "high": [u.high for u in UNKNOWNS],
+            "step_log": [u.step_log for u in UNKNOWNS], "prior_sd_log": list(prior_sd()),
+            "residual_sd_log": math.sqrt(s2), "n_targets": int(used.sum()), "n_unknowns": len(UNKNOWNS),
+            "not_used": [name for name in names if name in DISCRETE_TARGETS],
+            "targets": names, "residuals_log": list(map(float, r0)), "jacobian_log": jac.tolist(),
+            "cov_log": cov.tolist(), "sd_log": list(map(float, sd)),
+            "correlation": (cov / np.outer(sd, sd)).tolist()}
+
+
+def estimate(folder: Path | None = None, *, log: Callable[[str], None] = print) -> dict:
+    """Estimate the posterior at calibration.json's values in ``folder`` (default: the data folder) and store
+    it there under "uncertainty"; returns the record. About 7 quick fit-set evaluations (4-8 min on 2 cores)."""
+    path = Path(folder or resources.assets_dir()) / "calibration.json"
+    report = json.loads(path.read_text())
+    values = calibrated_values(report)
+    with tempfile.TemporaryDirectory(prefix="twin-uncertainty-") as tmp:
+        names, r0, jac = jacobian(values, lambda v: residuals(overrides(v, Path(tmp))), log)
+    rec = record(values, names, r0, jac)
+    report["uncertainty"] = rec
+    part = path.with_suffix(".json.tmp")
+    part.write_text(json.dumps(report, indent=1) + "\n")
+    part.replace(path)
+    log(summary(rec))
+    return rec
+
+
+def summary(rec: dict) -> str:
+    """The posterior's sd (as a factor on the value) and its correlations above 0.3, as text."""
+    lines = [f"residual sd {rec['residual_sd_log']:.3f} (ln), {rec['n_targets']} targets, {rec['n_unknowns']} "
+             "unknowns"]
+    for key, value, sd in zip(rec["keys"], rec["estimate"], rec["sd_log"]):
+        lines.append(f"{key:36s} {value:10.4g}  sd(ln) {sd:.3f} (x/ {math.exp(sd):.3f})")
+    corr = rec["correlation"]
+    lines += [f"corr {a} / {b}: {corr[i][j]:+.2f}" for i, a in enumerate(rec["keys"]) for j, b in
+              enumerate(rec["keys"]) if i < j and abs(corr[i][j]) > 0.3]
+    return "\n".join(lines)
+
+
+def load(folder: Path | None = None) -> Posterior | None:
+    """The posterior stored in calibration.json of ``folder`` (default: the data folder); None for a file
+    without one (older format) or no file."""
+    path = Path(folder or resources.assets_dir()) / "calibration.json"
+    if not path.exists():
+        return None
+    rec = json.loads(path.read_text()).get("uncertainty")
+    if rec is None:
+        return None
+    return Posterior(tuple(rec["keys"]), tuple(rec["estimate"]), tuple(rec["low"]), tuple(rec["high"]),
+                     tuple(tuple(row) for row in rec["cov_log"]))
