@@ -58,32 +58,30 @@ def _estimate():
 
 
 def test_simulation_based_check_on_a_linear_gaussian_stand_in():
-    """A synthetic "true stage" drawn from a posterior, its fit-set data generated (ln targets linear in the
-    unknowns' ln values, Gaussian misfit), the Laplace step of the calibration's code path repeated on it: the
-    true values fall inside their 90 % intervals at the rate the Student t with n - p degrees of freedom gives
-    (the Laplace interval uses the normal quantile with an estimated scale: P(|t_12| < 1.645) = 0.874)."""
+    """The calibration's code path (``jacobian``, ``record``, ``simulation_check``) on a stand-in stage whose ln
+    targets are linear in the unknowns' ln values with a Gaussian misfit, where the Laplace posterior is exact:
+    synthetic true stages drawn from the posterior, their data generated, the Laplace step repeated; the true
+    values fall inside their 90 % intervals at the rate the Student t with n - p degrees of freedom gives (the
+    normal quantile with an estimated scale: P(|t_12| < 1.645) = 0.874), within 3 binomial sd."""
     rng = np.random.default_rng(7)
-    n, p, sigma = 18, len(uncertainty.UNKNOWNS), 0.1
+    n, sigma = 18, 0.1
+    keys = [u.key for u in uncertainty.UNKNOWNS]
+    p = len(keys)
     x = rng.normal(size=(n, p))
     centre = np.log(list(_estimate().values()))
-    keys = [u.key for u in uncertainty.UNKNOWNS]
-    inside, trials = 0, 0
-    for repeat in range(60):
-        truth = centre + rng.normal(scale=0.05, size=p)
-        data = x @ truth + rng.normal(scale=sigma, size=n)
-        fit = np.linalg.lstsq(x, data, rcond=None)[0]  # the synthetic stage's calibration (the minimum)
-        values = dict(zip(keys, np.exp(fit)))
+    paper = x @ centre + rng.normal(scale=sigma, size=n)  # the "paper's" ln values
+    fit = np.linalg.lstsq(x, paper, rcond=None)[0]  # the stand-in's calibration: the least-squares minimum
 
-        def evaluate(v):
-            return [f"t{i}" for i in range(n)], x @ np.log([v[k] for k in keys]) - data
+    def evaluate(v):
+        return [f"t{i}" for i in range(n)], x @ np.log([v[k] for k in keys]) - paper
 
-        names, r0, jac = uncertainty.jacobian(values, evaluate, log=lambda msg: None)
-        sd = np.sqrt(np.diag(np.array(uncertainty.record(values, names, r0, jac)["cov_log"])))
-        z = stats.norm.ppf(0.95)
-        inside += int(np.sum(np.abs(truth - fit) <= z * sd))
-        trials += p
+    values = dict(zip(keys, np.exp(fit)))
+    rec = uncertainty.record(values, *uncertainty.jacobian(values, evaluate, log=lambda msg: None))
+    assert np.array(rec["jacobian_log"]) == pytest.approx(x, abs=1e-9)  # forward differences of a linear map
+    got = uncertainty.simulation_check(rec, evaluate, repeats=150, seed=11, log=lambda msg: None)
     rate = 2 * stats.t.cdf(stats.norm.ppf(0.95), n - p) - 1
-    assert abs(inside / trials - rate) < 3 * math.sqrt(rate * (1 - rate) / trials)
+    assert got["expected_rate"] == pytest.approx(rate)
+    assert abs(got["rate"] - rate) < 3 * math.sqrt(rate * (1 - rate) / got["checks"])
 
 
 def test_draws_respect_the_bounds_and_keep_the_correlation():

@@ -399,9 +399,14 @@ def cmd_export(args: argparse.Namespace) -> None:
 def cmd_calibrate(args: argparse.Namespace) -> None:
     from twin.outputs import out_folder
     from twin.studies.calibration import calibrate
-    from twin.studies.uncertainty import estimate
+    from twin.studies import uncertainty
     log = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
     folder = out_folder(args.out) if args.out else None
+    if args.check_uncertainty is not None:
+        if args.check_uncertainty < 1:
+            raise ConfigError(f"--check-uncertainty {args.check_uncertainty}: give at least 1 repeat")
+        print(json.dumps(uncertainty.check_stored(folder, args.check_uncertainty, log=log), indent=1))
+        return
     if not args.uncertainty_only:
         calibrate(folder, log=log)
-    estimate(folder, log=log)
+    uncertainty.estimate(folder, log=log)

@@ -48,9 +48,9 @@ def names() -> list[str]:
 
 
 def run_draws(posterior: uncertainty.Posterior, n: int, *, quick: bool, seed: int, overrides: dict[str, Any],
-              executor: Executor | None, workers: int | None, progress_enabled: bool
-              ) -> tuple[list[dict[str, ExperimentResult]], int]:
-    """Every experiment of ``names()`` at each of ``n`` draws of ``posterior`` (the user's ``overrides`` win
+              executor: Executor | None, workers: int | None, progress_enabled: bool,
+              only: dict[str, dict[str, Any]] | None = None) -> tuple[list[dict[str, ExperimentResult]], int]:
+    """Every experiment of ``names()`` (or of ``only``: name -> the experiment's options) at each of ``n`` draws of ``posterior`` (the user's ``overrides`` win
     over a draw: a value set by hand is not uncertain), through the sweep executor; progress and ETA on
     stderr. A draw whose closed loop diverges is rejected and replaced: the paper ran every one of these loops
     on the stage, so such a parameter set contradicts its data (the Laplace normal, symmetric in ln N, reaches
@@ -58,7 +58,8 @@ def run_draws(posterior: uncertainty.Posterior, n: int, *, quick: bool, seed: in
     number rejected."""
     if n < uncertainty.min_draws():
         raise ConfigError(f"--draws {n}: a 90 % interval needs at least {uncertainty.min_draws()} draws")
-    experiments, todo = registry.catalog(), names()
+    experiments = registry.catalog()
+    todo = only if only is not None else {name: {} for name in names()}
     out: list[dict[str, ExperimentResult]] = []
     rejected, start = 0, time.monotonic()
     with tempfile.TemporaryDirectory(prefix="twin-draws-") as tmp:  # the drawn half-gaps' force tables
@@ -72,7 +73,7 @@ def run_draws(posterior: uncertainty.Posterior, n: int, *, quick: bool, seed: in
                     context = Context(quick=quick, overrides={k: v for k, v in ov.items() if k not in exp.fixed},
                                       seed=seed, executor=executor, workers=workers, progress=Progress(
                                           f"uncertainty draw {d}/{n} {name}", enabled=progress_enabled))
-                    results[name] = exp(context)
+                    results[name] = exp(context, **todo[name])
             except ConfigError as exc:
                 if "diverged" not in str(exc):
                     raise
