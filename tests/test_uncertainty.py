@@ -129,3 +129,18 @@ def test_reproduce_refuses_too_few_draws_before_running(tmp_path):
 def test_the_report_says_the_intervals_are_unavailable():
     lines = intervals.render({"uncertainty": {"available": False, "reason": "calibration.json holds none"}})
     assert lines[0].startswith("Intervals unavailable")
+
+
+def test_the_report_counts_validation_targets_inside_their_intervals():
+    def row(freq, paper, lo, hi):
+        return {"amplitude_m": 0.5e-3, "frequency_hz": freq, "ecoil": False, "rmse_m": 1e-6, "paper_rmse_m": paper,
+                "rmse_m_p90": [lo, hi], "rmse_m_p90_params": [lo, hi], "rmse_m_p90_runs": None}
+    results = {"table1": {"rows": [row(5.0, 1.2e-6, 0.9e-6, 1.3e-6),  # validated, inside, width 0.4
+                                   row(10.0, 2e-6, 0.8e-6, 1.6e-6),  # validated, outside, width 0.8
+                                   row(1.0, 1e-6, 0.5e-6, 1.5e-6)]}}  # fitted: not counted
+    got = intervals.check(results)
+    assert got == {"validation_inside": 1, "validation_targets": 2, "median_relative_width": pytest.approx(0.6)}
+    results["uncertainty"] = {"available": True, "draws": 20, "method": "m", "rejected_diverged": 0,
+                              "elapsed_s": 1.0, "check": got}
+    text = "\n".join(intervals.render(results))
+    assert "1 of 2 targets inside" in text and text.count("**outside**") == 1 and text.count("| inside |") == 2

@@ -380,8 +380,9 @@ CALIBRATE_HELP = ("Calibrate, once and globally, what the paper leaves open: the
                   "ablation), the derivative filter N and the wires' hysteresis (a grid on Table 1's 1 Hz coil-only "
                   "rows, the resolution, the ablation and the identification), the asymmetry's knee current (a "
                   "grid on the same fit set); then measure the validation set "
-                  "(Table 1's 5 and 10 Hz coil-only rows, the step band). Writes force_constant.csv, calibrated.toml "
-                  "and calibration.json; about 16 minutes on 2 cores (docs/design.md, Calibration protocol).")
+                  "(Table 1's 5 and 10 Hz coil-only rows, the step band), and the unknowns' uncertainty (a Laplace "
+                  "posterior from the fit set, stored in calibration.json). Writes force_constant.csv, calibrated.toml "
+                  "and calibration.json; about 20 minutes on 2 cores (docs/design.md, Calibration protocol).")
 
 
 def build_parser() -> argparse.ArgumentParser:
