@@ -117,6 +117,8 @@ BAD = [
     (["analyze", "loop", "--quick", "--out", "{tmp}/afile"], ["afile is a file"]),
     (["compare", "default", "{tmp}/b.toml", "--out", "{tmp}/afile"], ["afile is a file"]),
     (["calibrate", "--out", "{tmp}/afile"], ["afile is a file"]),
+    (["calibrate", "--uncertainty-only", "--out", "{tmp}/new"], ["calibration.json does not exist"]),
+    (["calibrate", "--check-uncertainty", "3", "--out", "{tmp}/new"], ["holds no uncertainty"]),
     (["plot", "{tmp}/none.npz", "--out", "/missing/x.png"], ["/missing does not exist"]),
     (["reproduce", "--quick", "--out", "{tmp}/afile"], ["afile is a file"]),
     (["reproduce", "--quick", "--out", "/proc/x"], ["/proc/x: cannot write there"]),

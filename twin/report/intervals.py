@@ -28,7 +28,9 @@ from twin.studies import uncertainty
 
 EXPERIMENTS = ("table1", "step", "resolution", "gain-sweep", "random-path", "ablation", "phase-lag")
 METRICS = ("rmse_m", "maxe_m", "error_band_m", "resolution_m", "rmse_standstill_m", "rmse_transition_m")
-# measured: one draw of EXPERIMENTS on 2 idle cores (the full reproduce runs them in about 3.5 min, --quick 15 s)
+# estimated, not measured: one draw of EXPERIMENTS on 2 idle cores, from the reproduce they are most of (full
+# about 3.5 min, --quick about 15 s); on 2 cores shared with other work, table1's validation rows and the step
+# took 10 s per quick draw
 SECONDS_PER_DRAW = {False: 190.0, True: 13.0}
 DEFAULT_DRAWS = 20  # the fewest (19) plus one: the 90 % interval is then [x_(1), x_(20)] with coverage 19/21
 

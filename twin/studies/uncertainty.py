@@ -196,6 +196,8 @@ def estimate(folder: Path | None = None, *, log: Callable[[str], None] = print) 
     """Estimate the posterior at calibration.json's values in ``folder`` (default: the data folder) and store
     it there under "uncertainty"; returns the record. About 7 quick fit-set evaluations (4-8 min on 2 cores)."""
     path = Path(folder or resources.assets_dir()) / "calibration.json"
+    if not path.is_file():
+        raise ConfigError(f"{path} does not exist: run `twin calibrate` first")
     report = json.loads(path.read_text())
     values = calibrated_values(report)
     with tempfile.TemporaryDirectory(prefix="twin-uncertainty-") as tmp:
@@ -266,7 +268,7 @@ def check_stored(folder: Path | None, repeats: int, *, seed: int = 0, log: Calla
     """``simulation_check`` of the posterior in calibration.json of ``folder`` (default: the data folder) with
     the twin's quick fit set."""
     path = Path(folder or resources.assets_dir()) / "calibration.json"
-    rec = json.loads(path.read_text()).get("uncertainty")
+    rec = json.loads(path.read_text()).get("uncertainty") if path.is_file() else None
     if rec is None:
         raise ConfigError(f"{path} holds no uncertainty: run `twin calibrate --uncertainty-only` first")
     with tempfile.TemporaryDirectory(prefix="twin-check-") as tmp:
