@@ -10,9 +10,10 @@
 Behind it: DACs -> summing amplifier -> current drive -> coil current (``DriveLag``, the 5 kHz lag
 integrated exactly; each physics step's current is set by ``mjcb_control`` inside one ``mj_step`` per sample
 under ``coil_current_installed()``, else from Python step by step, bit for bit the same) -> Lorentz force
-(``mjcb_act_gain``) -> flexure mechanics and wires (a spring in the model, their Dahl hysteresis applied here
-once per sample) -> encoder. Disturbances d1-d7 (Sec. 3.3) are drawn from the run's one
-``numpy.random.Generator``; the same seed gives bit-identical runs. Saturations and encoder overspeed are
+(``mjcb_act_gain``) -> flexure mechanics and wires (a spring in the model, their Dahl hysteresis once per
+sample by ``mjcb_passive``, ``twin.plant.wire``, inside the one mj_step; its Python reference for a sample
+stepped outside ``wire_hysteresis_installed()``) -> encoder. Disturbances d1-d7 (Sec. 3.3) are drawn from the
+run's one ``numpy.random.Generator``; the same seed gives bit-identical runs. Saturations and encoder overspeed are
 recorded as events (onset time and number of samples).
 Scheduled faults (``twin.hardware.faults``) act here, where they would on the stage: on the count and the
 read head's alarm line (``encoder_alarm``), the DAC outputs, the drive and the head; each is an event
@@ -33,7 +34,7 @@ from twin.hardware.electronics import CurrentDriveModel, Dac, DriveLag, SummingA
 from twin.hardware.encoder import EncoderModel
 from twin.hardware.faults import Fault, FaultSchedule
 from twin.plant.model import StagePhysics, physics_steps_per_sample
-from twin.plant.wire import DahlHysteresis
+from twin.plant.wire import STATE_UPDATE, hysteresis_in_callback, wire_hysteresis_installed
 from twin.params import TwinParams
 
 NOISE_COLUMNS = ("d1", "d2_u1", "d2_u2", "d3", "d5", "d6", "d7")
@@ -96,9 +97,8 @@ class StageHardware:
             spread = d4.level * self.rng.standard_normal() if d4.level else 0.0  # no draw without a spread
             table[2 + n:] *= params.disturbances.force_gain + spread
         self.physics = StagePhysics(model)
-        mech = params.mechanics
-        self.wire = DahlHysteresis(mech.wire_hysteresis_N, mech.wire_hysteresis_length_m) \
-            if mech.wire_hysteresis_N > 0 else None
+        self._wires_hysteretic = params.mechanics.wire_hysteresis_N > 0  # then MuJoCo must run twin.plant.wire's
+        self._userdata = self.physics.data.userdata  # a view, fixed for the data's lifetime
         self.dac1 = Dac(params.dac, self.rng)
         self.dac2 = Dac(params.dac, self.rng)
         self.summer = SummingAmplifierModel(params.summing, summer_r2_ohm, self.rng)
@@ -159,6 +159,21 @@ class StageHardware:
             return ph.lorentz_force_N / i
         return force_constant(ph.model, ph.head_position_m, 0.0)
 
+    def _step_physics(self, current: float) -> None:
+        """The sample's physics steps for the held command ``current`` (A)."""
+        if stepped_in_c():  # one mj_step: coil_current.c sets each step's current from the lag's weights
+            self._coil_steps.step_sample(*self.drive_lag.hold(current))
+        else:  # the reference: the same currents set from Python, one step at a time while they settle
+            ph = self.physics
+            model, data, ctrl, a = ph.model, ph.data, ph.ctrl, ph.actuator
+            steps = self.drive_lag.substep_currents(current)
+            for applied in steps:
+                ctrl[a] = applied
+                mujoco.mj_step(model, data)
+            if len(steps) < self.substeps:
+                ctrl[a] = current
+                mujoco.mj_step(model, data, self.substeps - len(steps))
+
     def advance(self) -> None:
         """Run the electronics on the held codes and the physics for one controller sample."""
         d1, d2a, d2b, d3, d5, d6, d7 = self._noise_row()
@@ -180,19 +195,13 @@ class StageHardware:
             d5 += faults.head_force_N(t)
         else:
             current, limited = self.drive.current(vd, d3, back_emf)
-        wire = self.wire.force_on_head(ph.head_position_m) if self.wire is not None else 0.0
-        ph.xfrc_applied[ph.head_body, 0] = d5 + wire  # held over the sample, like d5
-        if stepped_in_c():  # one mj_step: coil_current.c sets each step's current from the lag's weights
-            self._coil_steps.step_sample(*self.drive_lag.hold(current))
-        else:  # the reference: the same currents set from Python, one step at a time while they settle
-            model, data, ctrl, a = ph.model, ph.data, ph.ctrl, ph.actuator
-            steps = self.drive_lag.substep_currents(current)
-            for applied in steps:
-                ctrl[a] = applied
-                mujoco.mj_step(model, data)
-            if len(steps) < self.substeps:
-                ctrl[a] = current
-                mujoco.mj_step(model, data, self.substeps - len(steps))
+        ph.xfrc_applied[ph.head_body, 0] = d5  # held over the sample
+        self._userdata[STATE_UPDATE] = 1.0  # the wires' force moves at the sample's first step, then holds
+        if self._wires_hysteretic and not hysteresis_in_callback():  # stepped outside Twin.run's callbacks
+            with wire_hysteresis_installed(compiled=False):
+                self._step_physics(current)
+        else:
+            self._step_physics(current)
         ph.sync()
         self.drive_voltage_V, self.commanded_current_A = vd, current
         self.sample += 1

@@ -28,6 +28,7 @@ from controllers.errors import ConfigError
 from twin.params import TwinParams
 from twin.plant.actuator import lorentz_gain_installed
 from twin.plant.coil_current import coil_current_installed
+from twin.plant.wire import wire_hysteresis_installed
 from twin.version import __version__
 
 MODEL_NAME = "StageTwin"  # also the FMU's modelIdentifier: the name of its binary
@@ -150,7 +151,8 @@ class StageTwin(Fmi2Slave):
             return self._refuse(f"doStep at t = {current_time:.9g} s refused: the FMU is at t = {now:.9g} s")
         codes = self._code("dac1_code", hw.dac1.scale), self._code("dac2_code", hw.dac2.scale)
         compiled = self._twin.compiled
-        with lorentz_gain_installed(compiled=compiled), coil_current_installed(compiled=compiled):
+        with lorentz_gain_installed(compiled=compiled), coil_current_installed(compiled=compiled), \
+                wire_hysteresis_installed(compiled=compiled):
             for _ in range(samples):  # run_closed_loop's sample: the codes written at t_k, then one sample
                 hw.write_dacs(*codes)
                 hw.advance()

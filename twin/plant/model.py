@@ -3,8 +3,9 @@ and read it back (modal frequencies, low-frequency m, c, k) from the compiled mo
 
 ``build_model(params, table)`` sets the masses and stiffnesses of ``twin.plant.mechanics.derive_chain``, the
 current limit, the physics timestep and the force-constant table (numeric ``kf_table``), reserves the numeric
-``drive_lag`` and the userdata the coil-current callback reads (``twin.plant.coil_current``), then compiles:
-the physical model, with the meshes, as any MuJoCo tool shows it. ``build_stepping_model`` compiles the model a
+``drive_lag`` and the userdata the coil-current and wire callbacks read (``twin.plant.coil_current``,
+``twin.plant.wire``), then compiles the physical model, with the meshes, as any MuJoCo tool shows it, and
+writes the wires' hysteresis into its numeric ``wire_dahl``. ``build_stepping_model`` compiles the model a
 run steps: the same dynamics without the 19 visual meshes and with contact and constraint off (nothing in
 this model can touch), and with the air damper's half-step of ``implicitfast`` taken out of the head's mass:
 
@@ -31,7 +32,7 @@ import numpy as np
 from controllers.errors import ConfigError
 from controllers.force_constant import ForceConstantTable
 from controllers.force_constant import table_vector
-from twin.plant import coil_current
+from twin.plant import coil_current, wire
 from twin.plant.actuator import TABLE_NAME
 from twin.plant.mechanics import derive_chain
 from twin import resources
@@ -111,12 +112,16 @@ def build_model(params: TwinParams, table: ForceConstantTable, *, path: Path | N
     # room for the drive lag's weights and each sample's state, read by coil_current.c (filled by StageHardware)
     substeps = physics_steps_per_sample(params.control.sample_time_s, mech.physics_timestep_s)
     spec.add_numeric(name=coil_current.NUMERIC_NAME, size=coil_current.numeric_size(substeps))
-    spec.nuserdata = coil_current.STATE_SIZE
+    spec.add_numeric(name=wire.NUMERIC_NAME, size=wire.NUMERIC_SIZE)  # filled below, once the indices exist
+    spec.nuserdata = wire.STATE_END  # the coil current's sample, then the wires' Dahl state
     try:
-        return spec.compile()
+        model = spec.compile()
     except ValueError as exc:
         reason = "; ".join(line.strip() for line in str(exc).splitlines() if line.strip())  # the error: one line
         raise ConfigError(f"{path}: MuJoCo could not compile the model: {reason}") from None
+    wire.wire_numeric(model)[:] = [model.actuator_trnid[model.actuator("coil").id, 0], model.body("head").id,
+                                   mech.wire_hysteresis_N, mech.wire_hysteresis_length_m]
+    return model
 
 
 def tendon_jacobian(model: mujoco.MjModel, tendon: int = 0) -> np.ndarray:

@@ -3,9 +3,9 @@
 A ``Twin`` holds one parameter set (``TwinParams.default()`` plus overrides by keyword or TOML file),
 the plant's force-constant table and the compiled MuJoCo model. ``run`` takes a ``Scenario`` (or builds
 one from its keywords), builds fresh hardware (one seeded generator) and a fresh controller, runs the
-sampled loop with MuJoCo's callbacks installed (``lorentz_gain_installed()``, ``coil_current_installed()``)
-and returns the trace with RMSE/MAXE over the window after the start-up transient. A scenario's parameter
-overrides run on a variant of the twin, compiled once and kept (``Twin.variant``).
+sampled loop with MuJoCo's callbacks installed (``lorentz_gain_installed()``, ``coil_current_installed()``,
+``wire_hysteresis_installed()``) and returns the trace with RMSE/MAXE over the window after the start-up
+transient. A scenario's parameter overrides run on a variant of the twin, compiled once and kept (``Twin.variant``).
 
     >>> from twin import Twin, Sine
     >>> result = Twin().run(Sine(amplitude=0.5e-3, frequency=1.0), duration=3.0, ecoil=True)
@@ -34,6 +34,7 @@ from controllers.safety import SafetyLimits, SafetyMonitor, SafetyTrip
 from controllers.zpetc import ZpetcController
 from twin.plant.actuator import lorentz_gain_installed
 from twin.plant.coil_current import coil_current_installed
+from twin.plant.wire import wire_hysteresis_installed
 from twin.hardware.stage_hardware import Event, StageHardware
 from twin.sim.loop import LOST_TRACKING_M, Metrics, Observer, Trace, metrics, run_closed_loop
 from twin.plant.model import build_model, build_stepping_model
@@ -116,9 +117,9 @@ class Twin:
 
     def __init__(self, params: TwinParams | None = None, *, toml: str | Path | None = None,
                  compiled: bool = True, **overrides: Any) -> None:
-        """``compiled=False`` runs the Python references of the C callbacks, the Lorentz gain and the coil current
-        of each physics step (the same results, bit for bit, up to the last sample of a run that diverges inside
-        MuJoCo; slower)."""
+        """``compiled=False`` runs the Python references of the C callbacks, the Lorentz gain, the coil current
+        and the wires' hysteresis of each physics step (the same results, bit for bit, up to the last sample of a
+        run that diverges inside MuJoCo; slower)."""
         self.compiled = compiled
         base = params if params is not None else (TwinParams.from_toml(toml) if toml else TwinParams.default())
         self.params = base.with_overrides(**overrides) if overrides else base
@@ -177,8 +178,10 @@ class Twin:
 
     @contextmanager
     def _callbacks(self) -> Iterator[None]:
-        """MuJoCo's callbacks for a run: the Lorentz gain and the coil current of each physics step."""
-        with lorentz_gain_installed(compiled=self.compiled), coil_current_installed(compiled=self.compiled):
+        """MuJoCo's callbacks for a run: the Lorentz gain, the coil current and the wires' hysteresis of each
+        physics step."""
+        with lorentz_gain_installed(compiled=self.compiled), coil_current_installed(compiled=self.compiled), \
+                wire_hysteresis_installed(compiled=self.compiled):
             yield
 
     def safety_monitor(self, config: StageControllerConfig) -> SafetyMonitor:
