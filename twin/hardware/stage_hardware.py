@@ -60,21 +60,21 @@ class EventLog:
     """Episodes per kind; consecutive samples of the same kind extend one episode."""
 
     events: list[Event] = field(default_factory=list)
-    _open: dict[str, Event] = field(default_factory=dict)
+    ongoing: dict[str, Event] = field(default_factory=dict)  # the episodes the last sample extended, by kind
 
     def mark(self, kind: str, active: bool, time_s: float) -> None:
-        if not active and not self._open:
+        if not active and not self.ongoing:
             return
-        ev = self._open.get(kind)
+        ev = self.ongoing.get(kind)
         if active:
             if ev is None:
                 ev = Event(kind, time_s)
                 self.events.append(ev)
-                self._open[kind] = ev
+                self.ongoing[kind] = ev
             else:
                 ev.samples += 1
         elif ev is not None:
-            del self._open[kind]
+            del self.ongoing[kind]
 
 
 class StageHardware:
@@ -120,6 +120,7 @@ class StageHardware:
         self.commanded_current_A = 0.0
         self.saturated = False  # the last sample hit a limit: a DAC's end code, a rail, the drive's, the encoder's
         self.faults = FaultSchedule(tuple(faults), ts)
+        self._faulty = bool(self.faults)  # fixed for the run: the per-sample checks read a bool, not __bool__
         self.encoder_alarm = False  # the read head's alarm line, as the card reads it with the count
         self._noise: list[list[float]] = []
 
@@ -135,7 +136,7 @@ class StageHardware:
     def read_encoder(self) -> int:
         """Encoder count at the present sample (``encoder_alarm`` is the alarm line at the same sample)."""
         count = self.encoder.count(self.physics.scale_position_m)
-        if self.faults:
+        if self._faulty:
             count = self.faults.encoder(count, self.time_s)
             self.encoder_alarm = self.faults.alarm
         return count
@@ -177,9 +178,9 @@ class StageHardware:
     def advance(self) -> None:
         """Run the electronics on the held codes and the physics for one controller sample."""
         d1, d2a, d2b, d3, d5, d6, d7 = self._noise_row()
-        t = self.time_s
-        faults = self.faults
-        if faults:
+        t = self.sample * self.sample_time_s
+        faulty, faults = self._faulty, self.faults
+        if faulty:
             self.codes = faults.codes(self.codes, self._held_codes, t)
             self._held_codes = self.codes
         v1, clip1 = self.dac1.volts(self.codes[0])
@@ -187,7 +188,7 @@ class StageHardware:
         vd, rail = self.summer.drive_voltage(v1 + d1, v2 + d6, d2a, d2b, d7)
         ph = self.physics
         back_emf = self._force_constant() * ph.head_velocity_m_per_s
-        if faults:
+        if faulty:
             current, limited = self.drive.current(vd, d3, back_emf, faults.compliance_voltage_V(
                 t, self.params.drive.compliance_voltage_V))
             if faults.coil_open(t):  # the drive's output runs to its compliance and no current flows
@@ -208,12 +209,13 @@ class StageHardware:
         overspeed = self.encoder.overspeed(ph.head_velocity_m_per_s)
         self.saturated = clip1 or clip2 or rail or limited or overspeed
         ev = self.events
-        ev.mark("dac1_clip", clip1, t)
-        ev.mark("dac2_clip", clip2, t)
-        ev.mark("summer_rail", rail, t)
-        ev.mark("drive_limit", limited, t)
-        ev.mark("encoder_overspeed", overspeed, self.time_s)
-        if faults:
+        if self.saturated or ev.ongoing:  # else no episode starts or ends: the common sample marks nothing
+            ev.mark("dac1_clip", clip1, t)
+            ev.mark("dac2_clip", clip2, t)
+            ev.mark("summer_rail", rail, t)
+            ev.mark("drive_limit", limited, t)
+            ev.mark("encoder_overspeed", overspeed, self.time_s)
+        if faulty:
             acting = faults.active_kinds(t)
             for kind in faults.kinds:
                 ev.mark(f"fault_{kind}", kind in acting, t)
