@@ -12,13 +12,18 @@
 (g) dask_over_pool: the 8-run sweep of (d) on a running 2-worker Dask ``LocalCluster`` (loopback, one thread per
     worker; started before the timing, as a cluster is running before a study is sent) over the 2-worker pool;
 (h) monte_carlo_runs_per_minute: a Monte Carlo study of 3 s runs (the default tolerances) on 2 workers;
+    ``monte_carlo_over_raw``: its wall time per simulated second per worker over (a)'s raw stepping per
+    simulated second (1 would be a pool that costs nothing beyond MuJoCo); ``monte_carlo_peak_pss_mb``: the
+    peak proportional set size (Linux PSS: shared pages split among their sharers) of this process and all
+    its descendants during the study, sampled every 50 ms (the figure a 2-worker study costs a machine);
 (i) loop_parts_us_per_sample: where (b)'s time goes, one run with a timer around each part (the timers' own
     cost, about 1 us per sample, lands in the parts): the physics (MuJoCo's steps of the lean model with the
     Lorentz callback), the rest of ``StageHardware.advance`` (electronics, drive lag, wires, events), the
     controller's ``step`` and the loop itself (encoder read, trace, checks).
 (a), (b) and (c) are timed in turn in each of ``--repeat`` rounds; each ratio is the median of the rounds'
 ratios, each time the median of the rounds. Ratios are what compare across machines; absolute
-times vary with the machine and its load. ``--json`` prints one JSON object.
+times vary with the machine and its load. ``--json`` prints one JSON object; ``--compare BASELINE.json`` (a former ``--json`` output) also prints each
+key's change against it, so that a change that slows the loop is seen before it lands.
 """
 from __future__ import annotations
 
@@ -30,6 +35,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 
 import mujoco
@@ -92,15 +98,68 @@ def sweep_time(workers: int, executor=None) -> float:
     return elapsed
 
 
-def monte_carlo_rate(runs: int) -> float:
-    """Runs per minute of a Monte Carlo study of ``runs`` 3 s runs on 2 workers."""
+def monte_carlo_rate(runs: int) -> tuple[float, float, float]:
+    """(runs per minute, wall seconds per simulated second per worker, peak PSS MB) of a Monte Carlo study of
+    ``runs`` 3 s runs on 2 workers."""
     from twin.experiments.catalog import Context
     from twin.experiments.monte_carlo import EXPERIMENT as monte_carlo
-    t0 = time.perf_counter()
-    result = monte_carlo(Context(workers=2), runs=runs)
-    elapsed = time.perf_counter() - t0
+    from twin.studies.compare import trajectory_for
+    _, duration_s, _ = trajectory_for("sine", None)
+    with PeakPss() as pss:
+        t0 = time.perf_counter()
+        result = monte_carlo(Context(workers=2), runs=runs)
+        elapsed = time.perf_counter() - t0
     assert result.data["runs"] == runs
-    return 60.0 * runs / elapsed
+    return 60.0 * runs / elapsed, elapsed / (runs * duration_s / 2), pss.peak_mb
+
+
+def _pss_kb(pid: int) -> int:
+    """Pss of one process (kB) from /proc/PID/smaps_rollup; 0 once it has gone."""
+    try:
+        with open(f"/proc/{pid}/smaps_rollup") as f:
+            return next(int(line.split()[1]) for line in f if line.startswith("Pss:"))
+    except (OSError, StopIteration):
+        return 0
+
+
+def _descendants(pid: int) -> list[int]:
+    """``pid``'s children, grandchildren, ... (the pool's workers, their resource trackers)."""
+    found, todo = [], [pid]
+    while todo:
+        parent = todo.pop()
+        try:
+            with open(f"/proc/{parent}/task/{parent}/children") as f:
+                kids = [int(c) for c in f.read().split()]
+        except OSError:
+            kids = []
+        found += kids
+        todo += kids
+    return found
+
+
+class PeakPss:
+    """The peak summed PSS (MB) of this process and its descendants while the block runs, sampled in a thread."""
+
+    PERIOD_S = 0.05
+
+    def __enter__(self) -> "PeakPss":
+        self.peak_mb = 0.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._sample, daemon=True)
+        self._thread.start()
+        return self
+
+    def _sample(self) -> None:
+        me = os.getpid()
+        while True:
+            total_kb = sum(_pss_kb(p) for p in [me, *_descendants(me)])
+            self.peak_mb = max(self.peak_mb, total_kb / 1024.0)
+            if self._stop.wait(self.PERIOD_S):
+                return
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
 
 
 def dask_ratios(repeat: int) -> list[float]:
@@ -162,7 +221,12 @@ def main() -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--repeat", type=int, default=5, help="repetitions per timing (median), default 5")
     parser.add_argument("--mc-runs", type=int, default=40, help="runs of the timed Monte Carlo study, default 40")
+    parser.add_argument("--compare", metavar="BASELINE.json", help="a former --json output: print each key's change")
     args = parser.parse_args()
+    baseline = None
+    if args.compare:
+        with open(args.compare) as f:
+            baseline = json.load(f)
     from twin import Twin
     twin = Twin()
     closed_loop(twin, 0.2)  # warm-up: imports, the compiled callback, caches
@@ -189,7 +253,9 @@ def main() -> None:
     parts = loop_parts(twin, SIM_S)
     memory = peak_memory_mb()
     dask_over_pool = statistics.median(dask_ratios(args.repeat))
-    mc_rate = statistics.median(monte_carlo_rate(args.mc_runs) for _ in range(max(1, args.repeat // 2)))
+    studies = [monte_carlo_rate(args.mc_runs) for _ in range(max(1, args.repeat // 2))]
+    mc_rate = statistics.median(s[0] for s in studies)
+    raw_per_sim_s = raw / SIM_S
     sim_ms = SIM_S * 1e3
     result = {
         "cores": os.cpu_count(),
@@ -208,31 +274,60 @@ def main() -> None:
         "dask_over_pool": dask_over_pool,
         "monte_carlo_runs_per_minute": mc_rate,
         "monte_carlo_runs": args.mc_runs,
+        "monte_carlo_over_raw": statistics.median(s[1] for s in studies) / raw_per_sim_s,
+        "monte_carlo_peak_pss_mb": max(s[2] for s in studies),
         "loop_parts_us_per_sample": parts,
         "repeat": args.repeat,
     }
     if args.json:
         print(json.dumps(result))
-        return
-    rows = [("cores", f"{result['cores']}"),
-            ("(a) raw MuJoCo stepping", f"{result['raw_us_per_sim_ms']:.1f} us per simulated ms"),
-            ("(b) closed loop, e-coil on", f"{result['us_per_sim_ms']:.1f} us per simulated ms, "
-                                           f"real-time factor {result['realtime_factor']:.1f}"),
-            ("(c) closed loop + Rerun to .rrd", f"{result['rerun_us_per_sim_ms']:.1f} us per simulated ms"),
-            ("(b) / (a)", f"{result['loop_over_raw']:.2f}   (target <= 1.5, never above 2.0)"),
-            ("lean / full model stepping", f"{result['lean_over_full_step']:.2f}   (target <= 0.8)"),
-            ("(c) / (b)", f"{result['rerun_over_loop']:.2f}   (target <= 1.1)"),
-            ("(d) sweep of 8 runs, 1 / 2 workers", f"{sweep1:.2f} s / {sweep2:.2f} s, speedup "
-                                                    f"{result['sweep_speedup_2_workers']:.2f} (target >= 1.8)"),
-            ("(e) peak memory, 60 s run + trace", f"{memory:.0f} MB   (target <= 100)"),
-            ("(f) one ILC trial / one PID run", f"{result['ilc_trial_over_pid']:.2f}   (target <= 1.1)"),
-            ("(g) sweep on Dask / on the pool", f"{result['dask_over_pool']:.2f}   (target <= 1.15)"),
-            ("(h) Monte Carlo, 3 s runs, 2 workers", f"{mc_rate:.0f} runs per minute"),
-            ("(i) one sample of (b), us", ", ".join(f"{k} {v:.1f}" for k, v in parts.items())
-             + f"; (a) {result['raw_us_per_sim_ms']:.1f}")]
+    else:
+        print_table(result)
+    if baseline is not None:
+        print_comparison(baseline, result, sys.stdout if not args.json else sys.stderr)
+
+
+TARGETS = {"loop_over_raw": "<= 1.2", "rerun_over_loop": "<= 1.05", "sweep_speedup_2_workers": ">= 1.9",
+           "monte_carlo_over_raw": "<= 1.4", "monte_carlo_peak_pss_mb": "<= 400", "peak_memory_mb": "<= 100",
+           "ilc_trial_over_pid": "<= 1.1", "dask_over_pool": "<= 1.15", "lean_over_full_step": "<= 0.8"}
+
+
+def print_table(result: dict) -> None:
+    """The short table ``make bench`` prints: the issue's ratios with their targets, then where a sample goes."""
+    rows = [("raw MuJoCo stepping", f"{result['raw_us_per_sim_ms']:.1f} us per simulated ms"),
+            ("closed loop, e-coil on", f"{result['us_per_sim_ms']:.1f} us per simulated ms, "
+                                       f"real-time factor {result['realtime_factor']:.1f}")]
+    rows += [(key, f"{result[key]:.2f}   (target {target})") for key, target in TARGETS.items() if key in result]
+    rows += [("Monte Carlo, 3 s runs, 2 workers", f"{result['monte_carlo_runs_per_minute']:.0f} runs per minute"),
+             ("one sample of the loop, us", ", ".join(f"{k} {v:.1f}"
+                                                      for k, v in result["loop_parts_us_per_sample"].items()))]
     width = max(len(r[0]) for r in rows)
     for name, value in rows:
         print(f"{name:{width}s}  {value}")
+
+
+def _flat(result: dict, prefix: str = "") -> dict[str, float]:
+    out = {}
+    for key, value in result.items():
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{prefix}{key}."))
+        elif isinstance(value, (int, float)) and not isinstance(value, bool):
+            out[prefix + key] = float(value)
+    return out
+
+
+def print_comparison(baseline: dict, result: dict, out) -> None:
+    """Each numeric key's baseline, new value and relative change; keys only one side has are named."""
+    old, new = _flat(baseline), _flat(result)
+    width = max(len(k) for k in {*old, *new})
+    print(f"{'key':{width}s}  {'baseline':>12s}  {'now':>12s}  change", file=out)
+    for key in sorted({*old, *new}):
+        if key not in old or key not in new:
+            print(f"{key:{width}s}  {'only ' + ('now' if key in new else 'in the baseline')}", file=out)
+            continue
+        a, b = old[key], new[key]
+        change = f"{(b - a) / abs(a) * 100:+.1f} %" if a else ("=" if b == a else "new from 0")
+        print(f"{key:{width}s}  {a:12.4g}  {b:12.4g}  {change}", file=out)
 
 
 if __name__ == "__main__":
