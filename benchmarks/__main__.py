@@ -22,8 +22,9 @@
     controller's ``step`` and the loop itself (encoder read, trace, checks).
 (a), (b) and (c) are timed in turn in each of ``--repeat`` rounds; each ratio is the median of the rounds'
 ratios, each time the median of the rounds. Ratios are what compare across machines; absolute
-times vary with the machine and its load. ``--json`` prints one JSON object; ``--compare BASELINE.json`` (a former ``--json`` output) also prints each
-key's change against it, so that a change that slows the loop is seen before it lands.
+times vary with the machine and its load. ``--json`` prints one JSON object; ``--compare BASELINE.json`` (a
+former ``--json`` output) also prints each key's change against it, so that a change that slows the loop is
+seen before it lands.
 """
 from __future__ import annotations
 
