@@ -10,9 +10,10 @@
 Behind it: DACs -> summing amplifier -> current drive -> coil current (``DriveLag``, the 5 kHz lag
 integrated exactly; each physics step's current is set by ``mjcb_control`` inside one ``mj_step`` per sample
 under ``coil_current_installed()``, else from Python step by step, bit for bit the same) -> Lorentz force
-(``mjcb_act_gain``) -> flexure mechanics and wires (a spring in the model, their Dahl hysteresis applied here
-once per sample) -> encoder. Disturbances d1-d7 (Sec. 3.3) are drawn from the run's one
-``numpy.random.Generator``; the same seed gives bit-identical runs. Saturations and encoder overspeed are
+(``mjcb_act_gain``) -> flexure mechanics and wires (a spring in the model, their Dahl hysteresis once per
+sample by ``mjcb_passive``, ``twin.plant.wire``, inside the one mj_step; its Python reference for a sample
+stepped outside ``wire_hysteresis_installed()``) -> encoder. Disturbances d1-d7 (Sec. 3.3) are drawn from the
+run's one ``numpy.random.Generator``; the same seed gives bit-identical runs. Saturations and encoder overspeed are
 recorded as events (onset time and number of samples).
 Scheduled faults (``twin.hardware.faults``) act here, where they would on the stage: on the count and the
 read head's alarm line (``encoder_alarm``), the DAC outputs, the drive and the head; each is an event
@@ -34,7 +35,7 @@ from twin.hardware.encoder import EncoderModel
 from twin.hardware.faults import Fault, FaultSchedule
 from twin.hardware.micro_coil import MicroCoilDrive
 from twin.plant.model import StagePhysics, physics_steps_per_sample
-from twin.plant.wire import DahlHysteresis
+from twin.plant.wire import STATE_UPDATE, hysteresis_in_callback, wire_hysteresis_installed
 from twin.params import TwinParams
 
 NOISE_COLUMNS = ("d1", "d2_u1", "d2_u2", "d3", "d5", "d6", "d7")
@@ -60,21 +61,21 @@ class EventLog:
     """Episodes per kind; consecutive samples of the same kind extend one episode."""
 
     events: list[Event] = field(default_factory=list)
-    _open: dict[str, Event] = field(default_factory=dict)
+    ongoing: dict[str, Event] = field(default_factory=dict)  # the episodes the last sample extended, by kind
 
     def mark(self, kind: str, active: bool, time_s: float) -> None:
-        if not active and not self._open:
+        if not active and not self.ongoing:
             return
-        ev = self._open.get(kind)
+        ev = self.ongoing.get(kind)
         if active:
             if ev is None:
                 ev = Event(kind, time_s)
                 self.events.append(ev)
-                self._open[kind] = ev
+                self.ongoing[kind] = ev
             else:
                 ev.samples += 1
         elif ev is not None:
-            del self._open[kind]
+            del self.ongoing[kind]
 
 
 class StageHardware:
@@ -97,9 +98,8 @@ class StageHardware:
             spread = d4.level * self.rng.standard_normal() if d4.level else 0.0  # no draw without a spread
             table[2 + n:] *= params.disturbances.force_gain + spread
         self.physics = StagePhysics(model)
-        mech = params.mechanics
-        self.wire = DahlHysteresis(mech.wire_hysteresis_N, mech.wire_hysteresis_length_m) \
-            if mech.wire_hysteresis_N > 0 else None
+        self._wires_hysteretic = params.mechanics.wire_hysteresis_N > 0  # then MuJoCo must run twin.plant.wire's
+        self._userdata = self.physics.data.userdata  # a view, fixed for the data's lifetime
         self.dac1 = Dac(params.dac, self.rng)
         self.dac2 = Dac(params.dac, self.rng, bits=params.dac.dac2_bits)
         # DAC2 wired to a micro coil's own drive instead of the summer (off by default); its drive's noise has
@@ -125,6 +125,7 @@ class StageHardware:
         self.commanded_current_A = 0.0
         self.saturated = False  # the last sample hit a limit: a DAC's end code, a rail, the drive's, the encoder's
         self.faults = FaultSchedule(tuple(faults), ts)
+        self._faulty = bool(self.faults)  # fixed for the run: the per-sample checks read a bool, not __bool__
         self.encoder_alarm = False  # the read head's alarm line, as the card reads it with the count
         self._noise: list[list[float]] = []
 
@@ -140,7 +141,7 @@ class StageHardware:
     def read_encoder(self) -> int:
         """Encoder count at the present sample (``encoder_alarm`` is the alarm line at the same sample)."""
         count = self.encoder.count(self.physics.scale_position_m)
-        if self.faults:
+        if self._faulty:
             count = self.faults.encoder(count, self.time_s)
             self.encoder_alarm = self.faults.alarm
         return count
@@ -164,12 +165,27 @@ class StageHardware:
             return ph.lorentz_force_N / i
         return force_constant(ph.model, ph.head_position_m, 0.0)
 
+    def _step_physics(self, current: float) -> None:
+        """The sample's physics steps for the held command ``current`` (A)."""
+        if stepped_in_c():  # one mj_step: coil_current.c sets each step's current from the lag's weights
+            self._coil_steps.step_sample(*self.drive_lag.hold(current))
+        else:  # the reference: the same currents set from Python, one step at a time while they settle
+            ph = self.physics
+            model, data, ctrl, a = ph.model, ph.data, ph.ctrl, ph.actuator
+            steps = self.drive_lag.substep_currents(current)
+            for applied in steps:
+                ctrl[a] = applied
+                mujoco.mj_step(model, data)
+            if len(steps) < self.substeps:
+                ctrl[a] = current
+                mujoco.mj_step(model, data, self.substeps - len(steps))
+
     def advance(self) -> None:
         """Run the electronics on the held codes and the physics for one controller sample."""
         d1, d2a, d2b, d3, d5, d6, d7 = self._noise_row()
-        t = self.time_s
-        faults = self.faults
-        if faults:
+        t = self.sample * self.sample_time_s
+        faulty, faults = self._faulty, self.faults
+        if faulty:
             self.codes = faults.codes(self.codes, self._held_codes, t)
             self._held_codes = self.codes
         v1, clip1 = self.dac1.volts(self.codes[0])
@@ -184,7 +200,7 @@ class StageHardware:
             v2 = d6 = 0.0  # the summer's DAC2 input is unconnected
         vd, rail = self.summer.drive_voltage(v1 + d1, v2 + d6, d2a, d2b, d7)
         back_emf = self._force_constant() * ph.head_velocity_m_per_s
-        if faults:
+        if faulty:
             current, limited = self.drive.current(vd, d3, back_emf, faults.compliance_voltage_V(
                 t, self.params.drive.compliance_voltage_V))
             if faults.coil_open(t):  # the drive's output runs to its compliance and no current flows
@@ -192,31 +208,26 @@ class StageHardware:
             d5 += faults.head_force_N(t)
         else:
             current, limited = self.drive.current(vd, d3, back_emf)
-        wire = self.wire.force_on_head(ph.head_position_m) if self.wire is not None else 0.0
-        ph.xfrc_applied[ph.head_body, 0] = d5 + wire + micro_N  # held over the sample, like d5
-        if stepped_in_c():  # one mj_step: coil_current.c sets each step's current from the lag's weights
-            self._coil_steps.step_sample(*self.drive_lag.hold(current))
-        else:  # the reference: the same currents set from Python, one step at a time while they settle
-            model, data, ctrl, a = ph.model, ph.data, ph.ctrl, ph.actuator
-            steps = self.drive_lag.substep_currents(current)
-            for applied in steps:
-                ctrl[a] = applied
-                mujoco.mj_step(model, data)
-            if len(steps) < self.substeps:
-                ctrl[a] = current
-                mujoco.mj_step(model, data, self.substeps - len(steps))
+        ph.xfrc_applied[ph.head_body, 0] = d5 + micro_N  # held over the sample
+        self._userdata[STATE_UPDATE] = 1.0  # the wires' force moves at the sample's first step, then holds
+        if self._wires_hysteretic and not hysteresis_in_callback():  # stepped outside Twin.run's callbacks
+            with wire_hysteresis_installed(compiled=False):
+                self._step_physics(current)
+        else:
+            self._step_physics(current)
         ph.sync()
         self.drive_voltage_V, self.commanded_current_A = vd, current
         self.sample += 1
         overspeed = self.encoder.overspeed(ph.head_velocity_m_per_s)
         self.saturated = clip1 or clip2 or rail or limited or overspeed
         ev = self.events
-        ev.mark("dac1_clip", clip1, t)
-        ev.mark("dac2_clip", clip2, t)
-        ev.mark("summer_rail", rail, t)
-        ev.mark("drive_limit", limited, t)
-        ev.mark("encoder_overspeed", overspeed, self.time_s)
-        if faults:
+        if self.saturated or ev.ongoing:  # else no episode starts or ends: the common sample marks nothing
+            ev.mark("dac1_clip", clip1, t)
+            ev.mark("dac2_clip", clip2, t)
+            ev.mark("summer_rail", rail, t)
+            ev.mark("drive_limit", limited, t)
+            ev.mark("encoder_overspeed", overspeed, self.time_s)
+        if faulty:
             acting = faults.active_kinds(t)
             for kind in faults.kinds:
                 ev.mark(f"fault_{kind}", kind in acting, t)
