@@ -36,11 +36,11 @@ def test_too_short_a_ramp_in_is_refused_and_the_suggested_one_passes():
     # hand estimate: the blend's 1.875 (offset + amplitude) / T plus the sine's own 2 pi f A must stay below 0.065 m/s
     estimate = 1.875 * 4.5e-3 / (0.065 - 2 * np.pi * 0.5e-3)
     assert 0.8 * estimate < suggested < 1.2 * estimate
-    sine.with_ramp_in(suggested).validate(3.0, stroke_m=5e-3, max_speed_m_per_s=0.065)
+    sine.with_ramp_in(suggested).validate(3.0, stroke_m=5e-3, max_speed_m_per_s=0.065, sample_time_s=1e-3)
     with pytest.raises(ConfigError):
-        sine.with_ramp_in(0.9 * suggested).validate(3.0, stroke_m=5e-3, max_speed_m_per_s=0.065)
+        sine.with_ramp_in(0.9 * suggested).validate(3.0, stroke_m=5e-3, max_speed_m_per_s=0.065, sample_time_s=1e-3)
     with pytest.raises(ConfigError, match="shorter than the run"):
-        sine.with_ramp_in(3.0).validate(3.0, stroke_m=5e-3, max_speed_m_per_s=0.065)
+        sine.with_ramp_in(3.0).validate(3.0, stroke_m=5e-3, max_speed_m_per_s=0.065, sample_time_s=1e-3)
     with pytest.raises(ConfigError, match="ramp-in"):
         RampIn(sine, 0.0)
 

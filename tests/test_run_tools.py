@@ -25,7 +25,7 @@ def test_trace_files_round_trip_exactly_with_the_settings(result, tmp_path, suff
     for f in fields(Trace):
         a, b = getattr(result.trace, f.name), getattr(trace, f.name)
         assert a.dtype.kind == b.dtype.kind and np.array_equal(a, b), f.name
-    assert settings == json.loads(json.dumps(result.to_json()))
+    assert settings == json.loads(json.dumps(result.trace_settings()))
     assert settings["kp"] == 15.0 and settings["window_start_s"] == pytest.approx(0.3)
 
 

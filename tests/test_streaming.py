@@ -152,14 +152,14 @@ def test_a_viewer_gone_at_the_end_costs_a_warning_not_the_result(twin, capsys):
     assert "twin: warning: the recording did not reach every sink" in capsys.readouterr().err
 
 
-def test_no_rerun_flag_streams_nothing(twin):
+def test_no_rerun_flag_streams_nothing(twin, tmp_path):
     from twin.cli import build_parser
     from twin.viz.streaming import rerun_target
     from twin.viz.streaming import run_stream
     plain = rerun_target(build_parser().parse_args(["run", "sine"]))
     with run_stream(plain, "run sine", twin.params, twin.model) as observers:
         assert observers == ()
-    saving = rerun_target(build_parser().parse_args(["run", "sine", "--save", "/dev/null"]))
+    saving = rerun_target(build_parser().parse_args(["run", "sine", "--save", str(tmp_path / "run.rrd")]))
     with run_stream(saving, "run sine", twin.params, twin.model) as observers:
         assert len(observers) == 1
 
