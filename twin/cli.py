@@ -253,7 +253,7 @@ def _add_tools(sub, commands) -> None:
                      help="shorter runs: about 15 s on 2 cores, against about 3.5 minutes for the full run")
     rep.add_argument("--design", action="store_true",
                      help="add the design-claim studies (dac2-bits, single-dac, drive-deadband, micro-coil, "
-                          "coil-heating; issue 28), left out by default to keep the report affordable: they "
+                          "coil-heating), left out by default to keep the report affordable: they "
                           "add about 7 minutes on 2 cores (estimated from their runs' costs), under a minute with "
                           "--quick")
     _add_folder_outputs(rep, "output folder (default out/quick or out/full), replaced when the new report is "

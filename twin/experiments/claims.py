@@ -1,4 +1,4 @@
-"""Shared scaffolding of the design-claim studies (issue 28: dac2-bits, single-dac, drive-deadband, micro-coil):
+"""Shared scaffolding of the design-claim studies (dac2-bits, single-dac, drive-deadband, micro-coil):
 a grid of hardware *cells* (each a set of parameter overrides and a configuration), each measured on the
 resolution's staircases and on Table 1 sines, at the code phases of the cell's own DAC1 (m offsets over one code).
 
