@@ -27,6 +27,9 @@ from pathlib import Path
 from typing import Callable, Iterator
 
 import mujoco
+import numpy as np
+
+from controllers.errors import ConfigError
 
 # no fused multiply-adds: on CPUs with FMA they would round differently from the Python reference
 CFLAGS = ["-O2", "-ffp-contract=off", "-shared", "-fPIC"]
@@ -97,3 +100,14 @@ class GlobalCallback:
                 if self._depth == 0:
                     self._set(self._previous)
                     self._previous = self.current = None
+
+
+def named_numeric(model: mujoco.MjModel, name: str) -> np.ndarray:
+    """The numeric ``name`` of ``model`` (a view into its data) that a callback reads; refuses a model without it."""
+    try:
+        numeric = model.numeric(name)
+    except KeyError:
+        raise ConfigError(f"the model has no numeric {name!r}: not a model built by "
+                          "twin.plant.model.build_model") from None
+    adr, size = model.numeric_adr[numeric.id], model.numeric_size[numeric.id]
+    return model.numeric_data[adr:adr + size]

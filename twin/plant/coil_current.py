@@ -36,7 +36,7 @@ import mujoco
 import numpy as np
 
 from controllers.errors import ConfigError
-from twin.plant.callbacks import GlobalCallback, compiled_callback
+from twin.plant.callbacks import GlobalCallback, compiled_callback, named_numeric
 
 NUMERIC_NAME = "drive_lag"
 STATE_STEPS_LEFT, STATE_COMMAND, STATE_CURRENT, STATE_PREVIOUS = range(4)  # the layout of mjData.userdata
@@ -51,16 +51,11 @@ def numeric_size(substeps: int) -> int:
 
 def drive_lag_numeric(model: mujoco.MjModel) -> np.ndarray:
     """The numeric ``drive_lag`` of ``model`` (a view into it); refuses a model without one or without the userdata."""
-    try:
-        numeric = model.numeric(NUMERIC_NAME)
-    except KeyError:
-        raise ConfigError(f"the model has no numeric {NUMERIC_NAME!r}: not a model built by "
-                          "twin.plant.model.build_model") from None
+    numeric = named_numeric(model, NUMERIC_NAME)
     if model.nuserdata < STATE_SIZE:
         raise ConfigError(f"the model has {model.nuserdata} userdata values; the coil-current callback needs "
                           f"{STATE_SIZE}: not a model built by twin.plant.model.build_model")
-    adr, size = model.numeric_adr[numeric.id], model.numeric_size[numeric.id]
-    return model.numeric_data[adr:adr + size]
+    return numeric
 
 
 class CoilCurrentSteps:

@@ -43,7 +43,7 @@ import mujoco
 import numpy as np
 
 from controllers.errors import ConfigError
-from twin.plant.callbacks import GlobalCallback, compiled_callback
+from twin.plant.callbacks import GlobalCallback, compiled_callback, named_numeric
 from twin.plant.coil_current import STATE_SIZE as COIL_STATE_SIZE
 
 NUMERIC_NAME = "wire_dahl"
@@ -55,13 +55,7 @@ _ZERO = np.zeros(3)
 
 def wire_numeric(model: mujoco.MjModel) -> np.ndarray:
     """The numeric ``wire_dahl`` of ``model`` (a view into it); refuses a model without it."""
-    try:
-        numeric = model.numeric(NUMERIC_NAME)
-    except KeyError:
-        raise ConfigError(f"the model has no numeric {NUMERIC_NAME!r}: not a model built by "
-                          "twin.plant.model.build_model") from None
-    adr = model.numeric_adr[numeric.id]
-    return model.numeric_data[adr:adr + model.numeric_size[numeric.id]]
+    return named_numeric(model, NUMERIC_NAME)
 
 
 def wire_hysteresis(model: mujoco.MjModel, data: mujoco.MjData) -> None:
