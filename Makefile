@@ -22,8 +22,9 @@ browser:
 demo: venv
 	$(BIN)/twin reproduce --quick --out out/quick
 
+# one pytest worker per core (the suite is CPU-bound, each test single-process apart from the pool tests)
 test: venv
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n auto --dist worksteal
 
 bench: venv
 	$(BIN)/python -m benchmarks
