@@ -10,6 +10,7 @@ from conftest import STIFFNESS_N_PER_M, kf_reference, static_reference_m
 
 from twin.hardware.electronics import CurrentDriveModel, Dac, DriveLag, SummingAmplifierModel
 from twin.hardware.encoder import EncoderModel
+from twin.hardware.stage_hardware import StageHardware
 from twin.plant.model import StagePhysics
 from twin.params import CurrentDrive, Dacs, Encoder, SummingAmplifier
 
@@ -381,3 +382,55 @@ def test_a_disabled_disturbance_is_absent_whatever_its_level(twin):
 
 def test_dac_half_range_sets_the_lsb():
     assert Dac(Dacs(half_range_V=5.0)).volts(1)[0] == pytest.approx(10.0 / 65536, rel=1e-12)
+
+
+def test_the_tables_acceleration_deflects_the_flexures_by_their_inertia():
+    """A table accelerating at a constant a0 is, in the base's frame, a pseudo-gravity -a0 on each moving body.
+
+    Statics on the two axial joints (generalized forces; the wires k_w act on head_x = q_o + q_i):
+    outer: k_o q_o + k_w y = -(m_h + m_i) a0, inner: k_i q_i + k_w y = -m_h a0, with k_o = k_i = 3305 N/m
+    (2 x 1652.5, Sec. 2.5), m_h = 0.089 kg (Sec. 4.1), m_i = 0.0125777 kg (the FEA's second mode, models/stage.xml).
+    """
+    from twin.plant.actuator import lorentz_gain_installed
+    from twin.sim.api import Twin
+    tw = Twin(**EXACT, **{"environment.floor_accel_rms_m_per_s2": 1e-3})
+    k_w = tw.params.mechanics.wire_stiffness_N_per_m
+    a0, k, m_h, m_i = 0.2, 3305.0, 0.089, 0.0125777
+
+    class Constant:  # the table held at a0: the plant's part, not the filter, is under test
+        def next_accel(self) -> float:
+            return a0
+
+    positions = []
+    for table in (None, Constant()):
+        hw = StageHardware(tw.params, tw.model, summer_r2_ohm=tw.params.summing.built_r2_ohm(tw.params.control.gain_A))
+        hw.table = table
+        with lorentz_gain_installed():
+            for _ in range(600):  # the 23 Hz mode (zeta 0.35) settles in a fraction of this
+                hw.write_dacs(-39, 0)
+                hw.advance()
+        positions.append(hw.physics.head_position_m)
+    q_o, q_i = np.linalg.solve([[k + k_w, k_w], [k_w, k + k_w]], [-(m_h + m_i) * a0, -m_h * a0])
+    assert positions[1] - positions[0] == pytest.approx(q_o + q_i, rel=2e-3)
+
+
+def test_the_table_passes_the_floor_through_its_own_mode():
+    """The generated table acceleration over the floor's (regenerated from the same seed) is the isolator's
+    T(jw) = (2 zeta w_n jw + w_n^2) / (w_n^2 - w^2 + 2 zeta w_n jw): 1 well below the mode, sqrt(1 + 4 zeta^2) /
+    (2 zeta) = 5.10 at it (2 Hz, zeta 0.1), and |T| at 50 Hz = 0.0812; the exact ZOH discretization at 1 kHz is
+    within 1 % of these below 50 Hz, the transfer estimate of a noise-free filter within a fraction of that."""
+    from scipy.signal import csd, welch
+    from twin.hardware.environment import TableVibration
+    from twin.params import Environment
+    env, rms, n = Environment(floor_accel_rms_m_per_s2=1e-3), 1e-3, 1 << 18
+    table = TableVibration(env, 1e-3, np.random.default_rng(7))
+    out = np.array([table.next_accel() for _ in range(n)])
+    floor = rms * np.random.default_rng(7).standard_normal(n)
+    f, pxy = csd(floor, out, fs=1000.0, nperseg=1 << 14)
+    _, pxx = welch(floor, fs=1000.0, nperseg=1 << 14)
+    gain = np.abs(pxy / pxx)
+    wn, z = 2 * math.pi * 2.0, 0.1
+    for hz in (0.25, 2.0, 50.0):
+        w = 2 * math.pi * hz
+        expected = abs((2 * z * wn * 1j * w + wn ** 2) / (wn ** 2 - w ** 2 + 2 * z * wn * 1j * w))
+        assert gain[np.argmin(abs(f - hz))] == pytest.approx(expected, rel=0.02), hz

@@ -72,7 +72,12 @@ def test_coil_open_trips_within_50_ms_and_the_head_returns_to_rest(twin, ecoil):
 def test_dac1_stuck_trips_within_50_ms_and_the_head_rests_where_the_stuck_code_holds_it(twin, ecoil):
     r = _run(twin, "dac1-stuck@0.5s", ecoil=ecoil)
     assert r.safety_trip is not None and 0.5 <= r.safety_trip.t_s <= 0.55
-    stuck = int(r.trace.dac1_code[499])  # the code DAC1 had when it stuck; the trip cannot change it
+    tr = r.trace
+    stuck = int(tr.dac1_code[499])  # the code DAC1 had when it stuck; the trip cannot change it
+    # the trace logs what DAC1 held from 0.5 s on, and what the controller asked for in its own column
+    assert np.all(tr.dac1_code[500:] == stuck) and np.any(tr.dac1_commanded_code[500:] != stuck)
+    assert np.array_equal(tr.dac1_code[:500], tr.dac1_commanded_code[:500])
+    assert np.array_equal(tr.dac2_code, tr.dac2_commanded_code)  # DAC2 is not stuck
     p = twin.params
     current = -stuck * 2 * p.dac.half_range_V / 2 ** p.dac.bits * p.drive.transconductance_A_per_V + p.drive.offset_A
     x, v = _settled(r, twin)

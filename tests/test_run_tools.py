@@ -160,3 +160,24 @@ def test_to_pandas_columns_are_the_trace_arrays_in_their_units(result):
     far = np.abs(df["true_position_m"]) > 0.1e-3
     ratio = df["intermediate_position_m"][far] / df["true_position_m"][far]
     assert far.sum() > 100 and ((ratio > 0) & (ratio < 1)).all()
+
+
+@pytest.mark.parametrize("suffix", [".npz", ".csv"])
+def test_a_trace_saved_before_the_commanded_code_columns_loads_with_them_equal_to_the_dacs(result, tmp_path, suffix):
+    """Older traces logged the controller's codes as dac1_code / dac2_code (the same as the DACs' output without a
+    stuck DAC); they load with the commanded columns copied from those."""
+    path = tmp_path / f"old{suffix}"
+    cols = {k: v for k, v in result.trace.columns().items() if "commanded" not in k}
+    if suffix == ".npz":
+        np.savez(path, **cols)
+    else:
+        path.write_text(",".join(cols) + "\n" + "\n".join(",".join(repr(c[i].item()) for c in cols.values())
+                                                           for i in range(len(result.trace))) + "\n")
+    trace, settings = Trace.load(path)
+    assert settings == {}
+    assert np.array_equal(trace.dac1_commanded_code, result.trace.dac1_code)
+    assert np.array_equal(trace.dac2_commanded_code, result.trace.dac2_code)
+    missing = {k: v for k, v in cols.items() if k != "current_A"}
+    np.savez(tmp_path / "broken.npz", **missing)
+    with pytest.raises(ConfigError, match="not a twin trace"):  # only the commanded codes may be absent
+        Trace.load(tmp_path / "broken.npz")

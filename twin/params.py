@@ -246,6 +246,26 @@ class Disturbances:
 
 
 @dataclass(frozen=True)
+class Environment:
+    """The floor's vibration as the isolation table passes it to the stage's base (``twin.hardware.environment``):
+    the source Sec. 3.3 names for d5, slow and narrow-band where d5 is white."""
+
+    floor_accel_rms_m_per_s2: float = _v(0.0, f"the floor's horizontal acceleration, white and held per sample "
+                                              f"(m/s^2 rms); {CALIBRATED} on the fit set, bounds [0, 0.03]")
+    table_mode_hz: float = _v(2.0, "assumed: passive (pneumatic or elastomer) isolation tables of the QD01's class "
+                                   "(Sec. 3.3) have their horizontal mode at 1.5-3 Hz")
+    table_damping_ratio: float = _v(0.1, "assumed: an isolator's damping of a few to 20 % of critical; 0.1 in between")
+
+    def __post_init__(self) -> None:
+        check_range("environment.floor_accel_rms_m_per_s2", self.floor_accel_rms_m_per_s2, 0.0, 1.0, unit="m/s^2",
+                    hint="a lab floor moves at 1e-4 to 1e-2 m/s^2; 1 m/s^2 would shake things off the table")
+        check_range("environment.table_mode_hz", self.table_mode_hz, 0.1, 100.0, unit="Hz",
+                    hint="an isolation table's mode lies at a few Hz")
+        check_range("environment.table_damping_ratio", self.table_damping_ratio, 1e-3, 2.0,
+                    hint="a fraction of critical damping")
+
+
+@dataclass(frozen=True)
 class MicroCoil:
     """A physical micro coil (Sec. 2.3's homogeneous alternative to the e-coil), off by default: a second winding
     on the bobbin with its own linear drive fed by DAC2, driven by the e-coil's PI in place of the summer.
@@ -424,7 +444,8 @@ class Protocol:
 
 SECTIONS = {"mechanics": Mechanics, "coil": Coil, "drive": CurrentDrive, "dac": Dacs,
             "summing": SummingAmplifier, "encoder": Encoder, "disturbances": Disturbances, "control": Control,
-            "safety": Safety, "protocol": Protocol, "micro_coil": MicroCoil, "thermal": CoilThermal}
+            "safety": Safety, "protocol": Protocol, "micro_coil": MicroCoil, "thermal": CoilThermal,
+            "environment": Environment}
 
 
 @dataclass(frozen=True)
@@ -443,6 +464,7 @@ class TwinParams:
     protocol: Protocol = Protocol()
     micro_coil: MicroCoil = MicroCoil()
     thermal: CoilThermal = CoilThermal()
+    environment: Environment = Environment()
 
     @classmethod
     def default(cls) -> "TwinParams":

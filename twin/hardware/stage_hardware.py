@@ -13,7 +13,8 @@ under ``coil_current_installed()``, else from Python step by step, bit for bit t
 (``mjcb_act_gain``) -> flexure mechanics and wires (a spring in the model, their Dahl hysteresis once per
 sample by ``mjcb_passive``, ``twin.plant.wire``, inside the one mj_step; its Python reference for a sample
 stepped outside ``wire_hysteresis_installed()``) -> encoder. Disturbances d1-d7 (Sec. 3.3) are drawn from the
-run's one ``numpy.random.Generator``; the same seed gives bit-identical runs. Saturations and encoder overspeed are
+run's one ``numpy.random.Generator``, the floor's vibration through the isolation table
+(``twin.hardware.environment``) from a generator spawned from it; the same seed gives bit-identical runs. Saturations and encoder overspeed are
 recorded as events (onset time and number of samples).
 Scheduled faults (``twin.hardware.faults``) act here, where they would on the stage: on the count and the
 read head's alarm line (``encoder_alarm``), the DAC outputs, the drive and the head; each is an event
@@ -32,6 +33,7 @@ from twin.plant.actuator import force_constant, model_table
 from twin.plant.coil_current import CoilCurrentSteps, stepped_in_c
 from twin.hardware.electronics import CurrentDriveModel, Dac, DriveLag, SummingAmplifierModel
 from twin.hardware.encoder import EncoderModel
+from twin.hardware.environment import TableVibration
 from twin.hardware.faults import Fault, FaultSchedule
 from twin.hardware.micro_coil import MicroCoilDrive
 from twin.plant.model import StagePhysics, physics_steps_per_sample
@@ -107,6 +109,11 @@ class StageHardware:
         self.micro_coil = MicroCoilDrive(params.micro_coil, ts) if params.micro_coil.enabled else None
         self._micro_rng = self.rng.spawn(1)[0] if self.micro_coil is not None else None
         self.summer = SummingAmplifierModel(params.summing, summer_r2_ohm, self.rng)
+        # the isolation table's acceleration (off at a still floor), from a generator of its own as well
+        env = params.environment
+        self.table = (TableVibration(env, ts, self.rng.spawn(1)[0]) if env.floor_accel_rms_m_per_s2 > 0
+                      else None)
+        self._gravity = self.physics.model.opt.gravity  # a view: the table's acceleration goes in its x
         self.drive = CurrentDriveModel(params.drive, params.coil.resistance_ohm)
         lag = self.drive_lag = DriveLag(params.drive.time_constant_s, model.opt.timestep, self.substeps)
         self._coil_steps = CoilCurrentSteps(model, self.physics.data, self.physics.actuator, substeps=lag.substeps,
@@ -209,6 +216,8 @@ class StageHardware:
         else:
             current, limited = self.drive.current(vd, d3, back_emf)
         ph.xfrc_applied[ph.head_body, 0] = d5 + micro_N  # held over the sample
+        if self.table is not None:  # in the base's frame: a pseudo-gravity -a on every moving body
+            self._gravity[0] = -self.table.next_accel()
         self._userdata[STATE_UPDATE] = 1.0  # the wires' force moves at the sample's first step, then holds
         if self._wires_hysteretic and not hysteresis_in_callback():  # stepped outside Twin.run's callbacks
             with wire_hysteresis_installed(compiled=False):

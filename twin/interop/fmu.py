@@ -46,6 +46,7 @@ PARAMETERS: dict[str, str] = {
     "disturbances.d5.level": "N",
     "disturbances.d6.level": "V",
     "disturbances.d7.level": "V",
+    "environment.floor_accel_rms_m_per_s2": "m/s2",
 }
 OUTPUT_UNITS = {"head_position_m": "m", "coil_current_A": "A", "coil_force_N": "N"}
 STEP_TOLERANCE = 1e-9  # relative: a step of n Ts computed in floating point (n * 0.001) is still n samples

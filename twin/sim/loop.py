@@ -64,8 +64,10 @@ class Trace:
     force_command_N: np.ndarray
     force_measured_N: np.ndarray
     force_ecoil_N: np.ndarray
-    dac1_code: np.ndarray
+    dac1_code: np.ndarray  # what the DACs output over the sample (a stuck DAC holds its code)
     dac2_code: np.ndarray
+    dac1_commanded_code: np.ndarray  # what the controller (behind the safety layer, if any) wrote
+    dac2_commanded_code: np.ndarray
     drive_voltage_V: np.ndarray
     current_command_A: np.ndarray
     current_A: np.ndarray
@@ -131,22 +133,36 @@ class Trace:
             if kind == ".npz":
                 with np.load(path, allow_pickle=False) as z:
                     settings = json.loads(str(z["settings_json"])) if "settings_json" in z else {}
-                    arrays = {n: z[n] for n in names}
+                    arrays = {n: z[n] for n in _stored(names, z.files)}
             elif kind == ".csv":
                 lines = read_text(path, "trace").splitlines()
                 first = lines[0] if lines else ""
                 settings = json.loads(first.partition("# twin trace ")[2] or "{}")
                 table = np.genfromtxt(lines, delimiter=",", names=True, skip_header=1 if first.startswith("#") else 0)
-                arrays = {n: table[n].astype(np.int32 if n.endswith("_code") else float) for n in names}
+                arrays = {n: table[n].astype(np.int32 if n.endswith("_code") else float)
+                          for n in _stored(names, table.dtype.names or ())}
             else:
                 import pyarrow.parquet as pq
                 table = pq.read_table(path)
                 settings = json.loads((table.schema.metadata or {}).get(b"twin_settings", b"{}"))
-                arrays = {n: table.column(n).to_numpy() for n in names}
+                arrays = {n: table.column(n).to_numpy() for n in _stored(names, table.column_names)}
+            for name, older in COMMANDED_BEFORE.items():
+                arrays.setdefault(name, arrays[older])
         except (KeyError, ValueError) as exc:
             raise ConfigError(f"{path} is not a twin trace ({type(exc).__name__}: {exc}); "
                               f"it needs the columns {', '.join(names)}") from None
         return cls(**arrays), settings
+
+
+# a trace saved before the DACs' output and the controller's codes had columns apart logged the commanded codes
+# as dac1_code / dac2_code: there, the two are the same (and differ only under a stuck-DAC fault)
+COMMANDED_BEFORE = {"dac1_commanded_code": "dac1_code", "dac2_commanded_code": "dac2_code"}
+
+
+def _stored(names: list[str], columns) -> list[str]:
+    """The trace's columns to read from a file with ``columns``: all of them but the commanded codes of an older file."""
+    have = set(columns)
+    return [n for n in names if n in have or n not in COMMANDED_BEFORE]
 
 
 @dataclass(frozen=True)
@@ -327,13 +343,14 @@ def run_closed_loop(hardware: StageHardware, controller: Controller, reference_m
         tr.force_command_N[k] = signals.force_command_N
         tr.force_measured_N[k] = signals.force_measured_N
         tr.force_ecoil_N[k] = signals.force_ecoil_N
-        tr.dac1_code[k] = code1
-        tr.dac2_code[k] = code2
+        tr.dac1_commanded_code[k] = code1
+        tr.dac2_commanded_code[k] = code2
         tr.current_A[k] = hardware.coil_current_A
         tr.lorentz_force_N[k] = ph.lorentz_force_N
         hardware.write_dacs(code1, code2)  # write
         hardware.advance()  # advance to t_{k+1}
         saturated[k] = hardware.saturated  # record what the electronics made of the codes over the sample
+        tr.dac1_code[k], tr.dac2_code[k] = hardware.codes
         tr.drive_voltage_V[k] = hardware.drive_voltage_V
         tr.current_command_A[k] = hardware.commanded_current_A
         if (k + 1) % observe_every == 0 or k + 1 == n:

@@ -20,7 +20,9 @@ controller carries the identified model (0.085 kg, 9.243 N s/m, 1691 N/m) and th
   margin at the paper's Kp 175 coil-only is kept (measured on the twin, ``analyze_loop``). The grid runs on the
   asymmetry bisected before it (N = 150, no hysteresis); the asymmetry is bisected again on the chosen values.
   ``calibration.json`` keeps the grid's and the shortlist's costs. Then the knee current of the smooth push/pull
-  asymmetry (``fit_knee``, docs/design.md, D7): the largest of its grid that keeps the e-coil's 10 nm resolution.
+  asymmetry (``fit_knee``, docs/design.md, D7): the largest of its grid that keeps the e-coil's 10 nm resolution;
+  then the floor's vibration through the isolation table (``fit_floor``): the level of its grid with the lowest
+  full-length fit cost.
 
 The validation set (Table 1's 5 and 10 Hz coil-only rows, the step band) is never looked at here until the
 end, where every target is measured once with the full-length experiments and written, fit and validation
@@ -56,6 +58,8 @@ BOUNDS = {  # physically plausible ranges (docs/design.md, Calibration protocol)
     # the push/pull gap's knee current (D7): below the 63 mA peak of the 0.5 mm 1 Hz row, whose error needs the
     # table's asymmetry at its current (5 mA: 1.29x the paper's RMSE); above 10 uA, where it is a hard switch
     "coil.asymmetry_knee_A": (10e-6, 30e-3),
+    # a lab floor's horizontal acceleration: from a quiet basement (1e-4 m/s^2) to a busy upper floor (3e-2)
+    "environment.floor_accel_rms_m_per_s2": (0.0, 3e-2),
 }
 HALF_GAP_BOUNDS = (0.01, 0.25)  # the force table's push/pull half-gap (D7), as a fraction of the average: bisected within
 # paper values the calibration holds, overriding whatever an earlier calibrated.toml said; it does not write them
@@ -63,6 +67,7 @@ HELD = {"disturbances.d4.offset": PAPER.disturbances.d4.offset}  # the table is 
 N_GRID = [100.0, 150.0, 200.0, 300.0]
 HYSTERESIS_GRID = [0.0, 0.1e-3, 0.25e-3, 0.5e-3, 1e-3]
 KNEE_GRID = [20e-6, 50e-6, 0.1e-3, 0.2e-3, 0.5e-3, 2e-3]
+FLOOR_GRID = [0.0, 3e-4, 1e-3, 2e-3, 3e-3]  # m/s^2 rms: above 3e-3 the 10 nm staircase is lost at every code phase
 # assumed: derivative filters whose best fit cost is within this fraction of the lowest are equivalent (the
 # grid's costs move by a few % when a MAXE moves by one encoder count, and by more when a resolution moves by a
 # grid step). Among them the calibration keeps the N that leaves the paper's Kp 175 coil-only loop the most phase
@@ -223,11 +228,24 @@ def fit_knee(ov: dict, say: Callable[[str], None]) -> tuple[float, list[dict[str
     return (max(kept) if kept else min(KNEE_GRID)), grid
 
 
+def fit_floor(ov: dict, say: Callable[[str], None]) -> tuple[float, list[dict[str, float]]]:
+    """The floor's acceleration through the isolation table (m/s^2 rms): the level of ``FLOOR_GRID`` with the
+    lowest full-length fit cost, the other values held. Its slow motion is what the resolutions' standstills see
+    first (a little dithers the 50 nm coil-only staircase, more breaks the e-coil's 10 nm one); the sines'
+    MAXE moves by a few % at most. Returns the level and the grid's costs."""
+    grid = []
+    for level in FLOOR_GRID:
+        c = cost(fit_targets({**ov, "environment.floor_accel_rms_m_per_s2": level}, quick=False))
+        say(f"floor acceleration {level * 1e3:g} mm/s^2 rms: full-length fit cost {c:.4f}")
+        grid.append({"floor_accel_rms_m_per_s2": level, "fit_cost": c})
+    return min(grid, key=lambda g: g["fit_cost"])["floor_accel_rms_m_per_s2"], grid
+
+
 def _calibrate(out_dir: Path, tmp: Path, log: Callable[[str], None]) -> dict:
     start = time.monotonic()
     say = lambda msg: log(f"[{time.monotonic() - start:6.1f} s] {msg}")  # noqa: E731
     ov = {**HELD, "control.derivative_filter_per_s": 150.0, "mechanics.wire_hysteresis_N": 0.0,
-          "disturbances.d3.level": 0.0, "disturbances.d5.level": 0.0,
+          "disturbances.d3.level": 0.0, "disturbances.d5.level": 0.0, "environment.floor_accel_rms_m_per_s2": 0.0,
           "coil.force_table": table_path(0.08, tmp)}
     ov.update(identification_fit(ov, say))
     grid_gap = fit_asymmetry(ov, tmp)
@@ -247,13 +265,14 @@ def _calibrate(out_dir: Path, tmp: Path, log: Callable[[str], None]) -> dict:
     best = _most_robust_filter(full, ov, say)
     ov["control.derivative_filter_per_s"], ov["mechanics.wire_hysteresis_N"] = best
     ov["coil.asymmetry_knee_A"], knee_grid = fit_knee(ov, say)
+    ov["environment.floor_accel_rms_m_per_s2"], floor_grid = fit_floor(ov, say)
     gap = fit_asymmetry(ov, tmp)
     ov["coil.force_table"] = table_path(gap, tmp)
     say(f"final: N = {best[0]:g} 1/s, hysteresis {best[1] * 1e3:g} mN, knee {ov['coil.asymmetry_knee_A'] * 1e3:g} mA, "
-        f"half-gap {gap:.4f}")
+        f"floor {ov['environment.floor_accel_rms_m_per_s2'] * 1e3:g} mm/s^2, half-gap {gap:.4f}")
     grids = {"quick_grid": [{"N_per_s": n, "wire_hysteresis_N": h, "fit_cost": c} for c, n, h in grid],
              "full_length_shortlist": [{"N_per_s": n, "wire_hysteresis_N": h, "fit_cost": c} for c, n, h in full],
-             "grid_half_gap_fraction": grid_gap, "knee_grid": knee_grid}
+             "grid_half_gap_fraction": grid_gap, "knee_grid": knee_grid, "floor_grid": floor_grid}
     return write_calibration(out_dir, ov, gap, grids, log, say)
 
 
