@@ -47,6 +47,26 @@ def test_table1_figure_shows_each_window_at_its_own_scale(table1):
     assert "Kp 15/125/175 N/m, Ki 11500 1/s, Kd 1 s, e-coil off/on, A 47, seed 0; predicted" in title
 
 
+def test_table1_figure_shades_each_rows_maxe_interval_when_the_report_has_intervals(table1):
+    """With ``maxe_m_p90`` in the rows (``twin reproduce --uncertainty``) each window panel shades +-[lo, hi] of
+    its rows' MAXE; without, nothing is shaded."""
+    import copy
+    from dataclasses import replace
+    plain = get("table1").draw(table1)["fig9_10_table1"]
+    assert not any(ax.patches for ax in plain.axes[1::2])
+    data = copy.deepcopy(table1.data)
+    for k, row in enumerate(data["rows"]):  # intervals that differ per row and configuration
+        row["maxe_m_p90"] = [row["maxe_m"] * (0.8 - 0.01 * k), row["maxe_m"] * (1.3 + 0.01 * k)]
+    fig = get("table1").draw(replace(table1, data=data))["fig9_10_table1"]
+    for ax, pair in zip(fig.axes[1::2], zip(data["rows"][0::2], data["rows"][1::2])):
+        scale = 1e9 if ax.get_ylabel() == "e (nm)" else 1e6
+        spans = sorted((round(p.get_bbox().y0, 9), round(p.get_bbox().y1, 9)) for p in ax.patches)
+        expected = sorted((round(s * lo * scale, 9), round(s * hi * scale, 9))[::s]
+                          for row in pair for lo, hi in [row["maxe_m_p90"]] for s in (1, -1))
+        assert spans == expected
+        assert ax.get_ylim()[1] >= max(r["maxe_m_p90"][1] for r in pair) * scale  # the bands are in view
+
+
 def test_step_figure_draws_the_bands_without_clipping(step):
     fig = get("step").draw(step)["fig11_step"]
     band_ax = fig.axes[2]
@@ -71,6 +91,14 @@ def test_resolution_and_gain_sweep_figures_mark_the_paper(tmp_path):
     ax = get("gain-sweep").draw(sweep)["fig13_gain_sweep"].axes[0]
     verticals = {float(line.get_xdata()[0]) for line in ax.get_lines() if len(set(line.get_xdata())) == 1}
     assert {43.4, 47.0} <= verticals  # Eq. 3's A and the paper's chosen, "verified" A (Sec. 2.3, 5.1)
+    assert not ax.containers  # no intervals without --uncertainty
+    for k, row in enumerate(sweep.data["rows"]):
+        row["rmse_m_p90"] = [0.9e-8, (1.5 + k) * 1e-8]
+    ax = get("gain-sweep").draw(sweep)["fig13_gain_sweep"].axes[0]
+    [bars] = ax.containers  # one error bar per A from its interval's low to its high end
+    segments = [seg for col in bars.lines[2] for seg in col.get_segments()]
+    assert [(round(s[0][1], 9), round(s[1][1], 9)) for s in segments] == \
+        [(9.0, round(15.0 + 10 * k, 9)) for k in range(len(gain_sweep.GAINS_A))]
     paths = write_figures(get("gain-sweep"), sweep, tmp_path, svg=True)
     assert [p.name for p in paths] == ["fig13_gain_sweep.png", "fig13_gain_sweep.svg"]
 

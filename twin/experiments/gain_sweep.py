@@ -68,6 +68,11 @@ def draw(result: ExperimentResult, status: str | None = None) -> dict[str, objec
     ax.fill_between(gains, low, high, color="C1", alpha=0.2, lw=0,
                     label=f"twin: range over {result.data['code_phases']} DAC1 code phases")
     ax.semilogx(gains, rmse, "o-", color="C1", label="twin: RMSE of the 10 nm staircase (pooled)")
+    if all(r.get("rmse_m_p90") for r in rows):  # a report run with --uncertainty
+        lo90, hi90 = np.array([r["rmse_m_p90"] for r in rows]).T * 1e9
+        ax.errorbar(gains, (lo90 + hi90) / 2, yerr=(hi90 - lo90) / 2, fmt="none", ecolor="C3", capsize=3, lw=0.9,
+                    label="twin: 90 % prediction interval (parameters and code phases)")
+        high = np.maximum(high, hi90)
     ax.plot(gains[best], rmse[best], "s", ms=10, mfc="none", color="C3", label=f"twin's lowest: A = {gains[best]:g}")
     ax.axvline(43.4, color="0.4", ls=":", lw=1, label="Eq. 3: A = 12.6 / 0.29 = 43.4 (Sec. 2.3)")
     ax.axvline(47, color="k", ls="--", lw=1, label="paper's A = 47, \"verified experimentally\" optimal (Sec. 2.3, 5.1)")

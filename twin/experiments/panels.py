@@ -41,6 +41,23 @@ def symmetric_limits(ax, *values_m: float, scale: float) -> None:
     ax.set_ylim(-1.15 * peak, 1.7 * peak)
 
 
+def row_of(rows: list[dict], **match) -> dict | None:
+    """The first of ``rows`` whose keys have the ``match`` values, or None."""
+    return next((r for r in rows if all(r.get(k) == v for k, v in match.items())), None)
+
+
+def maxe_interval(ax, row: dict | None, scale: float, color: str, name: str) -> float:
+    """Shade the 90 % prediction interval of ``row``'s MAXE at +-[lo, hi] (a report run with ``--uncertainty``
+    puts ``maxe_m_p90`` in its rows) in ``scale`` units; returns its upper end (m), 0 when the row has none."""
+    band = (row or {}).get("maxe_m_p90")
+    if not band:
+        return 0.0
+    lo, hi = band[0] * scale, band[1] * scale
+    ax.axhspan(lo, hi, color=color, alpha=0.15, lw=0, label=f"twin's 90 % interval of the MAXE, {name}")
+    ax.axhspan(-hi, -lo, color=color, alpha=0.15, lw=0)
+    return float(band[1])
+
+
 def tracking(result: ExperimentResult, caption: str, title: str, stem: str,
               paper_maxe: dict[str, float] | None = None) -> tuple[str, object]:
     """Position, the whole run's error (window shaded) and the window's error: runs whose window errors differ
@@ -68,6 +85,7 @@ def tracking(result: ExperimentResult, caption: str, title: str, stem: str,
             ax.plot(tr.t_s[inside], tr.error_m[inside] * scale, lw=0.6, color=f"C{i}",
                     label=f"{lab}: RMSE {st['rmse_m'] * scale:.4g}, MAXE {st['maxe_m'] * scale:.4g} {unit}")
             marks.append(peaks[lab])
+            marks.append(maxe_interval(ax, row_of(result.data.get("rows", []), ecoil=st["ecoil"]), scale, f"C{i}", lab))
             if paper_maxe and lab in paper_maxe:
                 p = paper_maxe[lab]
                 ax.axhline(p * scale, color=f"C{i}", ls="--", lw=0.9, label=f"paper MAXE, {lab}: +-{p * scale:.4g} {unit}")

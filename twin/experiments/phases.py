@@ -4,6 +4,7 @@ error bands in m: the median).
 """
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any, Callable
 
 import numpy as np
@@ -57,13 +58,19 @@ def code_phase_offsets(quick: bool, overrides: dict | None = None, count: int | 
 def over_phases(items: list, scenario: Callable[[Any, int, float], Scenario], context: Context
                 ) -> list[tuple[Any, list[tuple[Scenario, RunResult]]]]:
     """Run ``scenario(item, phase, offset)`` for every item at every code phase of ``context`` (one sweep);
-    each item with its (scenario, result) pairs, phase 0 first."""
+    each item with its (scenario, result) pairs, phase 0 first. Phase j runs on the scenario's seed + j: a
+    single measurement like the paper's samples the code phase and the noise's realisation (d1-d7, the floor's
+    vibration) at once, so the spread over phases is that of both."""
     offsets = code_phase_offsets(context.quick, dict(context.overrides))
-    configs = [scenario(item, j, offset) for item in items for j, offset in enumerate(offsets)]
+    configs = [_own_noise(scenario(item, j, offset), j) for item in items for j, offset in enumerate(offsets)]
     outcomes = run_all(configs, context)
     n = len(offsets)
     return [(item, [(configs[i * n + j], outcomes[i * n + j].result) for j in range(n)])
             for i, item in enumerate(items)]
+
+
+def _own_noise(config: Scenario, phase: int) -> Scenario:
+    return replace(config, seed=config.seed + phase) if phase else config
 
 
 def phase_count(context: Context) -> int:

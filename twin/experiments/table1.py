@@ -12,7 +12,8 @@ import numpy as np
 
 from controllers.errors import ConfigError
 from twin.experiments.catalog import FITTED, PREDICTED, VALIDATED, Context, Experiment, register
-from twin.experiments.panels import CONFIG_COLOR, WINDOW_SHADE, config_label, finish, symmetric_limits, window
+from twin.experiments.panels import (CONFIG_COLOR, WINDOW_SHADE, config_label, finish, maxe_interval, row_of,
+                                    symmetric_limits, window)
 from twin.experiments.phases import config_name, first, median_range, over_phases, phase_count, phase_label, pooled_range
 from twin.experiments.result import ExperimentResult
 from twin.experiments.sections import ratio, table, um
@@ -138,9 +139,12 @@ def draw(result: ExperimentResult, status: str | None = None) -> dict[str, objec
         kp = result.settings[labels[0]]["kp"]
         left.set_title(f"{amp * 1e3:g} mm, {freq:g} Hz, Kp {kp:g}: whole run", fontsize=8)
         p = paper[(amp, freq)]
+        bands = [maxe_interval(right, row_of(data["rows"], amplitude_m=amp, frequency_hz=freq, ecoil=st["ecoil"]),
+                               scale, CONFIG_COLOR[st["ecoil"]], config_label(st))
+                 for st in (result.settings[lab] for lab in labels)]
         right.axhline(p * scale, color="k", ls="--", lw=0.8, label=f"paper MAXE, coil: +-{p * scale:.4g} {unit}")
         right.axhline(-p * scale, color="k", ls="--", lw=0.8)
-        symmetric_limits(right, win_peak, p, scale=scale)
+        symmetric_limits(right, win_peak, p, *bands, scale=scale)
         right.set_ylabel(f"e ({unit})")
         right.set_title(f"metrics window [{start:g}, {data['duration_s']:g}] s (shaded on the left)", fontsize=8)
         right.legend(fontsize=6.5, loc="upper right", ncol=3)

@@ -117,6 +117,8 @@ def reproduce(out_dir: Path, *, quick: bool, workers: int | None = None, executo
             results["uncertainty"] = intervals.uncertainty_pass(
                 results, kept, draws, quick=quick, seed=seed, overrides=overrides, executor=executor,
                 workers=workers, progress_enabled=progress_enabled)
+            for name, result in kept.items():  # again, with the intervals' error bars
+                write_figures(experiments[name], result, staging, svg=svg)
             flush()
         swap_in(staging, out_dir)
     return results
