@@ -100,6 +100,32 @@ def test_draws_respect_the_bounds_and_keep_the_correlation():
     assert np.corrcoef(logs[:, 0], logs[:, 1])[0, 1] == pytest.approx(0.6, abs=0.08)  # se ~ 0.015
 
 
+def test_a_floor_level_the_fit_set_cannot_tell_apart_is_drawn_uniformly_over_its_tied_range(tmp_path):
+    """The floor grid's costs 0.0121, 0.0122, 0.0130 tie within 10 % of the lowest up to 1 mm/s^2; 0.039 at
+    2 mm/s^2 does not. The calibration keeps 0; the draws are uniform on [0, 1e-3] (mean 5e-4, sd
+    1e-3 / sqrt(12) = 2.9e-4, so 2000 draws put the mean within 3 se = 1.9e-5) and leave the normal part as it was."""
+    from twin.studies import calibration
+    grid = [{"floor_accel_rms_m_per_s2": a, "fit_cost": c}
+            for a, c in ((0.0, 0.0122), (3e-4, 0.0121), (1e-3, 0.0130), (2e-3, 0.0390), (3e-3, 0.05))]
+    assert calibration.floor_levels(grid) == (0.0, 1e-3)
+    est = _estimate()
+    keys = tuple(est)
+    cov = 0.1 ** 2 * np.eye(len(keys))
+    rec = {"keys": list(keys), "estimate": list(est.values()), "low": [u.low for u in uncertainty.UNKNOWNS],
+           "high": [u.high for u in uncertainty.UNKNOWNS], "cov_log": cov.tolist()}
+    (tmp_path / "calibration.json").write_text(json.dumps({"uncertainty": rec, "floor_grid": grid}))
+    post = uncertainty.load(tmp_path)
+    assert post.uniform == ((uncertainty.FLOOR, 0.0, 1e-3),)
+    draws = post.draws(2000, seed=5)
+    floor = np.array([d[uncertainty.FLOOR] for d in draws])
+    assert floor.min() >= 0.0 and floor.max() <= 1e-3
+    assert floor.mean() == pytest.approx(5e-4, abs=1.9e-5)
+    plain = uncertainty.posterior(rec).draws(2000, seed=5)
+    assert [{k: d[k] for k in keys} for d in draws] == plain
+    (tmp_path / "calibration.json").write_text(json.dumps({"uncertainty": rec}))  # a file before the floor
+    assert uncertainty.load(tmp_path).uniform == ()
+
+
 def test_an_older_calibration_file_loads_without_uncertainty(tmp_path):
     (tmp_path / "calibration.json").write_text(json.dumps({"values": {}, "half_gap_fraction": 0.07}))
     assert uncertainty.load(tmp_path) is None

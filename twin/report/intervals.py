@@ -191,4 +191,4 @@ def uncertainty_pass(results: dict[str, Any], nominal: dict[str, ExperimentResul
     attach(nominal, draws)
     return {"available": True, "draws": n, "rejected_diverged": rejected,
             "method": "Laplace in ln(value), truncated to the bounds, diverging loops rejected",
-            "keys": list(posterior.keys), "elapsed_s": time.monotonic() - start, "check": check(results)}
+            "keys": list(posterior.keys), "uniform": [{"key": k, "low": lo, "high": hi} for k, lo, hi in posterior.uniform], "elapsed_s": time.monotonic() - start, "check": check(results)}

@@ -229,16 +229,26 @@ def fit_knee(ov: dict, say: Callable[[str], None]) -> tuple[float, list[dict[str
 
 
 def fit_floor(ov: dict, say: Callable[[str], None]) -> tuple[float, list[dict[str, float]]]:
-    """The floor's acceleration through the isolation table (m/s^2 rms): the level of ``FLOOR_GRID`` with the
-    lowest full-length fit cost, the other values held. Its slow motion is what the resolutions' standstills see
-    first (a little dithers the 50 nm coil-only staircase, more breaks the e-coil's 10 nm one); the sines'
-    MAXE moves by a few % at most. Returns the level and the grid's costs."""
+    """The floor's acceleration through the isolation table (m/s^2 rms) on ``FLOOR_GRID`` at full length, the
+    other values held: the quietest of the levels the fit set cannot tell from the best (``floor_levels``).
+    Its slow motion is what the resolutions' standstills see first (a little dithers the 50 nm coil-only
+    staircase, more breaks the e-coil's 10 nm one); the sines' MAXE moves by a few % at most. Returns the level
+    and the grid's costs."""
     grid = []
     for level in FLOOR_GRID:
         c = cost(fit_targets({**ov, "environment.floor_accel_rms_m_per_s2": level}, quick=False))
         say(f"floor acceleration {level * 1e3:g} mm/s^2 rms: full-length fit cost {c:.4f}")
         grid.append({"floor_accel_rms_m_per_s2": level, "fit_cost": c})
-    return min(grid, key=lambda g: g["fit_cost"])["floor_accel_rms_m_per_s2"], grid
+    return floor_levels(grid)[0], grid
+
+
+def floor_levels(grid: list[dict[str, float]]) -> tuple[float, float]:
+    """(quietest, loudest) floor level of the grid whose fit cost is within ``COST_TIE`` of the lowest: the
+    levels the fit set cannot tell apart. The calibration keeps the quietest (no disturbance the data do not
+    ask for); the prediction intervals draw the level uniformly between the two (``uncertainty.Posterior``)."""
+    lowest = min(g["fit_cost"] for g in grid)
+    tied = [g["floor_accel_rms_m_per_s2"] for g in grid if g["fit_cost"] <= lowest * (1 + COST_TIE)]
+    return min(tied), max(tied)
 
 
 def _calibrate(out_dir: Path, tmp: Path, log: Callable[[str], None]) -> dict:

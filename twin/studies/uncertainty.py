@@ -24,7 +24,7 @@ import json
 import math
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -39,6 +39,7 @@ from twin.studies import calibration
 COVERAGE = 0.90
 HALF_GAP = "half_gap_fraction"  # the force table's push/pull half-gap: a table file (D7), not a parameter key
 KNEE = "coil.asymmetry_knee_A"
+FLOOR = "environment.floor_accel_rms_m_per_s2"
 
 
 @dataclass(frozen=True)
@@ -111,10 +112,20 @@ class Posterior:
     low: tuple[float, ...]
     high: tuple[float, ...]
     cov_log: tuple[tuple[float, ...], ...]
+    # (key, low, high) of the unknowns the fit set leaves flat over a range: drawn uniformly and independently
+    uniform: tuple[tuple[str, float, float], ...] = ()
 
     def draws(self, n: int, seed: int) -> list[dict[str, float]]:
-        """``n`` draws (key -> value) from the normal in ln space, those outside the bounds rejected."""
+        """``n`` draws (key -> value) from the normal in ln space, those outside the bounds rejected, each with
+        its ``uniform`` unknowns' values."""
         rng = np.random.default_rng(seed)
+        out = self._normal_draws(n, rng)
+        for key, low, high in self.uniform:
+            for d, v in zip(out, rng.uniform(low, high, size=len(out))):
+                d[key] = float(v)
+        return out
+
+    def _normal_draws(self, n: int, rng: np.random.Generator) -> list[dict[str, float]]:
         mean, cov = np.log(self.estimate), np.array(self.cov_log)
         low, high = np.array(self.low), np.array(self.high)
         out: list[dict[str, float]] = []
@@ -287,5 +298,16 @@ def load(folder: Path | None = None) -> Posterior | None:
     path = Path(folder or resources.assets_dir()) / "calibration.json"
     if not path.exists():
         return None
-    rec = json.loads(path.read_text()).get("uncertainty")
-    return None if rec is None else posterior(rec)
+    report = json.loads(path.read_text())
+    rec = report.get("uncertainty")
+    return None if rec is None else replace(posterior(rec), uniform=undetermined(report))
+
+
+def undetermined(report: dict) -> tuple[tuple[str, float, float], ...]:
+    """The unknowns a calibration.json ``report`` leaves flat over a range, as (key, low, high): the floor's
+    level where its grid's fit costs tie (``calibration.floor_levels``; none in a file without the grid)."""
+    grid = report.get("floor_grid")
+    if not grid:
+        return ()
+    low, high = calibration.floor_levels(grid)
+    return ((FLOOR, low, high),) if high > low else ()
