@@ -38,8 +38,8 @@ if importlib.util.find_spec("twin") is None:
 from twin.interop.fmu import {model}  # noqa: E402,F401  (the slave pythonfmu instantiates)
 """
 # FMI 2.0 units by their SI base-unit exponents
-BASE_UNITS = {"m": {"m": 1}, "kg": {"kg": 1}, "A": {"A": 1}, "N": {"kg": 1, "m": 1, "s": -2},
-              "N/m": {"kg": 1, "s": -2}, "N.s/m": {"kg": 1, "s": -1}, "V": {"kg": 1, "m": 2, "s": -3, "A": -1},
+BASE_UNITS = {"m": {"m": 1}, "m/s2": {"m": 1, "s": -2}, "kg": {"kg": 1}, "A": {"A": 1},
+              "N": {"kg": 1, "m": 1, "s": -2}, "N/m": {"kg": 1, "s": -2}, "N.s/m": {"kg": 1, "s": -1}, "V": {"kg": 1, "m": 2, "s": -3, "A": -1},
               "1": {}}
 
 
