@@ -193,11 +193,13 @@ class StagePhysics:
         jac = tendon_jacobian(model, self.tendon)
         # (dof, coefficient) of the tendon's slide joints, whose qpos and qvel share the index
         self._terms = [(int(i), float(jac[i])) for i in np.flatnonzero(jac)]
-        # views into the MjData buffers, fixed for its lifetime: each attribute access would build a new one
+        # views into the MjData buffers, fixed for its lifetime: each attribute access would build a new one;
+        # the read-outs below index memoryviews of them, a third of the cost of ndarray.item per value
         d = self.data
-        self._qpos, self._qvel, self._force = d.qpos, d.qvel, d.actuator_force
-        self._site_xpos = d.site_xpos
+        self._qpos, self._qvel, self._force = memoryview(d.qpos), memoryview(d.qvel), memoryview(d.actuator_force)
+        self._site_x = memoryview(d.site_xpos[:, 0])  # the sites' x, strided
         self.ctrl, self.xfrc_applied = d.ctrl, d.xfrc_applied
+        self._ctrl = memoryview(d.ctrl)
         self.reset()
 
     def reset(self) -> None:
@@ -217,17 +219,17 @@ class StagePhysics:
     def head_velocity_m_per_s(self) -> float:
         return self._along_tendon(self._qvel)
 
-    def _along_tendon(self, values: np.ndarray) -> float:
+    def _along_tendon(self, values: memoryview) -> float:
         """The tendon's coefficients applied to joint values (qpos or qvel)."""
         total = 0.0
         for i, c in self._terms:
-            total += c * values.item(i)
+            total += c * values[i]
         return total
 
     @property
     def intermediate_position_m(self) -> float:
         """Position of the flexures' intermediate stage (its slide joint), for drawing."""
-        return self._qpos.item(self._intermediate_qpos)
+        return self._qpos[self._intermediate_qpos]
 
     def sync(self) -> None:
         """Recompute body and site positions for the present qpos after stepping (the encoder reads a site)."""
@@ -236,16 +238,16 @@ class StagePhysics:
     @property
     def scale_position_m(self) -> float:
         """Where the encoder reads the ruler: the scale site's x, includes the head's tilt (Abbe error)."""
-        return self._site_xpos.item(self.encoder_site, 0) - self.encoder_home_m
+        return self._site_x[self.encoder_site] - self.encoder_home_m
 
     @property
     def coil_current_A(self) -> float:
         """The current the last physics step applied (the actuator's control)."""
-        return self.ctrl.item(self.actuator)
+        return self._ctrl[self.actuator]
 
     @property
     def lorentz_force_N(self) -> float:
-        return self._force.item(self.actuator)
+        return self._force[self.actuator]
 
     def invalid_state(self) -> str | None:
         """The MuJoCo warnings raised so far (NaN or huge accelerations, a bad inertia, ...), as the reason the
