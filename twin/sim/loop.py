@@ -322,6 +322,13 @@ def run_closed_loop(hardware: StageHardware, controller: Controller, reference_m
     saturated = np.zeros(n, dtype=bool)
     envelope = Envelope(hardware, lost_tracking_m, tr.dac1_code, saturated)
     events = hardware.events.events
+    # each sample's values go into the trace through memoryviews of its columns, a third of the cost of
+    # ndarray.__setitem__ for a Python scalar; the arrays see them at once
+    (measured, true_position, intermediate, force_command, force_measured, force_ecoil, dac1_commanded,
+     dac2_commanded, current, lorentz, saturated_k, dac1, dac2, drive_voltage, current_command) = map(memoryview, (
+        tr.measured_m, tr.true_position_m, tr.intermediate_position_m, tr.force_command_N, tr.force_measured_N,
+        tr.force_ecoil_N, tr.dac1_commanded_code, tr.dac2_commanded_code, tr.current_A, tr.lorentz_force_N,
+        saturated, tr.dac1_code, tr.dac2_code, tr.drive_voltage_V, tr.current_command_A))
     shown = 0
     for k in range(n):
         count = hardware.read_encoder()  # read
@@ -337,22 +344,22 @@ def run_closed_loop(hardware: StageHardware, controller: Controller, reference_m
         if safety is not None:
             code1, code2 = _through_safety(safety, hardware, envelope, count, r, (code1, code2))
         signals = getattr(controller, "last", None) or UNKNOWN_SIGNALS
-        tr.measured_m[k] = y  # record t_k: what the controller saw and sent, the plant as it was
-        tr.true_position_m[k] = x
-        tr.intermediate_position_m[k] = ph.intermediate_position_m
-        tr.force_command_N[k] = signals.force_command_N
-        tr.force_measured_N[k] = signals.force_measured_N
-        tr.force_ecoil_N[k] = signals.force_ecoil_N
-        tr.dac1_commanded_code[k] = code1
-        tr.dac2_commanded_code[k] = code2
-        tr.current_A[k] = hardware.coil_current_A
-        tr.lorentz_force_N[k] = ph.lorentz_force_N
+        measured[k] = y  # record t_k: what the controller saw and sent, the plant as it was
+        true_position[k] = x
+        intermediate[k] = ph.intermediate_position_m
+        force_command[k] = signals.force_command_N
+        force_measured[k] = signals.force_measured_N
+        force_ecoil[k] = signals.force_ecoil_N
+        dac1_commanded[k] = code1
+        dac2_commanded[k] = code2
+        current[k] = hardware.coil_current_A
+        lorentz[k] = ph.lorentz_force_N
         hardware.write_dacs(code1, code2)  # write
         hardware.advance()  # advance to t_{k+1}
-        saturated[k] = hardware.saturated  # record what the electronics made of the codes over the sample
-        tr.dac1_code[k], tr.dac2_code[k] = hardware.codes
-        tr.drive_voltage_V[k] = hardware.drive_voltage_V
-        tr.current_command_A[k] = hardware.commanded_current_A
+        saturated_k[k] = hardware.saturated  # record what the electronics made of the codes over the sample
+        dac1[k], dac2[k] = hardware.codes
+        drive_voltage[k] = hardware.drive_voltage_V
+        current_command[k] = hardware.commanded_current_A
         if (k + 1) % observe_every == 0 or k + 1 == n:
             _show(observers, tr, shown, k + 1, events)
             shown = k + 1
