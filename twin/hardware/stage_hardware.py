@@ -101,7 +101,9 @@ class StageHardware:
             table[2 + n:] *= params.disturbances.force_gain + spread
         self.physics = StagePhysics(model)
         self._wires_hysteretic = params.mechanics.wire_hysteresis_N > 0  # then MuJoCo must run twin.plant.wire's
-        self._userdata = self.physics.data.userdata  # a view, fixed for the data's lifetime
+        # memoryviews of MjData buffers (fixed for its lifetime): a value written at a third of ndarray's cost
+        self._userdata = memoryview(self.physics.data.userdata)
+        self._head_force = memoryview(self.physics.xfrc_applied[self.physics.head_body])  # the head's wrench
         self.dac1 = Dac(params.dac, self.rng)
         self.dac2 = Dac(params.dac, self.rng, bits=params.dac.dac2_bits)
         # DAC2 wired to a micro coil's own drive instead of the summer (off by default); its drive's noise has
@@ -195,8 +197,9 @@ class StageHardware:
         if faulty:
             self.codes = faults.codes(self.codes, self._held_codes, t)
             self._held_codes = self.codes
-        v1, clip1 = self.dac1.volts(self.codes[0])
-        v2, clip2 = self.dac2.volts(self.codes[1])
+        code1, code2 = self.codes
+        v1, clip1 = self.dac1.volts(code1)
+        v2, clip2 = self.dac2.volts(code2)
         ph = self.physics
         micro_N = 0.0
         if self.micro_coil is not None:
@@ -215,7 +218,7 @@ class StageHardware:
             d5 += faults.head_force_N(t)
         else:
             current, limited = self.drive.current(vd, d3, back_emf)
-        ph.xfrc_applied[ph.head_body, 0] = d5 + micro_N  # held over the sample
+        self._head_force[0] = d5 + micro_N  # along x, held over the sample
         if self.table is not None:  # in the base's frame: a pseudo-gravity -a on every moving body
             self._gravity[0] = -self.table.next_accel()
         self._userdata[STATE_UPDATE] = 1.0  # the wires' force moves at the sample's first step, then holds

@@ -72,7 +72,7 @@ class CoilCurrentSteps:
                               "physics timestep")
         numeric[:] = [actuator, substeps, settled_after, left, right, *decay[1:]]
         self.model, self.data, self.substeps = model, data, substeps
-        self._state = data.userdata  # a view, fixed for the data's lifetime
+        self._state = memoryview(data.userdata)  # fixed for the data's lifetime; cheaper to write than ndarray
 
     def step_sample(self, command_A: float, current_A: float, previous_command_A: float) -> None:
         """The sample's ``substeps`` physics steps in one ``mj_step``, each with its coil current set by the
