@@ -12,6 +12,7 @@ into the MJCF model) and the controller's own copy in its force-to-current block
 from __future__ import annotations
 
 import csv
+import math
 from bisect import bisect_right
 from dataclasses import dataclass
 from pathlib import Path
@@ -55,6 +56,7 @@ class ForceConstantTable:
         object.__setattr__(self, "push_N_per_A", push)
         object.__setattr__(self, "pull_N_per_A", pull)
         object.__setattr__(self, "_flat", table_vector(x, push, pull, 0.0))  # a list: fast scalar indexing
+        object.__setattr__(self, "_last", [(math.nan, 0.0, 0.0)])  # ``constant``'s last (position, push, pull)
 
     @classmethod
     def from_csv(cls, path: str | Path) -> "ForceConstantTable":
@@ -85,11 +87,19 @@ class ForceConstantTable:
         tmp.replace(path)
 
     def constant(self, position_m: float, force_sign: float) -> float:
-        """Kf (N/A) at ``position_m`` for a positive (push) or negative (pull) force or current.
+        """Kf (N/A) at ``position_m`` for a positive (push) or negative (pull) force or current, as the paper's
+        force-to-current block picks it (Sec. 3.2).
 
         Zero takes the push constant; the choice does not matter there because current = force / Kf = 0.
+        The constants of the last position are kept: a controller asks twice per sample at the same measured
+        position (the main coil's current and the e-coil's), and the interpolation is most of the cost. One
+        tuple, replaced whole, so that threads sharing a table never see a position with another's constants.
         """
-        return kf_from_table(self._flat, position_m, force_sign)
+        last = self._last[0]
+        if last[0] != position_m:
+            push, pull = push_pull_at(self._flat, position_m)
+            last = self._last[0] = (position_m, push, pull)
+        return last[1] if force_sign >= 0.0 else last[2]
 
     def check_covers(self, stroke_m: float) -> "ForceConstantTable":
         """The table itself if its positions span [-stroke_m, stroke_m] (m), else a ``ConfigError``."""
@@ -125,18 +135,6 @@ def push_pull_at(table: np.ndarray, position_m: float) -> tuple[float, float]:
     push = table[2 + n + j] + frac * (table[3 + n + j] - table[2 + n + j])
     pull = table[2 + 2 * n + j] + frac * (table[3 + 2 * n + j] - table[2 + 2 * n + j])
     return push, pull
-
-
-def kf_from_table(table: np.ndarray, position_m: float, current_A: float) -> float:
-    """Kf (N/A) from a flat table at a position (m) for a current or force by its sign: push for >= 0, pull
-    for < 0, as the paper's force-to-current block picks it (Sec. 3.2), each widened by (1 + gamma |i|)."""
-    push, pull = push_pull_at(table, position_m)
-    widening = table[1] * abs(current_A)
-    if widening != 0.0:
-        mean = 0.5 * (push + pull)
-        push = mean + (push - mean) * (1.0 + widening)
-        pull = mean + (pull - mean) * (1.0 + widening)
-    return push if current_A >= 0.0 else pull
 
 
 def shaped_table(*, average_N_per_A: float, half_gap_fraction: float, stroke_m: float, gap_slope: float = 0.4,

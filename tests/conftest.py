@@ -2,7 +2,7 @@
 
 One default Twin per test session (compiling the model costs ~50 ms). The force-constant reference reads
 ``assets/force_constant.csv`` with numpy and interpolates it with ``np.interp``: it shares no code with the
-plant's callbacks (``kf_from_table``, ``lorentz_gain.c``) or the controller's ``ForceConstantTable``.
+plant's callbacks (``plant_force_constant``, ``lorentz_gain.c``) or the controller's ``ForceConstantTable``.
 """
 import subprocess
 import sys
