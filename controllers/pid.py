@@ -77,9 +77,10 @@ class PID:
         check_derivative_filter(self.gains.derivative_filter_per_s, self.sample_time_s, self.gains.kd,
                                 n_name="derivative filter N", ts_name="Ts")
         n_ts = self.gains.derivative_filter_per_s * self.sample_time_s
-        self._p, self._ki, self._kd = self.gains.effective()
+        self._p, ki, kd = self.gains.effective()
+        self._ki_ts = ki * self.sample_time_s  # the integrator's gain per sample: u's I_k grows by Ki' Ts e_k
         self._decay = 1.0 - n_ts
-        self._kdn = self._kd * self.gains.derivative_filter_per_s
+        self._kdn = kd * self.gains.derivative_filter_per_s
 
     def reset(self) -> None:
         self.integral = 0.0
@@ -91,6 +92,6 @@ class PID:
         prev = error if self.previous_error is None else self.previous_error
         self.derivative = self._decay * self.derivative + self._kdn * (error - prev)
         u = self._p * error + self.integral + self.derivative
-        self.integral += self._ki * self.sample_time_s * error
+        self.integral += self._ki_ts * error
         self.previous_error = error
         return u

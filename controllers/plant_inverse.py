@@ -47,6 +47,10 @@ class PlantInverse:
     def __post_init__(self) -> None:
         check_positive("sample_time_s", self.sample_time_s, unit="s")
         check_choice("derivative scheme", self.scheme, SCHEMES)
+        ts, m = self.sample_time_s, self.model  # the step's constants, once: the same doubles as written out
+        self._central = self.scheme == "central"
+        self._two_ts, self._ts_squared = 2.0 * ts, ts * ts
+        self._m, self._c, self._k = m.mass_kg, m.damping_N_s_per_m, m.stiffness_N_per_m
 
     def reset(self) -> None:
         self.previous = None
@@ -54,17 +58,16 @@ class PlantInverse:
 
     def step(self, x: float, x_next: float | None = None) -> float:
         """Force (N) for sample x_k (m); ``x_next`` = x_{k+1} is required by the central scheme."""
-        if self.previous is None:
-            self.previous = self.before_previous = x
-        ts = self.sample_time_s
-        m = self.model
-        if self.scheme == "central":
+        previous = self.previous
+        if previous is None:
+            previous = self.previous = self.before_previous = x
+        if self._central:
             if x_next is None:
                 raise ConfigError("the central derivative scheme needs the next reference sample")
-            vel = (x_next - self.previous) / (2.0 * ts)
-            acc = (x_next - 2.0 * x + self.previous) / (ts * ts)
+            vel = (x_next - previous) / self._two_ts
+            acc = (x_next - 2.0 * x + previous) / self._ts_squared
         else:
-            vel = (x - self.previous) / ts
-            acc = (x - 2.0 * self.previous + self.before_previous) / (ts * ts)
-        self.before_previous, self.previous = self.previous, x
-        return m.mass_kg * acc + m.damping_N_s_per_m * vel + m.stiffness_N_per_m * x
+            vel = (x - previous) / self.sample_time_s
+            acc = (x - 2.0 * previous + self.before_previous) / self._ts_squared
+        self.before_previous, self.previous = previous, x
+        return self._m * acc + self._c * vel + self._k * x
