@@ -140,6 +140,7 @@ class StageController:
         self.feedback = PID(c.pid, c.sample_time_s)
         self.electronic_coil = ElectronicCoil(c)
         self.to_current = ForceToCurrent(self.table, c.force_to_current, c.average_N_per_A)
+        self._ecoil_dac = c.ecoil_dac  # a property of the (frozen) config: looked up once, not per sample
 
     def reset(self) -> None:
         self.feedforward.reset()
@@ -167,7 +168,7 @@ class StageController:
         if c.ecoil and c.micro_coil is not None:  # the e-coil's PI drives the micro coil's own drive
             f_meas, f_e = self.electronic_coil.step(y, f_cmd)
             i_e = f_e / c.micro_coil.force_constant_N_per_A
-            code2 = c.ecoil_dac.code(c.micro_coil.voltage(f_e))
+            code2 = self._ecoil_dac.code(c.micro_coil.voltage(f_e))
         elif c.ecoil:
             f_meas, f_e = self.electronic_coil.step(y, f_cmd)
             i_e = (self.to_current.current(f_e, y) if c.ecoil_force_sign == "own"
@@ -175,11 +176,12 @@ class StageController:
             v2 = -c.gain_A * c.drive.voltage(i_e, include_offset=False)
             if c.dac1_rounding_to_dac2:  # the summer adds V2 / A to V1: A times DAC1's rounding cancels it
                 v2 += c.gain_A * (v1 - code1 * c.dac.lsb_V)
-            code2 = c.ecoil_dac.code(v2)
+            code2 = self._ecoil_dac.code(v2)
         else:
             f_meas = f_e = i_e = 0.0
             code2 = 0
-        self.last = ControllerSignals(f_ff, f_fb, f_cmd, f_meas, f_e, i_main, i_e, code1, code2)
+        # the tuple made directly: NamedTuple's generated __new__ is a Python call, half the cost of this line
+        self.last = tuple.__new__(ControllerSignals, (f_ff, f_fb, f_cmd, f_meas, f_e, i_main, i_e, code1, code2))
         return code1, code2
 
 
