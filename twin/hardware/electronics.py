@@ -110,8 +110,12 @@ class CurrentDriveModel:
             i = dead_band(i, p.deadband_A)
         r = self.coil_resistance_ohm
         vc = p.compliance_voltage_V if compliance_voltage_V is None else compliance_voltage_V
-        high = min(p.current_limit_A, (vc - back_emf_V) / r)
-        low = max(-p.current_limit_A, (-vc - back_emf_V) / r)
+        limit = p.current_limit_A
+        high, low = (vc - back_emf_V) / r, (-vc - back_emf_V) / r
+        # min(limit, high) and max(-limit, low), as the builtins pick them: once per sample, at a fraction of
+        # the builtins' call cost (they were half of this method's)
+        high = high if high < limit else limit
+        low = low if low > -limit else -limit
         if i > high:
             return high, True
         if i < low:
