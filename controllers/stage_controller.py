@@ -180,8 +180,7 @@ class StageController:
         else:
             f_meas = f_e = i_e = 0.0
             code2 = 0
-        # the tuple made directly: NamedTuple's generated __new__ is a Python call, half the cost of this line
-        self.last = tuple.__new__(ControllerSignals, (f_ff, f_fb, f_cmd, f_meas, f_e, i_main, i_e, code1, code2))
+        self.last = ControllerSignals(f_ff, f_fb, f_cmd, f_meas, f_e, i_main, i_e, code1, code2)
         return code1, code2
 
 

@@ -338,3 +338,23 @@ def test_blocks_on_different_timebases_are_refused_where_they_combine(twin):
     slow = StageController(replace(twin.controller_config(), sample_time_s=2e-3), twin.controller_table)
     with pytest.raises(ConfigError, match="controller 2 ms, loop 1 ms"):
         twin.run(Sine(), duration=1.0, controller=slow)
+
+
+def test_a_controller_returning_codes_that_are_not_whole_numbers_is_named(twin):
+    """The Controller protocol's codes are integers (a DAC takes a count); a float is refused at its sample, with
+    the values, not truncated (an int-like numpy integer is a whole number and runs)."""
+    from twin import Sine
+
+    class Rounding:
+        def __init__(self, code):
+            self.code = code
+
+        def reset(self):
+            pass
+
+        def step(self, encoder_count, reference_m, next_reference_m=None):
+            return self.code, 0
+
+    with pytest.raises(ConfigError, match=r"returned DAC codes 3.7, 0 at sample 0; a controller returns two integers"):
+        twin.run(Sine(), duration=0.1, controller=Rounding(3.7))
+    assert twin.run(Sine(), duration=0.1, transient_s=0.0, controller=Rounding(np.int64(3))).trace.dac1_code[5] == 3

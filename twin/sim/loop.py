@@ -350,8 +350,12 @@ def run_closed_loop(hardware: StageHardware, controller: Controller, reference_m
         force_command[k] = signals.force_command_N
         force_measured[k] = signals.force_measured_N
         force_ecoil[k] = signals.force_ecoil_N
-        dac1_commanded[k] = code1
-        dac2_commanded[k] = code2
+        try:
+            dac1_commanded[k], dac2_commanded[k] = code1, code2
+        except TypeError:  # a memoryview takes whole numbers only: a controller of its own returned others
+            raise ConfigError(f"the controller's step returned DAC codes {code1!r}, {code2!r} at sample {k}; "
+                              "a controller returns two integers (Controller protocol, controllers/protocol.py)"
+                              ) from None
         current[k] = hardware.coil_current_A
         lorentz[k] = ph.lorentz_force_N
         hardware.write_dacs(code1, code2)  # write
