@@ -13,10 +13,20 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def test_a_scenario_runs_exactly_as_the_same_keywords(twin):
+    """The keywords and the Scenario are one run: the same trace as the same choices made another way (Kp as a
+    parameter override), and each choice is taken (a different Kp or e-coil setting gives another trace)."""
     sine = Sine(amplitude=0.5e-3, frequency=5.0)
     by_keywords = twin.run(sine, duration=0.5, kp=125.0, seed=3, ecoil=False)
     by_scenario = twin.run(Scenario(sine, 0.5, kp=125.0, seed=3, ecoil=False))
-    np.testing.assert_array_equal(by_keywords.trace.error_m, by_scenario.trace.error_m)
+    by_parameter = twin.run(Scenario(sine, 0.5, seed=3, ecoil=False, overrides={"control.kp": 125.0}))
+    for other in (by_scenario, by_parameter):
+        np.testing.assert_array_equal(by_keywords.trace.error_m, other.trace.error_m)
+        np.testing.assert_array_equal(by_keywords.trace.dac1_code, other.trace.dac1_code)
+        assert (other.rmse, other.maxe) == (by_keywords.rmse, by_keywords.maxe)
+    assert (by_keywords.controller.pid.kp, by_keywords.ecoil, by_keywords.seed) == (125.0, False, 3)
+    for changed in (dict(kp=175.0, ecoil=False), dict(kp=125.0, ecoil=True)):
+        other = twin.run(sine, duration=0.5, seed=3, **changed)
+        assert np.max(np.abs(other.trace.error_m - by_keywords.trace.error_m)) > 10e-9, changed  # a count
     with pytest.raises(ConfigError, match="not both"):
         twin.run(Scenario(sine, 0.5), kp=3.0)
 
