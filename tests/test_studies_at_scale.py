@@ -138,7 +138,10 @@ def test_sensitivity_ranks_the_stiffness_above_a_resistor(tmp_path):
                           '["summing.r2_ohm"]\nrelative = 0.01\nsource = "Sec. 2.3"\n')
     d = sensitivity_study(Context(quick=True, workers=1), method="morris", samples=3, tolerances=tol).data
     assert d["runs"] == 3 * (2 + 1) and [r["parameter"] for r in d["indices"]][0] == "mechanics.stiffness_N_per_m"
-    assert all(r["mu_star_conf"] >= 0 for r in d["indices"])
+    stiffness, resistor = d["indices"]
+    # the ranking is resolved: the two 95 % intervals of mu* do not overlap
+    low, high = stiffness["mu_star"] - stiffness["mu_star_conf"], resistor["mu_star"] + resistor["mu_star_conf"]
+    assert low > high, d["indices"]
 
 
 def exit_worker(config, table):  # a controller factory that kills the process running it
