@@ -98,10 +98,23 @@ def test_report_is_written_and_its_tables_parse(report):
         assert set(lines[1].replace("|", "").split()) == {"---"}
     t1 = next(t for t in tables if "RMSE coil (um) twin" in t).strip().splitlines()[2:]
     assert len(t1) == 6
+    roles = design_table1_roles()
+    marks = {"fit": "fitted", "validation": "validated"}
     for line in t1:
         cells = [c.strip() for c in line.strip("|").split("|")]
         assert float(cells[3]) / float(cells[4]) == pytest.approx(float(cells[5]), abs=0.01)
-        assert cells[9] in ("fitted", "validated") and cells[11] == "withheld" and cells[14] == "predicted (withheld)"
+        assert cells[9] == marks[roles[(float(cells[0]), float(cells[1]))]], cells
+        assert cells[11] == "withheld" and cells[14] == "predicted (withheld)"
+
+
+def design_table1_roles() -> dict[tuple[float, float], str]:
+    """Each coil-only Table 1 row's calibration role, (stroke mm, f Hz) -> "fit" or "validation", as
+    docs/design.md's table of experiments states it."""
+    text = (ROOT / "docs" / "design.md").read_text()
+    rows = re.findall(r"^\| Table 1 coil only, ([\d.]+) mm (\d+) Hz[^|]*\|[^|]*\|[^|]*\| (\w+) \|$", text, flags=re.M)
+    roles = {(float(a), float(f)): role for a, f, role in rows}
+    assert len(roles) == 6 and sorted(set(roles.values())) == ["fit", "validation"], rows
+    return roles
 
 
 def test_experiment_cli_json():
