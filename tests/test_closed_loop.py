@@ -72,14 +72,19 @@ def test_the_divergence_rules_name_what_left_the_envelope():
     assert limit_cycle(np.full(200, 300), np.ones(200, dtype=bool), 1e-3) is None  # saturated, no oscillation
 
 
-def test_a_limit_cycle_is_divergence_and_its_frequency_is_named(twin):
-    """Kp = 400, coil only, keeps the error bounded (0.6 mm rms) by oscillating against the drive's limits."""
+@pytest.mark.parametrize("kp, kd", [(400.0, 1.0), (15.0, 0.0)])
+def test_a_limit_cycle_is_divergence_and_its_frequency_is_named(twin, kp, kd):
+    """Coil only, Kp = 400 keeps the error bounded (0.6 mm rms) by oscillating against the drive's limits; without
+    its derivative the paper's Kp 15 loop does the same at about 20 Hz, four cycles in the rule's 0.2 s window."""
+    from scipy.signal import detrend
     with pytest.raises(RunDiverged, match=r"limit cycle at (\d+) Hz") as caught:
-        twin.run(Sine(amplitude=0.5e-3, frequency=1.0), duration=2.0, kp=400.0, ecoil=False)
+        twin.run(Sine(amplitude=0.5e-3, frequency=1.0), duration=2.0, kp=kp, kd=kd, ecoil=False)
     named = float(__import__("re").search(r"limit cycle at (\d+) Hz", str(caught.value)).group(1))
-    code = caught.value.trace.dac1_code.astype(float)
-    spectrum = np.abs(np.fft.rfft(code - code.mean()))  # independent: the DAC code's dominant frequency
-    peak_hz = np.fft.rfftfreq(code.size, 1e-3)[np.argmax(spectrum)]
+    # independent: the dominant frequency of the DAC1 codes over the 0.4 s before the stop, the sine's slow part
+    # detrended away, zero-padded to a 0.1 Hz grid
+    code = detrend(caught.value.trace.dac1_code[-400:].astype(float))
+    spectrum = np.abs(np.fft.rfft(code, 10_000))
+    peak_hz = np.fft.rfftfreq(10_000, 1e-3)[np.argmax(spectrum)]
     assert named == pytest.approx(peak_hz, rel=0.1)
 
 
