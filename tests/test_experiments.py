@@ -12,7 +12,7 @@ from controllers.errors import ConfigError
 from twin import Sine
 from twin.experiments import gain_sweep, table1
 from twin.experiments.catalog import Context
-from twin.experiments.phases import CODE_PHASES_QUICK
+from twin.experiments.phases import CODE_PHASES_QUICK, code_phase_offsets
 from twin.studies.design import design_values, flexure_stiffness
 from twin.report.writer import reproduce, write_experiment
 
@@ -258,6 +258,16 @@ def test_table1_takes_a_subset_and_its_first_code_phase_is_the_plain_sine(twin, 
     assert res.data["code_phases"] == CODE_PHASES_QUICK and list(res.settings) == ["1 mm 1 Hz coil"]
     plain = twin.run(Sine(amplitude=1e-3, frequency=1.0), duration=2.0, kp=15.0, ecoil=False, transient_s=1.0)
     assert res.settings["1 mm 1 Hz coil"]["rmse_m"] == plain.rmse
+    # the row's RMSE is the RMSE of every code phase's window samples together, recomputed phase by phase
+    windows = [plain.trace.error_m[plain.trace.t_s >= 1.0]]
+    for offset in code_phase_offsets(quick=True)[1:]:
+        r = twin.run(Sine(amplitude=1e-3 - offset, frequency=1.0), duration=2.0, kp=15.0, ecoil=False, transient_s=1.0)
+        windows.append(r.trace.error_m[r.trace.t_s >= 1.0])
+    pooled = np.sqrt(np.mean(np.square(np.concatenate(windows))))
+    assert row["rmse_m"] == pytest.approx(pooled, rel=1e-12, abs=0)
+    per_phase = [np.sqrt(np.mean(np.square(w))) for w in windows]
+    assert row["rmse_range_m"] == [min(per_phase), max(per_phase)]
+    assert abs(np.mean(per_phase) - pooled) > 1e-5 * pooled  # the phases differ: their mean is another number
     with pytest.raises(ConfigError, match="among Table 1's"):
         table1.EXPERIMENT(Context(quick=True), rows=[(0.7e-3, 1.0)])
 
