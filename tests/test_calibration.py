@@ -59,3 +59,83 @@ def test_shortlist_keeps_the_grid_points_within_its_fraction_of_the_lowest_cost(
     assert calibration.shortlist(grid, 2 / 3) == [(0.020, 300.0, 0.5e-3), (0.030, 200.0, 0.5e-3),
                                                   (0.0333, 100.0, 0.5e-3)]
     assert calibration.shortlist(grid, 0.0) == [(0.020, 300.0, 0.5e-3)]
+
+
+FIT_SINES = {(0.5e-3, 1.0), (1.0e-3, 1.0), (2.5e-3, 1.0), (5.0e-3, 1.0)}  # docs/design.md, Fit set and validation set
+VALIDATION_SINES = {(0.5e-3, 5.0), (0.5e-3, 10.0)}
+
+
+def test_fit_and_validation_sets_are_disjoint_and_as_documented():
+    from twin.experiments import table1
+    assert set(table1.FIT_ROWS) == FIT_SINES and set(table1.VALIDATION_ROWS) == VALIDATION_SINES
+    assert len(table1.FIT_ROWS) == len(FIT_SINES) and len(table1.VALIDATION_ROWS) == len(VALIDATION_SINES)
+
+
+def _stub_experiments(monkeypatch, validation_misfit):
+    """Every experiment the calibration runs, replaced by a landscape in (N, wire hysteresis): the fit set's
+    twin/paper ratios are exp(0.1 + ln(N / 200)^2 + (h / 0.5 mN - 1)^2) on the 1 Hz rows (the others at the
+    paper's values), lowest at N = 200 1/s, 0.5 mN; the validation set's (5 and 10 Hz rows, step band) are
+    exp(validation_misfit(N, h))."""
+    from twin.experiments import ablation, identify, resolution, step, table1
+    from twin.experiments.result import ExperimentResult
+
+    def point(context):
+        ov = context.overrides
+        return ov["control.derivative_filter_per_s"], ov["mechanics.wire_hysteresis_N"]
+
+    def fit_misfit(n, h):
+        return 0.1 + math.log(n / 200.0) ** 2 + (h / 0.5e-3 - 1.0) ** 2
+
+    def fake_table1(context, *, rows, ecoil):
+        assert ecoil == (False,)
+        out = []
+        for a, f in rows:
+            g = math.exp(fit_misfit(*point(context)) if (a, f) in FIT_SINES else validation_misfit(*point(context)))
+            rmse, maxe = (v * 1e-6 for v in table1.PAPER_COIL_ONLY_UM[(a, f)])
+            out.append({"amplitude_m": a, "frequency_hz": f, "rmse_m": g * rmse, "maxe_m": g * maxe,
+                        "paper_rmse_m": rmse, "paper_maxe_m": maxe})
+        return ExperimentResult("table1", {"rows": out})
+
+    def fake_step(context):
+        g = math.exp(validation_misfit(*point(context)))
+        return ExperimentResult("step", {"rows": [{"ecoil": ec, "error_band_m": g * band, "paper_error_band_m": band}
+                                                  for ec, band in step.PAPER_BAND_M.items()]})
+
+    def fake_resolution(context):
+        return ExperimentResult("resolution", {"rows": [{"ecoil": ec, "resolution_m": r, "paper_resolution_m": r}
+                                                        for ec, r in resolution.PAPER_RESOLUTION_M.items()]})
+
+    def fake_ablation(context):
+        return ExperimentResult("ablation", {"rows": [
+            {"force_to_current": f2c, "rmse_m": ablation.PAPER_RMSE_M[f2c], "maxe_m": ablation.PAPER_MAXE_M[f2c],
+             "paper_rmse_m": ablation.PAPER_RMSE_M[f2c], "paper_maxe_m": ablation.PAPER_MAXE_M[f2c]}
+            for f2c in (True, False)]})
+
+    def fake_identify(context):
+        paper = identify.paper_identified()
+        return ExperimentResult("identify", {**paper, "fit_percent": 93.4, "paper": paper})
+
+    for module, fake in ((table1, fake_table1), (step, fake_step), (resolution, fake_resolution),
+                         (ablation, fake_ablation), (identify, fake_identify)):
+        monkeypatch.setattr(module, "EXPERIMENT", fake)
+    monkeypatch.setattr(resolution, "ten_nm_resolved_fraction", lambda context: 1.0)
+    monkeypatch.setattr(calibration, "Twin", lambda **overrides: overrides)
+    monkeypatch.setattr(calibration, "analyze_loop", lambda twin, **_: {"phase_margin_deg": 6.0})
+
+
+@pytest.mark.parametrize("validation_misfit", [
+    lambda n, h: 0.0,
+    # validation values that would pull the choice to N = 100 1/s, 1 mN if they entered any cost
+    lambda n, h: 0.1 + 4 * math.log(n / 100.0) ** 2 + 4 * (h / 1e-3 - 1.0) ** 2], ids=["at-paper", "pulling"])
+def test_the_calibration_choice_never_reads_the_validation_set(monkeypatch, tmp_path, validation_misfit):
+    """The whole calibration on stubbed experiments: the fit set's optimum is kept whatever the validation values
+    (with them in the cost, the pulling ones would move N to 100 1/s), and no target is in both sets."""
+    _stub_experiments(monkeypatch, validation_misfit)
+    report = calibration.calibrate(tmp_path, log=lambda msg: None)
+    assert report["values"]["control.derivative_filter_per_s"] == 200.0
+    assert report["values"]["mechanics.wire_hysteresis_N"] == 0.5e-3
+    fit = {row["target"] for row in report["fit_targets"]}
+    validation = {row["target"] for row in report["validation_targets"]}
+    assert not fit & validation and len(validation) == 2 * len(VALIDATION_SINES) + 2  # RMSE, MAXE; the step bands
+    g = math.exp(validation_misfit(200.0, 0.5e-3))  # the stub reached the validation report
+    assert all(row["ratio"] == pytest.approx(g, rel=1e-12, abs=0) for row in report["validation_targets"])
