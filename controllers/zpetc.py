@@ -80,16 +80,29 @@ class ZpetcPrefilter:
         object.__setattr__(self, "_model", model)
         object.__setattr__(self, "_inverse", Rational(shaped.den, shaped.num))
 
-    def shaped(self, reference_m: np.ndarray) -> np.ndarray:
-        """r* (m) for the reference r_k (m), same length."""
+    def _reference(self, reference_m: np.ndarray) -> np.ndarray:
         r = np.asarray(reference_m, dtype=float)
         if r.ndim != 1 or len(r) <= self.preview_samples:
             raise ConfigError(f"ZPETC: the preview of {self.preview_samples} samples is longer than the reference "
                               f"({len(r)} samples); run longer or shorten the preview")
+        return r
+
+    def desired(self, reference_m: np.ndarray) -> np.ndarray:
+        """y_d = H r (m): what the model's output follows when fed ``shaped(r)``, with no phase error and the gain
+        error (g u)^(M+1) of the module doc."""
+        r = self._reference(reference_m)
+        return r[0] + self._desired_deviation(r - r[0])
+
+    def _desired_deviation(self, deviation_m: np.ndarray) -> np.ndarray:
+        return _noncausal(self._position[0], self._position[1], deviation_m)
+
+    def shaped(self, reference_m: np.ndarray) -> np.ndarray:
+        """r* (m) for the reference r_k (m), same length."""
+        r = self._reference(reference_m)
         r0 = r[0]
         dev = r - r0  # the loop is linear and at rest at r0: shape the deviation
         force = _noncausal(self._force[0], self._force[1], dev)
-        y_d = _noncausal(self._position[0], self._position[1], dev)
+        y_d = self._desired_deviation(dev)
         m = self._model
         feedback = apply(m.pid, y_d)
         if m.ecoil_pi is not None:

@@ -58,6 +58,38 @@ def test_the_loop_knows_planning_and_learning_controllers_by_their_protocols(twi
     assert isinstance(ilc, LearningController) and ilc.stop_reason is None
 
 
+def zoh_numerator(mass_kg, damping, stiffness, ts):
+    """b1, b2 of the ZOH-sampled 1/(m s^2 + c s + k) = (b1 z + b2) / (z^2 + a1 z + a2), from its pulse response:
+    y_1 = C Gamma = b1, y_2 = C Phi Gamma = b2 - a1 b1 with a1 = -trace(Phi)."""
+    from scipy.linalg import expm
+    a = np.array([[0.0, 1.0], [-stiffness / mass_kg, -damping / mass_kg]])
+    augmented = np.zeros((3, 3))
+    augmented[:2, :2], augmented[:2, 2] = a * ts, np.array([0.0, 1.0 / mass_kg]) * ts
+    e = expm(augmented)
+    phi, gamma = e[:2, :2], e[:2, 2]
+    b1 = gamma[0]
+    return b1, (phi @ gamma)[0] - np.trace(phi) * b1
+
+
+def test_zpetc_default_preview_leaves_the_gain_error_its_docstring_claims_at_10_hz(twin):
+    """controllers/zpetc.py: the desired output H r has no phase error and the gain error (g u)^(M + 1), 1e-9 at
+    10 Hz with the default 4 samples of preview (M = 2), g = b1 b2 / (b1 + b2)^2 of the sampled model and
+    u = 2 - 2 cos(w Ts). Measured on a 10 Hz sine through the default controller's prefilter, away from its ends."""
+    from controllers.zpetc import ZpetcController
+    config = twin.controller_config()
+    m, ts = config.model, config.sample_time_s
+    b1, b2 = zoh_numerator(m.mass_kg, m.damping_N_s_per_m, m.stiffness_N_per_m, ts)
+    gu = b1 * b2 / (b1 + b2) ** 2 * (2.0 - 2.0 * math.cos(2 * math.pi * 10.0 * ts))
+    t = np.arange(4000) * ts
+    y = ZpetcController(config, twin.controller_table).prefilter.desired(1e-3 * np.sin(2 * np.pi * 10.0 * t))
+    middle = slice(1000, 3000)  # 20 whole periods
+    basis = np.column_stack([np.sin(2 * np.pi * 10.0 * t[middle]), np.cos(2 * np.pi * 10.0 * t[middle])])
+    (in_phase, quadrature), *_ = np.linalg.lstsq(basis, y[middle], rcond=None)
+    assert abs(quadrature) < 1e-15  # m: no phase error
+    assert 1.0 - in_phase / 1e-3 == pytest.approx(gu ** 3, rel=1e-4, abs=0)
+    assert 0.9e-9 < gu ** 3 < 1e-9
+
+
 def test_a_diverging_ilc_run_keeps_its_best_trial_and_says_so_by_value(twin):
     from twin import Sine
     from twin.sim.api import controller_choice
