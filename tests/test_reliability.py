@@ -16,6 +16,8 @@ import pytest
 from rerun.chunk import RrdReader
 
 from conftest import run_cli
+from twin.experiments.catalog import Context
+from twin.experiments.monte_carlo import EXPERIMENT as monte_carlo_study
 from controllers.errors import ConfigError
 
 
@@ -140,16 +142,18 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def _start_and_signal(tmp_path, args: list[str], *, when: str, sig: int) -> tuple[int, str, list[int], float]:
+def _start_and_signal(tmp_path, args: list[str], *, when: str, sig: int) -> tuple[int, str, list[int], float, str]:
     """Start ``twin ARGS`` with its own pipes, wait until its two pool workers exist and ``when`` is on stderr,
-    send ``sig`` to the main process alone; the exit status, stderr, the workers and the seconds until EOF."""
+    send ``sig`` to the main process alone; the exit status, stderr, the workers, the seconds until EOF and
+    stdout."""
     proc = subprocess.Popen([sys.executable, "-m", "twin", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, cwd=tmp_path, start_new_session=True)
     err: list[str] = []
     reader = threading.Thread(target=lambda: err.extend(proc.stderr), daemon=True)
     reader.start()
-    eof = threading.Thread(target=proc.stdout.read, daemon=True)  # returns at EOF: every holder of the
-    eof.start()                                                   # pipe (the workers too) has gone
+    out: list[str] = []
+    eof = threading.Thread(target=lambda: out.append(proc.stdout.read()), daemon=True)  # returns at EOF: every
+    eof.start()                                                       # holder of the pipe (the workers too) has gone
     try:
         deadline = time.monotonic() + 120
         while not (len(_children(proc.pid)) >= 2 and when in "".join(err)):
@@ -166,7 +170,7 @@ def _start_and_signal(tmp_path, args: list[str], *, when: str, sig: int) -> tupl
     finally:
         if proc.poll() is None:
             proc.kill()
-    return proc.returncode, "".join(err), workers, eof_s
+    return proc.returncode, "".join(err), workers, eof_s, "".join(out)
 
 
 pytestmark_linux = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc and PR_SET_PDEATHSIG")
@@ -175,7 +179,7 @@ pytestmark_linux = pytest.mark.skipif(not sys.platform.startswith("linux"), reas
 @pytestmark_linux
 def test_sigterm_to_reproduce_stops_its_workers_keeps_the_finished_experiment_and_exits_143(tmp_path):
     import signal
-    status, err, workers, eof_s = _start_and_signal(
+    status, err, workers, eof_s, _ = _start_and_signal(
         tmp_path, ["reproduce", "--quick", "--workers", "2", "--out", "rep"], when="[2/9] table1", sig=signal.SIGTERM)
     assert status == 143 and "Traceback" not in err, err
     assert err.splitlines()[-1] == (f"twin: terminated (SIGTERM): 1 finished experiment(s) kept in "
@@ -184,20 +188,54 @@ def test_sigterm_to_reproduce_stops_its_workers_keeps_the_finished_experiment_an
     assert len(workers) == 2 and not [w for w in workers if _alive(w)] and eof_s < 30
 
 
+MC_KEPT = r"(\d+) of 12 stages finished \((\d+) of 12 runs\); "
+
+
 @pytestmark_linux
-def test_sigterm_to_a_monte_carlo_study_stops_its_workers_and_exits_143(tmp_path):
+def test_sigterm_to_a_monte_carlo_study_stops_its_workers_keeps_its_finished_stages_and_exits_143(tmp_path):
+    import re
     import signal
-    status, err, workers, _ = _start_and_signal(
-        tmp_path, ["experiment", "monte-carlo", "--runs", "40", "--workers", "2"], when="1/40 runs",
+    status, err, workers, _, out = _start_and_signal(
+        tmp_path, ["experiment", "monte-carlo", "--runs", "12", "--workers", "2", "--json"], when="1/12 runs",
         sig=signal.SIGTERM)
-    assert status == 143 and "Traceback" not in err and err.splitlines()[-1] == "twin: terminated (SIGTERM)", err
+    assert status == 143 and "Traceback" not in err, err
+    kept = re.fullmatch("twin: terminated \\(SIGTERM\\): " + MC_KEPT + r"their results are above \(--out DIR writes "
+                        r"them\)", err.splitlines()[-1])
+    assert kept, err
+    data = json.loads(out)  # no --out: the finished stages' study on stdout
+    assert data["runs"] == int(kept.group(1)) >= 1 and data["interrupted"]["runs_finished"] == int(kept.group(2))
+    assert len(workers) == 2 and not [w for w in workers if _alive(w)]
+
+
+@pytestmark_linux
+def test_ctrl_c_in_a_monte_carlo_study_writes_the_finished_stages_as_the_full_study_has_them(tmp_path):
+    """D10: the stages finished before Ctrl-C are written to --out, each with the results an uninterrupted
+    study gives it, and the message says how many of how many; exit 130."""
+    import re
+    import signal
+    status, err, workers, _, _ = _start_and_signal(
+        tmp_path, ["experiment", "monte-carlo", "--runs", "12", "--workers", "2", "--out", "mc"], when="1/12 runs",
+        sig=signal.SIGINT)
+    assert status == 130 and "Traceback" not in err, err
+    written = tmp_path / "mc" / "monte-carlo.json"
+    kept = re.fullmatch("twin: interrupted: " + MC_KEPT + f"kept in {re.escape(str(written.relative_to(tmp_path)))}",
+                        err.splitlines()[-1])
+    assert kept, err
+    partial = json.loads(written.read_text())
+    n = int(kept.group(1))
+    assert 1 <= n < 12 and partial["runs"] == n and len(partial["units"]) == n
+    assert partial["interrupted"] == {"stages_requested": 12, "runs_finished": int(kept.group(2)), "runs_requested": 12}
+    full = json.loads(json.dumps(monte_carlo_study(Context(workers=1), runs=12).data))
+    by_unit = {u["unit"]: u for u in full["units"]}
+    assert all(u == by_unit[u["unit"]] for u in partial["units"])
+    assert (tmp_path / "mc" / "monte_carlo.png").stat().st_size > 10_000
     assert len(workers) == 2 and not [w for w in workers if _alive(w)]
 
 
 @pytestmark_linux
 def test_pool_workers_die_with_a_parent_killed_outright(tmp_path):
     import signal
-    status, err, workers, eof_s = _start_and_signal(
+    status, err, workers, eof_s, _ = _start_and_signal(
         tmp_path, ["experiment", "monte-carlo", "--runs", "40", "--workers", "2"], when="1/40 runs",
         sig=signal.SIGKILL)
     assert status == -signal.SIGKILL and len(workers) == 2

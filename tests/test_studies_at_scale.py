@@ -131,6 +131,28 @@ def test_monte_carlo_summaries_percentiles_yield_and_failures(tmp_path):
     assert all("diverged" in f["error"] and "mechanics.stiffness_N_per_m" in f["parameters"] for f in bad["failed_runs"])
 
 
+def test_an_interrupted_monte_carlo_study_is_the_study_of_its_finished_stages(tmp_path):
+    """Ctrl-C after the 3rd of 5 serial runs (raised from the progress callback, as a signal would arrive between
+    runs): the study of those 3 stages, each as the uninterrupted study has it, percentiles over them."""
+    from twin.experiments.result import ExperimentInterrupted
+    tol = _toml(tmp_path, '["mechanics.stiffness_N_per_m"]\nrelative = 0.071\nsource = "Sec. 2.5"\n')
+
+    class CtrlC:
+        def runs(self, done, total, failed):
+            if done == 3:
+                raise KeyboardInterrupt
+
+    with pytest.raises(ExperimentInterrupted) as stop:
+        monte_carlo_study(Context(workers=1, progress=CtrlC()), runs=5, tolerances=tol)
+    assert stop.value.finished == "3 of 5 stages finished (3 of 5 runs)"
+    partial = stop.value.result.data
+    full = monte_carlo_study(Context(workers=1), runs=5, tolerances=tol).data
+    assert partial["runs"] == 3 and partial["units"] == full["units"][:3]
+    assert partial["interrupted"] == {"stages_requested": 5, "runs_finished": 3, "runs_requested": 5}
+    rmse = [u["results"]["sine"]["rmse_m"] for u in full["units"][:3]]
+    assert partial["rmse_m"]["sine"]["p50"] == np.median(rmse)
+
+
 def test_sensitivity_ranks_the_stiffness_above_a_resistor(tmp_path):
     """The controller's feedforward assumes the nominal k: a 7 % stiffness error moves the error more than a
     1 % input resistor, which scales only the sub-LSB fine DAC's path (Eq. 4)."""

@@ -277,8 +277,8 @@ def _study_options(args: argparse.Namespace, experiment) -> dict[str, Any]:
 def cmd_experiment(args: argparse.Namespace) -> None:
     from twin.experiments.catalog import Context, experiment_list, get, listed, why_fixed
     from twin.outputs import out_folder
+    from twin.experiments.result import ExperimentInterrupted
     from twin.progress import Progress
-    from twin.report.writer import write_experiment
     from twin.viz.streaming import recording, rerun_target, stream_results
     if args.list:
         if args.name is not None:
@@ -304,14 +304,29 @@ def cmd_experiment(args: argparse.Namespace) -> None:
     with _executor(args) as executor:
         context = Context(quick=args.quick, overrides=overrides, seed=args.seed, kp=args.kp, executor=executor,
                           workers=args.workers, progress=Progress(f"experiment {args.name}", enabled=not args.quiet))
-        result = experiment(context, **study)
-    _emit(args, result.data, "\n".join(experiment.summary_lines(result)))
-    if out is not None:
-        paths = write_experiment(result, out, svg=args.svg)
-        shown = [str(p) for p in paths if p.parent == out]
-        _note("wrote " + ", ".join(shown) + (f" and {len(paths) - len(shown)} traces" if len(shown) < len(paths) else ""))
+        try:
+            result = experiment(context, **study)
+        except ExperimentInterrupted as stop:  # main says "interrupted: ..." and exits 130 (143 on SIGTERM)
+            if stop.result is None:
+                raise KeyboardInterrupt(f"{stop.finished}; nothing to keep") from None
+            written = _keep_experiment(args, experiment, stop.result, out)
+            kept = f"kept in {written}" if written else "their results are above (--out DIR writes them)"
+            raise KeyboardInterrupt(f"{stop.finished}; {kept}") from None
+    _keep_experiment(args, experiment, result, out)
     with recording(target) as rec:
         stream_results(rec, args.name, result.traces, _twin(args).params)
+
+
+def _keep_experiment(args: argparse.Namespace, experiment, result, out: Path | None) -> str | None:
+    """Print ``result`` (text or --json) and write it to ``out`` if given; the JSON file written, if any."""
+    from twin.report.writer import write_experiment
+    _emit(args, result.data, "\n".join(experiment.summary_lines(result)))
+    if out is None:
+        return None
+    paths = write_experiment(result, out, svg=args.svg)
+    shown = [str(p) for p in paths if p.parent == out]
+    _note("wrote " + ", ".join(shown) + (f" and {len(paths) - len(shown)} traces" if len(shown) < len(paths) else ""))
+    return str(paths[0])
 
 
 def cmd_analyze(args: argparse.Namespace) -> None:

@@ -14,6 +14,7 @@ stage, so a part off either way costs accuracy (the value itself correlates with
 """
 from __future__ import annotations
 
+import functools
 import math
 from pathlib import Path
 from typing import Any
@@ -23,10 +24,10 @@ from scipy.stats import spearmanr
 
 from controllers.errors import ConfigError
 from twin.experiments.catalog import Context, Experiment, Option, register
-from twin.experiments.result import ExperimentResult
+from twin.experiments.result import ExperimentInterrupted, ExperimentResult
 from twin.params import TwinParams
 from twin.sim.scenario import Scenario
-from twin.sim.sweep import sweep
+from twin.sim.sweep import SweepInterrupted, sweep
 from twin.studies.compare import PRESETS, trajectory_for
 from twin.studies.tolerances import SAMPLERS, draw as draw_stages, load_tolerances, unit_overrides
 from twin.viz.plots import new_figure
@@ -94,26 +95,50 @@ def run(context: Context, *, runs: int | None = None, trajectories: Any = None,
         traj, duration, window = trajectory_for(name, None)
         configs += [Scenario(traj, duration, seed=int(noise_seeds[i]), kp=context.kp, transient_s=window,
                              overrides=unit_ov[i], label=f"unit {i} {name}") for i in range(runs)]
-    outcomes = sweep(configs, executor=context.executor, workers=context.workers,
-                     progress=context.progress, keep_traces=keep_traces)
+    study = functools.partial(_study, context, names, tols, values, noise_seeds, sampler=sampler,
+                              spec=(spec_rmse_m, spec_maxe_m), keep_traces=keep_traces)
+    try:
+        outcomes = sweep(configs, executor=context.executor, workers=context.workers,
+                         progress=context.progress, keep_traces=keep_traces)
+    except SweepInterrupted as stop:  # Ctrl-C or SIGTERM: the stages whose every run finished are the study
+        finished = [i for i in range(runs) if all(stop.outcomes[k * runs + i] is not None for k in range(len(names)))]
+        done = sum(o is not None for o in stop.outcomes)
+        partial = study(stop.outcomes, finished) if finished else None
+        if partial is not None:
+            partial.data["interrupted"] = {"stages_requested": runs, "runs_finished": done,
+                                           "runs_requested": len(configs)}
+        raise ExperimentInterrupted(partial, f"{len(finished)} of {runs} stages finished ({done} of {len(configs)} "
+                                             "runs)") from None
+    return study(outcomes, list(range(runs)))
+
+
+def _study(context: Context, names: list[str], tols, values: np.ndarray, noise_seeds: np.ndarray,
+           outcomes: list, stages: list[int], *, sampler: str, spec: tuple[float | None, float | None],
+           keep_traces: bool) -> ExperimentResult:
+    """The study over the drawn ``stages`` (indices into ``values``; ``outcomes`` holds trajectory k's run of
+    stage i at k * len(values) + i)."""
+    spec_rmse_m, spec_maxe_m = spec
+    drawn = len(values)
     result = ExperimentResult("monte-carlo", {})
     units = [{"unit": i, "noise_seed": int(noise_seeds[i]),
-              "parameters": {t.name: float(v) for t, v in zip(tols, values[i])}, "results": {}} for i in range(runs)]
+              "parameters": {t.name: float(v) for t, v in zip(tols, values[i])}, "results": {}} for i in stages]
+    runs = len(stages)
+    values = values[stages]
     failed, passing = [], np.ones(runs, dtype=bool)
     rmse_p, maxe_p, yields, influence = {}, {}, {}, {}
     for k, name in enumerate(names):
         rmse, maxe = np.full(runs, np.nan), np.full(runs, np.nan)
-        for i in range(runs):
-            out = outcomes[k * runs + i]
+        for j, i in enumerate(stages):
+            out = outcomes[k * drawn + i]
             if out.ok:
                 s = out.summary
-                rmse[i], maxe[i] = s["rmse_m"], s["maxe_m"]
-                units[i]["results"][name] = {"rmse_m": s["rmse_m"], "maxe_m": s["maxe_m"], "events": s["events"]}
+                rmse[j], maxe[j] = s["rmse_m"], s["maxe_m"]
+                units[j]["results"][name] = {"rmse_m": s["rmse_m"], "maxe_m": s["maxe_m"], "events": s["events"]}
                 if keep_traces:
                     result.keep(out.config.label, out.result)
             else:
-                units[i]["results"][name] = {"error": out.error}
-                failed.append({"unit": i, "trajectory": name, "error": out.error, "parameters": units[i]["parameters"]})
+                units[j]["results"][name] = {"error": out.error}
+                failed.append({"unit": i, "trajectory": name, "error": out.error, "parameters": units[j]["parameters"]})
         ok = np.isfinite(rmse)
         good = ok & (rmse <= (spec_rmse_m or math.inf)) & (maxe <= (spec_maxe_m or math.inf))
         passing &= good
@@ -156,6 +181,9 @@ def summary_lines(result: ExperimentResult) -> list[str]:
                         if top else f"; fewer than {MIN_RUNS_FOR_INFLUENCE} stages rank no parameter"
                         if d["runs"] < MIN_RUNS_FOR_INFLUENCE else ""))
     lines += [f"failed: unit {f['unit']} {f['trajectory']}: {f['error']}" for f in d["failed_runs"][:10]]
+    if "interrupted" in d:
+        lines.append(f"interrupted: {d['runs']} of {d['interrupted']['stages_requested']} stages finished; the "
+                     "numbers above are theirs")
     return lines
 
 

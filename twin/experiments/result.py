@@ -25,3 +25,13 @@ class ExperimentResult:
         if trace:
             self.traces[label] = result.trace
         self.settings[label] = {k: v for k, v in result.to_json().items() if k != "events"}
+
+
+class ExperimentInterrupted(KeyboardInterrupt):
+    """Ctrl-C (or SIGTERM) stopped a study that keeps what finished: ``result`` is the study over its finished
+    runs (None if none finished), ``finished`` says how many of how many (``twin experiment`` writes the
+    result and says so)."""
+
+    def __init__(self, result: ExperimentResult | None, finished: str) -> None:
+        super().__init__(finished)
+        self.result, self.finished = result, finished

@@ -21,7 +21,8 @@ fork from this process after it built its default twin, so they start with it (w
 
 The own pool's workers die with this process (``_worker_init``: on Linux ``PR_SET_PDEATHSIG``), so that no
 orphan outlives a killed study holding its pipes and lock; ``twin.sim.termination`` (the CLI's) turns SIGTERM
-into what Ctrl-C does: the workers stopped, ``KeyboardInterrupt`` in the main thread (what finished is kept).
+into what Ctrl-C does: the workers stopped, ``KeyboardInterrupt`` in the main thread, which the sweep raises as
+``SweepInterrupted`` with the outcomes that finished (a Monte Carlo study keeps them).
 """
 from __future__ import annotations
 
@@ -96,7 +97,8 @@ def sweep(configs: Sequence[Scenario], *, executor: Executor | None = None, work
     """Run ``configs`` and return their outcomes in input order.
 
     ``progress`` is called with the fraction done; if it has a ``runs(done, total, failed)`` method
-    (``twin.progress.Progress``), that is called instead, with the failures so far.
+    (``twin.progress.Progress``), that is called instead, with the failures so far. Ctrl-C raises
+    ``SweepInterrupted``, a ``KeyboardInterrupt`` holding the outcomes that finished.
     """
     if isinstance(configs, (Scenario, str, bytes)) or not hasattr(configs, "__iter__"):
         raise ConfigError(f"sweep takes a list of Scenarios, got {type(configs).__name__}; give "
@@ -112,14 +114,32 @@ def sweep(configs: Sequence[Scenario], *, executor: Executor | None = None, work
     if not configs:
         return []
     outcomes: list[SweepOutcome | None] = [None] * len(configs)
-    task = functools.partial(run_config, keep_trace=keep_traces)
-    report = _reporter(progress, len(configs))
-    n = workers if workers is not None else default_workers(len(configs))
+    try:
+        _fill(outcomes, configs, executor, workers if workers is not None else default_workers(len(configs)),
+              functools.partial(run_config, keep_trace=keep_traces), _reporter(progress, len(configs)))
+    except KeyboardInterrupt:
+        raise SweepInterrupted(outcomes) from None
+    return outcomes  # type: ignore[return-value]
+
+
+class SweepInterrupted(KeyboardInterrupt):
+    """Ctrl-C (or SIGTERM, ``twin.sim.termination``) stopped a sweep: ``outcomes`` holds the finished runs'
+    outcomes in input order, None for the runs that did not finish."""
+
+    def __init__(self, outcomes: list[SweepOutcome | None]) -> None:
+        super().__init__()  # no message: the CLI says "interrupted", or what a study kept
+        self.outcomes = outcomes
+
+
+def _fill(outcomes: list[SweepOutcome | None], configs: list[Scenario], executor: Executor | None, n: int,
+          task: Callable[[Scenario], SweepOutcome], report: Callable[[SweepOutcome], None]) -> None:
+    """Run every config, serially when there is no executor and ``n`` <= 1 workers, else on ``executor`` or a
+    pool of ``n``; each outcome goes into ``outcomes`` as it finishes."""
     if executor is None and n <= 1:
         for i, cfg in enumerate(configs):
             outcomes[i] = task(cfg)
             report(outcomes[i])
-        return outcomes  # type: ignore[return-value]
+        return
     if executor is None and multiprocessing.get_start_method() == "fork":  # built before the pool forks, so
         with _RUN_LOCK:  # that every worker starts with it compiled
             _default_twin()
@@ -128,7 +148,6 @@ def sweep(configs: Sequence[Scenario], *, executor: Executor | None = None, work
     if lost:  # once more, each in a fresh process of its own (a run that kills its worker harms no other)
         retry = executor or _IsolatedProcesses(min(n, len(lost)))
         _collect(retry, executor is None, task, configs, lost, outcomes, report, final=True)
-    return outcomes  # type: ignore[return-value]
 
 
 def _collect(pool: Executor, own: bool, task: Callable[[Scenario], SweepOutcome], configs: list[Scenario],
