@@ -152,6 +152,60 @@ def test_a_viewer_gone_at_the_end_costs_a_warning_not_the_result(twin, capsys):
     assert "twin: warning: the recording did not reach every sink" in capsys.readouterr().err
 
 
+def test_rerun_s_own_log_lines_stay_off_the_user_s_stderr(tmp_path):
+    """D16: a peer that passes the viewer check (it answers HTTP/2's preface with SETTINGS) and then drops every
+    connection makes Rerun's Rust side log ERROR lines, ANSI-coloured, to stderr; the user sees one plain warning
+    of the twin's and the result."""
+    import threading
+    with socket.create_server(("127.0.0.1", 0)) as server:
+        def answer_then_drop():
+            while True:
+                try:
+                    conn, _ = server.accept()
+                except OSError:
+                    return
+                with conn, contextlib.suppress(OSError):
+                    conn.settimeout(1.0)
+                    conn.recv(1024)
+                    conn.sendall(bytes.fromhex("000000040000000000"))  # an empty SETTINGS frame, then gone
+
+        threading.Thread(target=answer_then_drop, daemon=True).start()
+        url = f"rerun+http://127.0.0.1:{server.getsockname()[1]}/proxy"
+        out = subprocess.run([sys.executable, "-m", "twin", "run", "sine", "--duration", "0.3s", "--quiet", "--url",
+                              url], capture_output=True, text=True, timeout=120, cwd=tmp_path,
+                             env={k: v for k, v in os.environ.items() if k != "RUST_LOG"})
+    assert out.returncode == 0 and out.stdout.startswith("sine: RMSE"), out.stderr
+    [line] = out.stderr.splitlines()
+    assert line.startswith("twin: warning: the recording did not reach every sink: ") and url in line, out.stderr
+
+
+def test_serve_starts_a_loopback_grpc_server_left_running_as_its_help_says(tmp_path):
+    from twin.viz.streaming import check_viewer
+    help_text = " ".join(run_cli("run", "sine", "--help").stdout.split())
+    assert ("--serve start a Rerun gRPC server on 127.0.0.1 (the rerun binary, left running after the command), "
+            "stream to it and print its URL and process id") in help_text and "web viewer" not in help_text
+    out = run_cli("run", "sine", "--duration", "0.3s", "--serve", "--quiet")
+    said = re.search(r"rerun server on (rerun\+http://127\.0\.0\.1:\d+/proxy) \(pid (\d+)\)", out.stderr)
+    assert out.returncode == 0 and said and "\x1b[" not in out.stderr, out.stderr
+    pid = int(said.group(2))
+    try:
+        check_viewer(said.group(1))  # after the command: a gRPC server answers there
+    finally:
+        os.kill(pid, signal.SIGTERM)
+    deadline = time.monotonic() + 10
+    while _running(pid) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _running(pid)
+
+
+def _running(pid: int) -> bool:
+    """A process that exists and is not a zombie (Linux: /proc)."""
+    try:
+        return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
 def test_no_rerun_flag_streams_nothing(twin, tmp_path):
     from twin.cli import build_parser
     from twin.viz.streaming import rerun_target

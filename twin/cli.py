@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import re
 import sys
 from typing import Any, Sequence
@@ -358,7 +359,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _quiet_rerun_sdk() -> None:
+    """Import the Rerun SDK with its Rust log lines off, unless RUST_LOG is the user's: its WARN/ERROR lines
+    (ANSI-coloured, e.g. "re_sdk::recording_stream: Failed to flush previous sink: gRPC ...") would reach the
+    user's stderr, where a command says what went wrong with a recording in one plain line of its own
+    (``twin.viz.streaming``: "twin: warning: the recording did not reach every sink: ..."). The Rust logger takes
+    its level once, at the import; RUST_LOG is then put back, so that the rerun viewer or server a command
+    starts logs as it would."""
+    if "RUST_LOG" in os.environ or "rerun" in sys.modules:
+        return
+    os.environ["RUST_LOG"] = "off"
+    try:
+        import rerun  # noqa: F401  (every command's parser imports it anyway: the Rerun flags)
+    finally:
+        del os.environ["RUST_LOG"]
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    _quiet_rerun_sdk()
     parser = build_parser()
     args = parser.parse_args(_join_negative_values(sys.argv[1:] if argv is None else argv))
     from twin.sim.termination import sigterm_as_interrupt

@@ -69,8 +69,23 @@ FLUSH_TIMEOUT_S = 5.0  # the longest a finished run waits for a viewer to take i
 
 
 def add_rerun_args(parser: argparse.ArgumentParser) -> None:
-    """Rerun's standard flags on a sub-command (``rr.script_add_args``) plus the displacement magnification."""
-    rr.script_add_args(parser)
+    """Rerun's standard flags on a sub-command (the names of ``rr.script_add_args``; their help says what the twin
+    does with them, which is not all of what Rerun's scripts do) plus the displacement magnification."""
+    parser.add_argument("--headless", action="store_true",
+                        help="record without a viewer or file: alone, the recording stays in this process (nothing "
+                             "is shown or written)")
+    parser.add_argument("--connect", action="store_true",
+                        help=f"stream to a running Rerun viewer (--url, default {DEFAULT_URL}); refused before the "
+                             "run when none answers there")
+    parser.add_argument("--serve", action="store_true",
+                        help="start a Rerun gRPC server on 127.0.0.1 (the rerun binary, left running after the "
+                             "command), stream to it and print its URL and process id; open a viewer on it with "
+                             "'rerun URL' (nothing is opened for you)")
+    parser.add_argument("--url", default=None, help="the Rerun viewer to stream to (implies --connect)")
+    parser.add_argument("--save", default=None, metavar="FILE.rrd",
+                        help="write the recording to FILE.rrd (open it later with 'twin view FILE.rrd')")
+    parser.add_argument("--stdout", action="store_true",
+                        help="write the recording alone to stdout (redirect or pipe it); the result goes to stderr")
     parser.add_argument("--magnify", type=float, default=None,
                         help="3D displacement magnification (default: the run's peak reference shown as 5 mm)")
 
