@@ -5,6 +5,7 @@ A ``ConfigError`` is a user's mistake (a value out of range, a malformed file): 
 message and exits non-zero without a traceback. Its message names the parameter, the value given
 and the allowed range.
 """
+import stat
 from pathlib import Path
 
 
@@ -55,9 +56,24 @@ def read_text(path: str | Path, kind: str, *, hint: str = "") -> str:
     (spreadsheets write one); a missing file or other bytes are a ``ConfigError`` naming the file."""
     path = Path(path)
     if not path.is_file():
-        raise ConfigError(f"{kind} file not found: {path}" + (f"; {hint}" if hint else ""))
+        raise ConfigError(not_a_file(path, kind) + (f"; {hint}" if hint else ""))
     try:
         return path.read_text(encoding="utf-8-sig")
     except UnicodeDecodeError as exc:
         raise ConfigError(f"{path}: not UTF-8 text (byte {exc.object[exc.start]:#04x} at offset {exc.start}); "
                           "save the file as UTF-8") from None
+
+
+def not_a_file(path: Path, kind: str) -> str:
+    """Why ``path``, which is not a regular file, cannot be read as the ``kind`` file: missing, a folder, or a
+    device, pipe or socket (e.g. /dev/null), which holds no table to read."""
+    try:
+        mode = path.stat().st_mode
+    except FileNotFoundError:
+        return f"{kind} file not found: {path}"
+    except OSError as exc:
+        return f"{kind} file {path} cannot be read: {exc.strerror or exc}"
+    kinds = ((stat.S_ISDIR, "a folder"), (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+             (stat.S_ISFIFO, "a pipe"), (stat.S_ISSOCK, "a socket"))
+    what = next((name for test, name in kinds if test(mode)), None)
+    return f"{kind} file {path} is " + (f"{what}, not a file" if what else "not a regular file")

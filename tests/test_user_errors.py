@@ -210,6 +210,18 @@ BAD = [
     (["run", "spiral"], ["invalid choice: 'spiral'"]),
     (["run", "sine", "--fault", "coil-open@1s=5V"], ["coil-open"]),
     (["run", "sine", "--fault", "wire-snag@9s=5mN"], ["9 s"]),
+    # D14: one wording for A at zero or below; a folder or a device named as a file says what it is
+    (["run", "sine", "--gain-a", "0"], ["control.gain_A must be positive and finite, got 0",
+                                        "A is the e-coil's amplification"]),
+    (["run", "sine", "--gain-a", "-47"], ["control.gain_A must be positive and finite, got -47",
+                                          "A is the e-coil's amplification"]),
+    (["run", "sine", "--params", "{tmp}/adir"], ["parameter file {tmp}/adir is a folder, not a file"]),
+    (["run", "file", "{tmp}/adir"], ["reference file {tmp}/adir is a folder, not a file"]),
+    (["run", "file", "/dev/null"], ["reference file /dev/null is a character device, not a file"]),
+    (["view", "{tmp}/at3mm.csv", "--web"], ["at3mm.csv is not a Rerun recording", "starts with 'tim'"]),
+    (["view", "{tmp}/adir", "--web"], ["recording file {tmp}/adir is a folder, not a file"]),
+    (["compare", "default", "{tmp}/b.toml", "--duration", "-1s", "--quiet"],
+     ["duration must be in [0.001, 3600] s, got -1 s"]),
 ]
 
 
@@ -235,6 +247,12 @@ def test_cli_bad_input_is_one_line_and_exit_2(argv, says, inputs, capfd):
         assert text.format(tmp=inputs) in lines[0], (argv, lines[0])
     assert "gains" not in lines[0] or argv[:2] != ["run", "open-loop"]
     assert not list(inputs.glob("MUJOCO_LOG.TXT"))
+
+
+def test_compare_refuses_a_bad_duration_once_before_any_run(inputs, capfd):
+    """Its eight runs share the duration: the error is said once, and no run starts (no progress line)."""
+    code, out, err = _run_main(["compare", "default", str(inputs / "b.toml"), "--duration", "-1s"], capfd)
+    assert code == 2 and out == "" and err.count("duration must be") == 1 and err.count("\n") == 1, err
 
 
 def test_cli_bad_input_from_a_real_process(tmp_path):

@@ -54,7 +54,7 @@ def test_readable_ranges_hold_the_data_and_two_labelled_ticks(lo, hi):
 def test_view_of_a_missing_recording_is_a_user_error(tmp_path):
     out = run_cli("view", str(tmp_path / "none.rrd"), "--web")
     assert out.returncode == 2
-    assert out.stderr.strip() == f"twin: error: recording not found: {tmp_path / 'none.rrd'} (give a .rrd file " \
+    assert out.stderr.strip() == f"twin: error: recording file not found: {tmp_path / 'none.rrd'} (give a .rrd file " \
                                  "written with --save FILE.rrd)"
 
 

@@ -29,6 +29,12 @@ def _v(default: Any, source: str) -> Any:
     return field(default=default, metadata={"source": source})
 
 
+def check_gain_A(value: float) -> float:
+    """The e-coil's amplification A, positive and finite: the one check of ``control.gain_A``, also of a Scenario's
+    ``gain_A`` (``--gain-a``), which is that override."""
+    return check_positive("control.gain_A", value, hint="A is the e-coil's amplification, 1 to 100 in Sec. 4.4")
+
+
 @dataclass(frozen=True)
 class Mechanics:
     """The real stage's mechanics (the plant's truth, not the identified model): the head's actual mass, the
@@ -374,7 +380,7 @@ class Control:
         check_choice("control.pid_form", self.pid_form, FORMS)
         check_choice("control.feedforward_scheme", self.feedforward_scheme, SCHEMES)
         check_choice("control.ecoil_force_sign", self.ecoil_force_sign, ECOIL_FORCE_SIGNS)
-        check_positive("control.gain_A", self.gain_A, hint="A is the e-coil's amplification, 1 to 100 in Sec. 4.4")
+        check_gain_A(self.gain_A)
         check_positive("control.average_N_per_A", self.average_N_per_A, unit="N/A")
         check_positive("control.model_mass_kg", self.model_mass_kg, unit="kg")
         check_range("control.model_damping_N_s_per_m", self.model_damping_N_s_per_m, 0.0, 1e4, unit="N s/m")

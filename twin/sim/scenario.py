@@ -36,7 +36,7 @@ from typing import Any
 from controllers.errors import ConfigError, check_range
 from controllers.pid import check_gain
 from twin.hardware.faults import Fault, faults_from
-from twin.params import anchor_path, anchor_paths, flatten_overrides, parse_bool, read_toml
+from twin.params import anchor_path, anchor_paths, check_gain_A, flatten_overrides, parse_bool, read_toml
 from twin.sim.trajectories import FileReference, RandomPath, Sine, Staircase, Step, Trajectory
 from twin.units import parse_quantity
 
@@ -104,6 +104,8 @@ class Scenario:
                 raise ConfigError(f"{name} must be a number, got {value!r}")
             if name in ("kp", "ki", "kd"):
                 check_gain(name, value)
+            elif name == "gain_A":
+                check_gain_A(value)
             elif not (math.isfinite(value) and value >= 0):
                 raise ConfigError(f"{name} must be a finite number >= 0, got {value!r}")
         object.__setattr__(self, "faults", faults_from(self.faults))

@@ -17,6 +17,7 @@ from typing import Any, Callable
 import numpy as np
 
 from controllers.errors import ConfigError
+from twin.sim.api import Twin
 from twin.sim.scenario import Scenario
 from twin.sim.sweep import sweep
 from twin.sim.trajectories import FileReference, RandomPath, Sine, Staircase, Step, Trajectory
@@ -99,6 +100,9 @@ def compare(parameter_sets: dict[str, dict[str, Any]], trajectories: list[str], 
                for index, ov in enumerate(parameter_sets.values())
                for name, (traj, duration, window_start) in picked.items()
                for ecoil in (False, True)]
+    twin = Twin()
+    for config in configs:  # every check a run makes before it starts, here once for all: one error, no run
+        twin.reference(config)
     outcomes = sweep(configs, workers=workers, progress=progress)
     failed = [o for o in outcomes if not o.ok]
     names = tuple(parameter_sets)

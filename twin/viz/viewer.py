@@ -16,17 +16,26 @@ import urllib.parse
 from pathlib import Path
 from typing import TextIO
 
-from controllers.errors import ConfigError
+from controllers.errors import ConfigError, not_a_file
 from twin.viz.streaming import free_loopback_port, rerun_binary
 
 START_TIMEOUT_S = 30.0
+RRD_MAGIC = b"RRF"  # the first bytes of every RRD stream Rerun writes ("RRF2" in 0.41; the digit is its version)
 
 
 def check_recording(path: str | Path) -> Path:
-    """The recording's path, or a ConfigError naming what is wrong with it."""
+    """The recording's path, or a ConfigError naming what is wrong with it: missing, not a file, or a file that
+    does not start as an RRD recording does (the viewer would exit on it before it listens)."""
     p = Path(path)
+    hint = "give a .rrd file written with --save FILE.rrd"
     if not p.is_file():
-        raise ConfigError(f"recording not found: {p} (give a .rrd file written with --save FILE.rrd)")
+        raise ConfigError(f"{not_a_file(p, 'recording')} ({hint})")
+    with p.open("rb") as fh:
+        head = fh.read(len(RRD_MAGIC))
+    if head != RRD_MAGIC:
+        start = f"starts with {head.decode('latin-1')!r}" if head else "is empty"
+        raise ConfigError(f"{p} is not a Rerun recording: an .rrd file starts with {RRD_MAGIC.decode()!r}, this one "
+                          f"{start} ({hint})")
     return p
 
 
@@ -50,17 +59,24 @@ def _wait_listening(proc: subprocess.Popen, ports: tuple[int, ...]) -> None:
     pending = list(ports)
     while pending and time.monotonic() < deadline:
         if proc.poll() is not None:
-            raise ConfigError(f"the rerun web viewer exited with status {proc.returncode} before listening "
-                              f"on 127.0.0.1:{pending[0]} (port in use? choose another with --web-port/--grpc-port)")
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", pending[0])) == 0:
-                pending.pop(0)
-                continue
+            taken = [port for port in pending if _listened(port)]  # by another process: ours has exited
+            raise ConfigError(f"the rerun web viewer exited with status {proc.returncode} before listening on "
+                              f"127.0.0.1:{pending[0]}" + (f"; port {taken[0]} is in use, choose another with "
+                                                           "--web-port/--grpc-port" if taken else ""))
+        if _listened(pending[0]):
+            pending.pop(0)
+            continue
         time.sleep(0.1)
     if pending:
         proc.kill()
         raise RuntimeError(f"the rerun web viewer did not listen on 127.0.0.1:{pending[0]} within "
                            f"{START_TIMEOUT_S:g} s")
+
+
+def _listened(port: int) -> bool:
+    """Whether something accepts connections on 127.0.0.1:``port``."""
+    with socket.socket() as s:
+        return s.connect_ex(("127.0.0.1", port)) == 0
 
 
 def serve_web(path: str | Path | None = None, *, grpc_port: int | None = None,
