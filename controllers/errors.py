@@ -6,7 +6,9 @@ message and exits non-zero without a traceback. Its message names the parameter,
 and the allowed range.
 """
 import stat
+from contextlib import contextmanager
 from pathlib import Path
+from typing import BinaryIO, Iterator
 
 
 class ConfigError(ValueError):
@@ -54,14 +56,39 @@ def check_choice(name: str, value: object, choices: tuple) -> object:
 def read_text(path: str | Path, kind: str, *, hint: str = "") -> str:
     """A user's text file (a CSV table, a TOML file) as a string: UTF-8, a leading byte-order mark dropped
     (spreadsheets write one); a missing file or other bytes are a ``ConfigError`` naming the file."""
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(not_a_file(path, kind) + (f"; {hint}" if hint else ""))
+    path = _checked_file(path, kind, hint)
     try:
         return path.read_text(encoding="utf-8-sig")
     except UnicodeDecodeError as exc:
-        raise ConfigError(f"{path}: not UTF-8 text (byte {exc.object[exc.start]:#04x} at offset {exc.start}); "
-                          "save the file as UTF-8") from None
+        raise _not_utf8(path, exc, f"at offset {exc.start}") from None
+
+
+@contextmanager
+def text_lines(path: str | Path, kind: str, *, hint: str = "") -> Iterator[Iterator[str]]:
+    """A user's text file line by line, as ``read_text`` checks it, without holding the whole text (a reference
+    CSV may be hundreds of MB): each line decoded on its own, so a byte that is not UTF-8 is named with its line."""
+    path = _checked_file(path, kind, hint)
+    with path.open("rb") as fh:
+        yield _decoded(fh, path)
+
+
+def _decoded(fh: BinaryIO, path: Path) -> Iterator[str]:
+    for n, raw in enumerate(fh, start=1):
+        try:
+            yield raw.decode("utf-8-sig" if n == 1 else "utf-8")
+        except UnicodeDecodeError as exc:
+            raise _not_utf8(path, exc, f"on line {n}") from None
+
+
+def _checked_file(path: str | Path, kind: str, hint: str) -> Path:
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(not_a_file(path, kind) + (f"; {hint}" if hint else ""))
+    return path
+
+
+def _not_utf8(path: Path, exc: UnicodeDecodeError, where: str) -> ConfigError:
+    return ConfigError(f"{path}: not UTF-8 text (byte {exc.object[exc.start]:#04x} {where}); save the file as UTF-8")
 
 
 def not_a_file(path: Path, kind: str) -> str:

@@ -160,3 +160,32 @@ def test_to_pandas_columns_are_the_trace_arrays_in_their_units(result):
     far = np.abs(df["true_position_m"]) > 0.1e-3
     ratio = df["intermediate_position_m"][far] / df["true_position_m"][far]
     assert far.sum() > 100 and ((ratio > 0) & (ratio < 1)).all()
+
+
+def test_a_long_csv_reference_is_read_only_as_far_as_the_run_needs(twin, tmp_path):
+    """D11: 200 s of a reference at 1 kHz (4.8 MB); a 3 s run reads its first 3 s (the file's end from its tail),
+    and the whole file is held in about its size, not the ~10x that text lines and Python floats took."""
+    import tracemalloc
+    from twin.sim.scenario import Scenario
+    from twin.sim.trajectories import FileReference
+    path = tmp_path / "long.csv"
+    t = np.arange(200_000) * 1e-3
+    np.savetxt(path, np.column_stack([t, 0.2e-3 * np.sin(2 * np.pi * t)]), delimiter=",", fmt=["%.3f", "%.9e"],
+               header="time_s,position_m", comments="")
+    size = path.stat().st_size
+    tracemalloc.start()
+    cut = FileReference(str(path), until_s=3.0)
+    cut_peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.reset_peak()
+    whole = FileReference(str(path))
+    whole_peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert cut_peak < 0.1 * size, (cut_peak, size)  # 3002 rows of 16 bytes, the tail read (64 kB): 0.3 MB
+    assert whole_peak < 2 * size, (whole_peak, size)  # 200 000 rows of 16 bytes, and a temporary copy
+    assert cut.span_s == whole.span_s == (0.0, 199.999)
+    np.testing.assert_array_equal(twin.reference(Scenario(cut, 3.0)), twin.reference(Scenario(whole, 3.0)))
+    with pytest.raises(ConfigError, match="was read up to 3 s .until_s., and the run lasts 5 s"):
+        twin.reference(Scenario(cut, 5.0))
+    out = run_cli("run", "file", str(path), "--duration", "0.2s", "--transient", "0s", "--quiet")
+    assert out.returncode == 0, out.stderr
+    assert f"the run stops at 0.2 s, before the end of {path} at 199.999 s" in out.stderr

@@ -148,7 +148,7 @@ def _scenario(args: argparse.Namespace):
     if args.trajectory == "scenario":
         return Scenario.from_toml(args.path)
     if args.trajectory == "file":
-        traj = FileReference(args.path)
+        traj = FileReference(args.path, until_s=args.duration)  # the rows the run needs (without --duration: all)
     else:
         cls = TRAJECTORIES[args.trajectory]
         traj = cls(**{f.name: getattr(args, f"traj_{f.name}") for f in dataclasses.fields(cls) if f.metadata})

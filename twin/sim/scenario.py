@@ -154,10 +154,11 @@ class Scenario:
         if isinstance(seed, bool) or not isinstance(seed, int):
             raise ConfigError(f"{path}: seed must be a non-negative integer, got {seed!r}")
         try:
-            trajectory = trajectory_from_table(dict(data.get("trajectory", {})), where=str(path), folder=path.parent)
+            duration = parse_quantity(run.get("duration", DEFAULT_DURATION_S), "time", name="duration")
+            trajectory = trajectory_from_table(dict(data.get("trajectory", {})), where=str(path), folder=path.parent,
+                                               until_s=duration)
             ramp_in = parse_quantity(run.get("ramp_in", 0.0), "time", name="ramp_in")
-            return cls(trajectory.with_ramp_in(ramp_in),
-                       parse_quantity(run.get("duration", DEFAULT_DURATION_S), "time", name="duration"),
+            return cls(trajectory.with_ramp_in(ramp_in), duration,
                        ecoil=bools.get("ecoil", True), seed=seed,
                        kp=_number(ctrl, "kp"), ki=_number(ctrl, "ki"), kd=_number(ctrl, "kd"),
                        gain_A=_number(ctrl, "gain_A"), force_to_current=bools.get("force_to_current"),
@@ -195,14 +196,16 @@ def _number(table: dict, key: str) -> float | None:
     return None if key not in table else parse_quantity(table[key], "number", name=key)
 
 
-def trajectory_from_table(table: dict[str, Any], *, where: str = "trajectory", folder: str | Path = ".") -> Trajectory:
+def trajectory_from_table(table: dict[str, Any], *, where: str = "trajectory", folder: str | Path = ".",
+                          until_s: float | None = None) -> Trajectory:
     """A trajectory from ``{"kind": "sine", "amplitude": "0.5mm", ...}`` (numbers SI, or strings with units); a
-    relative ``path`` (a CSV reference) is from ``folder``, the scenario file's."""
+    relative ``path`` (a CSV reference) is from ``folder``, the scenario file's, and is read up to ``until_s``
+    (the run's duration: ``FileReference.until_s``)."""
     kind = table.pop("kind", None)
     if kind not in TRAJECTORIES:
         raise ConfigError(f"{where}: [trajectory] kind must be one of {sorted(TRAJECTORIES)}, got {kind!r}")
     cls = TRAJECTORIES[kind]
-    accepted = {f.name for f in fields(cls) if f.init}
+    accepted = {f.name for f in fields(cls) if f.init} - {"until_s"}  # the run's duration, not a key of the file
     if set(table) - accepted:
         raise ConfigError(f"{where}: unknown key(s) {sorted(set(table) - accepted)} for a {kind}; "
                           f"allowed: {sorted(accepted)}")
@@ -221,4 +224,6 @@ def trajectory_from_table(table: dict[str, Any], *, where: str = "trajectory", f
             values[key] = value
         else:
             values[key] = parse_quantity(value, _DIMENSIONS.get(key, "number"), name=key)
+    if cls is FileReference:
+        values["until_s"] = until_s
     return cls(**values)

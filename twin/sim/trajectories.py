@@ -13,12 +13,13 @@ from __future__ import annotations
 
 import csv
 import math
+from array import array
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from controllers.errors import ConfigError, check_positive, check_range, read_text
+from controllers.errors import ConfigError, check_positive, check_range, text_lines
 
 
 
@@ -210,15 +211,22 @@ class RandomPath(Trajectory):
 
 @dataclass(frozen=True)
 class FileReference(Trajectory):
-    """A reference read from a CSV with columns ``time_s,position_m`` (linear interpolation; held after)."""
+    """A reference read from a CSV with columns ``time_s,position_m`` (linear interpolation; held after).
+
+    ``until_s`` (s, or None: every row) reads the rows up to the first one after that time and stops there: a
+    run of a few seconds of a long file reads and holds those rows only (the rest is neither read nor checked;
+    its last time is read from the file's end, for ``span_s``), and a run longer than ``until_s`` is refused.
+    The rows are parsed line by line into float arrays, so that the whole file is never held as text."""
 
     path: str
+    until_s: float | None = None
     name: str = field(default="file", init=False)
 
     def __post_init__(self) -> None:
-        t, r = _read_reference_csv(Path(self.path))
+        t, r, end = _read_reference_csv(Path(self.path), self.until_s)
         object.__setattr__(self, "_t", t)
         object.__setattr__(self, "_r", r)
+        object.__setattr__(self, "_end_s", end)
 
     def position(self, t: np.ndarray) -> np.ndarray:
         return np.interp(np.asarray(t, float), self._t, self._r)
@@ -226,7 +234,15 @@ class FileReference(Trajectory):
     @property
     def span_s(self) -> tuple[float, float]:
         """The file's first and last times (s); before and after them the reference is held."""
-        return float(self._t[0]), float(self._t[-1])
+        return float(self._t[0]), self._end_s
+
+    def validate(self, duration_s: float, *, stroke_m: float, max_speed_m_per_s: float,
+                 sample_time_s: float) -> None:
+        if self._end_s > self._t[-1] and duration_s > self.until_s:  # rows beyond until_s were left unread
+            raise ConfigError(f"{self.path} was read up to {self.until_s:g} s (until_s), and the run lasts "
+                              f"{duration_s:g} s; give until_s of at least the run's duration")
+        super().validate(duration_s, stroke_m=stroke_m, max_speed_m_per_s=max_speed_m_per_s,
+                         sample_time_s=sample_time_s)
 
     def describe(self) -> dict:
         return {"name": self.name, "path": self.path}
@@ -308,23 +324,42 @@ class RampIn(Trajectory):
         return {**self.trajectory.describe(), "ramp_in_s": self.duration}
 
 
-def _read_reference_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    text = read_text(path, "reference", hint="give a CSV with columns time_s,position_m")
-    rows = []
-    reader = csv.reader(line for line in text.splitlines() if line.strip() and not line.startswith("#"))
-    header = next(reader, None)
-    if header is None or [h.strip() for h in header[:2]] != ["time_s", "position_m"]:
-        raise ConfigError(f"{path}: the first line must be the header 'time_s,position_m', got {header}")
-    for n, row in enumerate(reader, start=2):
-        try:
-            rows.append((float(row[0]), float(row[1])))
-        except (IndexError, ValueError):
-            raise ConfigError(f"{path}: line {n} is not two numbers: {row}") from None
-    if len(rows) < 2:
-        raise ConfigError(f"{path}: needs at least two samples, got {len(rows)}")
-    a = np.array(rows)
-    if not np.all(np.isfinite(a)):
+def _read_reference_csv(path: Path, until_s: float | None) -> tuple[np.ndarray, np.ndarray, float]:
+    """The times and positions of the rows up to the first one after ``until_s`` (every row if None), and the
+    file's last time."""
+    times, positions = array("d"), array("d")  # 16 bytes a row: a line's text and its Python floats are not kept
+    cut = False
+    with text_lines(path, "reference", hint="give a CSV with columns time_s,position_m") as lines:
+        reader = csv.reader(line for line in lines if line.strip() and not line.startswith("#"))
+        header = next(reader, None)
+        if header is None or [h.strip() for h in header[:2]] != ["time_s", "position_m"]:
+            raise ConfigError(f"{path}: the first line must be the header 'time_s,position_m', got {header}")
+        for row in reader:
+            try:
+                t, r = float(row[0]), float(row[1])
+            except (IndexError, ValueError):
+                raise ConfigError(f"{path}: line {reader.line_num} is not two numbers: {row}") from None
+            times.append(t)
+            positions.append(r)
+            if until_s is not None and t > until_s and len(times) >= 2:  # a duration the run refuses reads 2 rows
+                cut = True
+                break
+    if len(times) < 2:
+        raise ConfigError(f"{path}: needs at least two samples, got {len(times)}")
+    t, r = np.frombuffer(times), np.frombuffer(positions)
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(r))):
         raise ConfigError(f"{path}: contains NaN or infinite values")
-    if np.any(np.diff(a[:, 0]) <= 0):
+    if np.any(np.diff(t) <= 0):
         raise ConfigError(f"{path}: time_s must be strictly increasing")
-    return a[:, 0], a[:, 1]
+    return t, r, (_last_time(path) if cut else float(t[-1]))
+
+
+def _last_time(path: Path, block: int = 1 << 16) -> float:
+    """The time of a CSV reference's last row, read from the end of the file."""
+    with path.open("rb") as fh:
+        fh.seek(max(0, fh.seek(0, 2) - block))
+        lines = [ln for ln in fh.read().splitlines() if ln.strip() and not ln.startswith(b"#")]
+    try:
+        return float(lines[-1].split(b",")[0])
+    except (IndexError, ValueError):
+        raise ConfigError(f"{path}: its last line is not two numbers: {lines[-1][:80] if lines else b''!r}") from None

@@ -43,7 +43,7 @@ def trajectory_for(name: str, duration_s: float | None) -> tuple[Trajectory, flo
     if name.endswith(".csv"):
         if duration_s is None:
             raise ConfigError(f"--trajectory {name}: a CSV reference needs --duration")
-        return FileReference(name), duration_s, None
+        return FileReference(name, until_s=duration_s), duration_s, None
     raise ConfigError(f"--trajectory must be one of {', '.join(PRESETS)} or a .csv file, got {name!r}")
 
 
