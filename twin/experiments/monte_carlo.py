@@ -10,7 +10,9 @@ Percentiles p5/p50/p95 of RMSE and MAXE per trajectory; the yield is the fractio
 finished with RMSE <= ``spec_rmse_m`` (and MAXE <= ``spec_maxe_m`` if given). A failed (diverged) run counts
 against the yield and is listed with its parameters. ``influence`` ranks the parameters by the Spearman rank
 correlation of their deviation from nominal, |x - x0|, with the RMSE: the controller is matched to the nominal
-stage, so a part off either way costs accuracy (the value itself correlates with ~0).
+stage, so a part off either way costs accuracy (the value itself correlates with ~0). Interrupted (Ctrl-C,
+SIGTERM), it raises ``ExperimentInterrupted`` with the study of the stages whose every run finished, its data
+marked ``interrupted`` (``twin experiment`` prints and writes it).
 """
 from __future__ import annotations
 
