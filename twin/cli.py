@@ -68,8 +68,8 @@ def _add_output(p: argparse.ArgumentParser) -> None:
 
 
 SEED_HELP = ("seed of {what} (default 0); it matters only once something is random: every noise level "
-             "(disturbances.d1-d7.level, environment.floor_accel_rms_m_per_s2), dac.dnl_lsb and summing.resistor_tolerance are 0 by default, so set one, "
-             "e.g. {example}")
+             "(disturbances.d1-d7.level, environment.floor_accel_rms_m_per_s2), dac.dnl_lsb and "
+             "summing.resistor_tolerance are 0 by default, so set one, e.g. {example}")
 
 
 def _add_seed(p: argparse.ArgumentParser, what: str, more: str = "",
