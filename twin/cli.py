@@ -339,10 +339,12 @@ CALIBRATE_HELP = ("Calibrate, once and globally, what the paper leaves open: the
                   "damping (on the identification's k and c), the force table's push/pull asymmetry (on the "
                   "ablation), the derivative filter N and the wires' hysteresis (a grid on Table 1's 1 Hz coil-only "
                   "rows, the resolution, the ablation and the identification), the asymmetry's knee current (the "
-                  "largest that keeps the e-coil's 10 nm resolution); then measure the validation set "
+                  "largest that keeps the e-coil's 10 nm resolution), the floor's vibration through the isolation "
+                  "table (the quietest level the full-length fit set cannot tell from the best); then measure the "
+                  "validation set "
                   "(Table 1's 5 and 10 Hz coil-only rows, the step band), and the unknowns' uncertainty (a Laplace "
                   "posterior from the fit set, stored in calibration.json). Writes force_constant.csv, calibrated.toml "
-                  "and calibration.json; about 20 minutes on 2 cores (docs/design.md, Calibration protocol).")
+                  "and calibration.json; about 30 minutes on 2 cores (docs/design.md, Calibration protocol).")
 
 
 def build_parser() -> argparse.ArgumentParser:

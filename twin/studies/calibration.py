@@ -28,7 +28,7 @@ The validation set (Table 1's 5 and 10 Hz coil-only rows, the step band) is neve
 end, where every target is measured once with the full-length experiments and written, fit and validation
 apart, to ``calibration.json``; the withheld results (the e-coil columns) are predictions and never enter.
 It writes force_constant.csv, calibrated.toml and calibration.json into the data folder ``assets/`` (or
-``out_dir``). Run: ``twin calibrate`` or ``make calibrate`` (about a quarter of an hour on 2 cores).
+``out_dir``). Run: ``twin calibrate`` or ``make calibrate`` (about half an hour on 2 cores).
 """
 from __future__ import annotations
 
