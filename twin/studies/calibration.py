@@ -67,7 +67,7 @@ HELD = {"disturbances.d4.offset": PAPER.disturbances.d4.offset}  # the table is 
 N_GRID = [100.0, 150.0, 200.0, 300.0]
 HYSTERESIS_GRID = [0.0, 0.1e-3, 0.25e-3, 0.5e-3, 1e-3]
 KNEE_GRID = [20e-6, 50e-6, 0.1e-3, 0.2e-3, 0.5e-3, 2e-3]
-FLOOR_GRID = [0.0, 3e-4, 1e-3, 2e-3, 3e-3]  # m/s^2 rms: above 3e-3 the 10 nm staircase is lost at every code phase
+FLOOR_GRID = [0.0, 3e-4, 1e-3, 2e-3, 3e-3]  # m/s^2 rms: from 2e-3 on the e-coil resolves 20 nm, not 10 (floor_grid)
 # assumed: derivative filters whose best fit cost is within this fraction of the lowest are equivalent (the
 # grid's costs move by a few % when a MAXE moves by one encoder count, and by more when a resolution moves by a
 # grid step). Among them the calibration keeps the N that leaves the paper's Kp 175 coil-only loop the most phase
