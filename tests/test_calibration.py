@@ -54,11 +54,31 @@ def test_filter_tie_break_keeps_the_margin_and_skips_a_diverging_loop(monkeypatc
     assert math.isclose(dict((n, h) for n, h, *_ in seen)[100.0], 0.5e-3)
 
 
-def test_shortlist_keeps_the_grid_points_within_its_fraction_of_the_lowest_cost():
-    grid = [(0.030, 200.0, 0.5e-3), (0.020, 300.0, 0.5e-3), (0.0334, 150.0, 0.25e-3), (0.0333, 100.0, 0.5e-3)]
-    assert calibration.shortlist(grid, 2 / 3) == [(0.020, 300.0, 0.5e-3), (0.030, 200.0, 0.5e-3),
-                                                  (0.0333, 100.0, 0.5e-3)]
-    assert calibration.shortlist(grid, 0.0) == [(0.020, 300.0, 0.5e-3)]
+def test_shortlist_keeps_the_points_within_its_fraction_and_each_filters_best():
+    grid = [(0.030, 200.0, 0.5e-3), (0.020, 300.0, 0.5e-3), (0.025, 300.0, 1e-3), (0.0334, 150.0, 0.25e-3),
+            (0.050, 150.0, 0.5e-3), (0.0333, 100.0, 0.5e-3), (0.040, 100.0, 0.0)]
+    assert calibration.shortlist(grid, 2 / 3) == [(0.020, 300.0, 0.5e-3), (0.025, 300.0, 1e-3),
+                                                  (0.030, 200.0, 0.5e-3), (0.0333, 100.0, 0.5e-3),
+                                                  (0.0334, 150.0, 0.25e-3)]
+    # N = 150's best is beyond 2/3 of the lowest (0.0334 > 0.0333) but still goes to the full length
+    assert calibration.shortlist(grid, 0.0) == [(0.020, 300.0, 0.5e-3), (0.030, 200.0, 0.5e-3),
+                                                (0.0333, 100.0, 0.5e-3), (0.0334, 150.0, 0.25e-3)]
+
+
+def test_phase_mean_resolution_is_the_log_mean_of_each_phases_resolution():
+    from twin.experiments.resolution import UNRESOLVED_M, phase_mean_resolution
+
+    def heights(fractions):
+        return [{"ecoil": False, "step_height_m": h * 1e-9, "resolved_fraction": f} for h, f in fractions] + [
+            {"ecoil": True, "step_height_m": 10e-9, "resolved_fraction": 1.0}]
+
+    # a quarter of the phases resolve 40 nm, another quarter 50 nm (70 nm's 0.25 is below 50 nm's 0.5: those
+    # phases resolve 50 nm already), the other half 100 nm: (40 50)^(1/4) 100^(1/2) nm
+    mixed = heights([(10, 0.0), (40, 0.25), (50, 0.5), (70, 0.25), (100, 1.0), (200, 1.0)])
+    assert phase_mean_resolution(mixed, False) == pytest.approx((40 * 50) ** 0.25 * 100 ** 0.5 * 1e-9, rel=1e-12)
+    assert phase_mean_resolution(mixed, True) == pytest.approx(10e-9, rel=1e-12)
+    half = heights([(50, 0.5), (70, 0.5)])  # half resolve 50 nm, half nothing of the grid
+    assert phase_mean_resolution(half, False) == pytest.approx(math.sqrt(50e-9 * UNRESOLVED_M), rel=1e-12)
 
 
 FIT_SINES = {(0.5e-3, 1.0), (1.0e-3, 1.0), (2.5e-3, 1.0), (5.0e-3, 1.0)}  # docs/design.md, Fit set and validation set
@@ -102,8 +122,9 @@ def _stub_experiments(monkeypatch, validation_misfit):
                                                   for ec, band in step.PAPER_BAND_M.items()]})
 
     def fake_resolution(context):
-        return ExperimentResult("resolution", {"rows": [{"ecoil": ec, "resolution_m": r, "paper_resolution_m": r}
-                                                        for ec, r in resolution.PAPER_RESOLUTION_M.items()]})
+        return ExperimentResult("resolution", {"rows": [
+            {"ecoil": ec, "phase_mean_resolution_m": r, "paper_resolution_m": r}
+            for ec, r in resolution.PAPER_RESOLUTION_M.items()]})
 
     def fake_ablation(context):
         return ExperimentResult("ablation", {"rows": [

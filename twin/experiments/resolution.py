@@ -6,8 +6,13 @@ measured position rises or falls by the step height within +-50 % and the rms sc
 its stair's mean (second half of each dwell) is below half a step: adjacent stairs are then distinguishable,
 as a reader of Fig. 12 judges. ``resolution_m`` is the smallest height tried that is resolved at at least
 half of the DAC1 code's phases (staircases from ``code_phase_offsets``); each height's RMSE is pooled over them.
+``phase_mean_resolution_m`` is the geometric mean over the phases of each phase's resolution: what the paper's
+one staircase, at a phase nobody knows, would read in the mean of its log; unlike ``resolution_m`` it moves
+smoothly with the fraction of phases that resolve a height, which is what the calibration's cost needs.
 """
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -26,6 +31,20 @@ from twin.viz.plots import new_figure, settings_caption
 HEIGHTS_M = [10e-9, 20e-9, 30e-9, 40e-9, 50e-9, 70e-9, 100e-9, 150e-9, 200e-9]
 QUICK_HEIGHTS_M = (10e-9, 20e-9, 30e-9, 50e-9, 70e-9, 100e-9, 200e-9)
 PAPER_RESOLUTION_M = {False: 50e-9, True: 10e-9}  # Sec. 4.4, Fig. 12
+UNRESOLVED_M = 400e-9  # a phase that resolves no height of the grid: twice its largest
+
+
+def phase_mean_resolution(heights: list[dict], ecoil: bool) -> float:
+    """The geometric mean (m) over code phases of each phase's resolution, from the heights' resolved fractions
+    (``run``'s ``heights``). A phase that resolves a height is taken to resolve every larger one, so the fraction
+    of phases whose resolution is at most h is the running maximum of the fractions up to h; the phases that
+    resolve no height count at ``UNRESOLVED_M``."""
+    log_sum, below = 0.0, 0.0
+    for h in sorted((h for h in heights if h["ecoil"] == ecoil), key=lambda h: h["step_height_m"]):
+        up_to = max(below, h["resolved_fraction"])
+        log_sum += (up_to - below) * math.log(h["step_height_m"])
+        below = up_to
+    return math.exp(log_sum + (1.0 - below) * math.log(UNRESOLVED_M))
 
 
 def staircase_resolved(trace: Trace, stairs: Staircase) -> tuple[bool, float, float]:
@@ -123,7 +142,8 @@ def run(context: Context) -> ExperimentResult:
         if h in (10e-9, 50e-9):
             result.keep(*first(runs))
     for ec in (False, True):
-        rows.append({"ecoil": ec, "resolution_m": resolved[ec], **ten_nm[ec],
+        rows.append({"ecoil": ec, "resolution_m": resolved[ec],
+                     "phase_mean_resolution_m": phase_mean_resolution(per_height, ec), **ten_nm[ec],
                      "paper_resolution_m": PAPER_RESOLUTION_M[ec]})
     result.data.update({"dwell_s": proto.staircase_dwell_s, "transition_s": proto.staircase_transition_s})
     return result

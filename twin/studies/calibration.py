@@ -148,8 +148,8 @@ def fit_targets(ov: dict, quick: bool = True) -> list[tuple[str, float, float]]:
     """(target, twin, paper) of the fit set."""
     out = _table1_rows(ov, FIT_ROWS, quick)
     for row in resolution.EXPERIMENT(Context(quick=quick, overrides=ov)).data["rows"]:
-        res = row["resolution_m"] if row["resolution_m"] is not None else 400e-9  # unresolved: beyond the grid
-        out.append((f"resolution {'coil+ecoil' if row['ecoil'] else 'coil'}", res, row["paper_resolution_m"]))
+        out.append((f"resolution {'coil+ecoil' if row['ecoil'] else 'coil'} (phase mean)",
+                    row["phase_mean_resolution_m"], row["paper_resolution_m"]))
     for row in ablation.EXPERIMENT(Context(quick=quick, overrides=ov)).data["rows"]:
         tag = f"ablation force-to-current {'on' if row['force_to_current'] else 'off'}"
         out += [(tag + " RMSE", row["rmse_m"], row["paper_rmse_m"]), (tag + " MAXE", row["maxe_m"], row["paper_maxe_m"])]
@@ -186,9 +186,11 @@ def _trial(ov: dict, n: float, hysteresis: float) -> dict:
 
 
 def shortlist(grid: list[tuple[float, float, float]], fraction: float = SHORTLIST) -> list[tuple[float, float, float]]:
-    """The grid's (cost, N, hysteresis) within ``fraction`` of the lowest cost, lowest first."""
+    """The grid's (cost, N, hysteresis) within ``fraction`` of the lowest cost, and each N's lowest, lowest first:
+    the choice compares the N at full length (``_most_robust_filter``), so every N takes part with its best."""
     lowest = min(c for c, _, _ in grid)
-    return sorted(g for g in grid if g[0] <= lowest * (1 + fraction))
+    best_per_n = {min(g for g in grid if g[1] == n) for _, n, _ in grid}
+    return sorted({g for g in grid if g[0] <= lowest * (1 + fraction)} | best_per_n)
 
 
 def _most_robust_filter(grid: list[tuple[float, float, float]], ov: dict, say: Callable[[str], None]) -> tuple:
@@ -255,6 +257,7 @@ def _calibrate(out_dir: Path, tmp: Path, log: Callable[[str], None]) -> dict:
     start = time.monotonic()
     say = lambda msg: log(f"[{time.monotonic() - start:6.1f} s] {msg}")  # noqa: E731
     ov = {**HELD, "control.derivative_filter_per_s": 150.0, "mechanics.wire_hysteresis_N": 0.0,
+          "coil.asymmetry_knee_A": PAPER.coil.asymmetry_knee_A,
           "disturbances.d3.level": 0.0, "disturbances.d5.level": 0.0, "environment.floor_accel_rms_m_per_s2": 0.0,
           "coil.force_table": table_path(0.08, tmp)}
     ov.update(identification_fit(ov, say))
