@@ -28,17 +28,16 @@ from twin.studies import uncertainty
 
 EXPERIMENTS = ("table1", "step", "resolution", "gain-sweep", "random-path", "ablation", "phase-lag")
 METRICS = ("rmse_m", "maxe_m", "error_band_m", "resolution_m", "rmse_standstill_m", "rmse_transition_m")
-# estimated, not measured: one draw of EXPERIMENTS on 2 idle cores, from the reproduce they are most of (full
-# about 3.5 min, --quick about 15 s); on 2 cores shared with other work, table1's validation rows and the step
-# took 10 s per quick draw
-SECONDS_PER_DRAW = {False: 190.0, True: 13.0}
+# one draw of EXPERIMENTS on 2 cores: --quick measured (19 draws in 812 s, 2026-12-17, the cores shared with a
+# low-priority job); full length estimated from the full reproduce they are most of (about 9 min, measured)
+SECONDS_PER_DRAW = {False: 480.0, True: 45.0}
 DEFAULT_DRAWS = 20  # the fewest (19) plus one: the 90 % interval is then [x_(1), x_(20)] with coverage 19/21
 
 
 def help_text() -> str:
     return (f"add 90 %% prediction intervals from N draws of the calibration's uncertainty (default {DEFAULT_DRAWS}, "
             f"at least {uncertainty.min_draws()}): each draw runs table1, step, resolution, gain-sweep, random-path, "
-            f"ablation and phase-lag again, about {SECONDS_PER_DRAW[False] / 60:.0f} min per draw on 2 idle cores "
+            f"ablation and phase-lag again, about {SECONDS_PER_DRAW[False] / 60:.0f} min per draw on 2 cores "
             f"(--quick: {SECONDS_PER_DRAW[True]:.0f} s), so {DEFAULT_DRAWS} draws add about "
             f"{DEFAULT_DRAWS * SECONDS_PER_DRAW[False] / 3600:.1f} h (--quick: "
             f"{DEFAULT_DRAWS * SECONDS_PER_DRAW[True] / 60:.0f} min)")
