@@ -150,12 +150,14 @@ def run(context: Context) -> ExperimentResult:
 
 
 def render(d: dict) -> list[str]:
-    return table(["configuration", "twin resolution (nm)", "paper", "ratio", "set", "twin 10 nm staircase RMSE (nm)"],
+    return table(["configuration", "twin resolution (nm)", "paper", "ratio", "set", "twin phase mean (nm)",
+                  "twin 10 nm staircase RMSE (nm)"],
                  [[config(r), nm(r["resolution_m"]), nm(r["paper_resolution_m"]),
-                   ratio(r["resolution_m"], r["paper_resolution_m"]), FITTED, nm(r["rmse_m"])]
-                  for r in d["rows"]]) + [
+                   ratio(r["resolution_m"], r["paper_resolution_m"]), FITTED, nm(r.get("phase_mean_resolution_m")),
+                   nm(r["rmse_m"])] for r in d["rows"]]) + [
         f"A height counts as resolved when at least half of {d['code_phases']} staircases, whose bases spread the "
         "holding force over one DAC1 code, resolve it; the RMSE is pooled over them, the figure the first staircase. "
+        "The phase mean is the geometric mean of each staircase's own resolution, what the calibration fits. "
         "Staircases resolved, by height: " + "; ".join(config(r) + " " + ", ".join(
             f"{nm(h['step_height_m'])} nm {round(h['resolved_fraction'] * d['code_phases'])}" for h in d["heights"]
             if h["ecoil"] == r["ecoil"] and h["step_height_m"] <= 100e-9) for r in d["rows"])
