@@ -1,8 +1,11 @@
 """MuJoCo's process-wide callbacks for the twin: a C callback compiled at first use, a callback installed for a block.
 
-``compiled_callback(source, symbol, signature, fallback)`` compiles one of this package's C files against
-MuJoCo's own headers (shipped in the wheel) and library into ``~/.cache/stage-twin`` (``$XDG_CACHE_HOME``), once
-per source, flags and MuJoCo version, and returns the function as a ctypes pointer. Without a compiler, or when
+``compiled_callback(source, symbol, signature, fallback)`` compiles one of the twin's C files against
+MuJoCo's own headers (shipped in the wheel) and library, with this package's headers (``kf_table.h``, shared by
+``lorentz_gain.c`` and ``twin/hardware/electronics.c``) on the include path, into ``~/.cache/stage-twin``
+(``$XDG_CACHE_HOME``), once per source, headers, flags and MuJoCo version, and returns the function as a ctypes
+pointer (``signature``: a ``ctypes.CFUNCTYPE`` for a MuJoCo callback, a ``ctypes.PYFUNCTYPE`` for a function
+Python calls). Without a compiler, or when
 the compile or the loading fails, it warns (a RuntimeWarning with the compiler's message and what runs instead)
 and returns None; the caller's Python reference then runs. The flags forbid fused multiply-adds: on CPUs with
 FMA they would round differently from the Python reference, and every C callback here must compute the same
@@ -33,6 +36,7 @@ from controllers.errors import ConfigError
 
 # no fused multiply-adds: on CPUs with FMA they would round differently from the Python reference
 CFLAGS = ["-O2", "-ffp-contract=off", "-shared", "-fPIC"]
+HEADERS = Path(__file__).parent  # the C headers the sources share (kf_table.h): on the include path, in the key
 
 
 def _cache_dir() -> Path:
@@ -48,7 +52,8 @@ def compiled_callback(source: Path, symbol: str, signature: type, fallback: str)
     # linked against MuJoCo's own library for mju_error (ctypes loads the callback with local symbols only)
     libraries = sorted(package.glob("libmujoco.so*")) + sorted(package.glob("libmujoco*.dylib"))
     link = [str(libraries[0]), f"-Wl,-rpath,{package}"] if libraries else []
-    key = hashlib.sha256(source.read_bytes() + " ".join(CFLAGS + link).encode()
+    headers = b"".join(h.read_bytes() for h in sorted(HEADERS.glob("*.h")))
+    key = hashlib.sha256(source.read_bytes() + headers + " ".join(CFLAGS + link).encode()
                          + mujoco.__version__.encode()).hexdigest()[:16]
     lib_path = _cache_dir() / f"{source.stem}-{key}.so"
     try:
@@ -59,7 +64,7 @@ def compiled_callback(source: Path, symbol: str, signature: type, fallback: str)
                 return None
             lib_path.parent.mkdir(parents=True, exist_ok=True)
             tmp = lib_path.with_name(f"{lib_path.name}.{os.getpid()}.tmp")
-            done = subprocess.run([compiler, *CFLAGS, f"-I{include}", str(source), "-o", str(tmp), *link, "-lm"],
+            done = subprocess.run([compiler, *CFLAGS, f"-I{include}", f"-I{HEADERS}", str(source), "-o", str(tmp), *link, "-lm"],
                                   capture_output=True, text=True)
             if done.returncode != 0:
                 warnings.warn(f"compiling {source.name} with {compiler} failed; {fallback}:\n{done.stderr.strip()}",
