@@ -15,7 +15,7 @@ Why ``DriveLag`` hands the physics hat-weighted averages. MuJoCo's semi-implicit
 the step's start, F_n, and then x_{n+1} - 2 x_n + x_{n-1} = h^2 F_n / m: exactly the motion the continuous
 equation gives for the force that interpolates the F_n linearly. So the force to hand it is not the
 current's value at t_n but its average weighted by the hat function of half-width h about t_n; the
-current's exact response to the held command gives that average in closed form (``substep_currents``).
+current's exact response to the held command gives that average in closed form (``step_currents``).
 Sampling the current instead (MuJoCo's own filter, with or without ``actearly``) shifts the response by up
 to a physics step (100 us at 1e-4 s), which is numerics, not physics.
 
@@ -126,14 +126,14 @@ class CurrentDriveModel:
 class DriveLag:
     """The coil current behind the drive's first-order lag: exact over each held sample, state explicit.
 
-    ``current_A`` is the coil current at the present sample time t_k. ``substep_currents(u)`` takes the
-    command u held over [t_k, t_k + Ts) and returns, for each of the ``substeps`` physics steps, the coil
-    current averaged with the hat weight (1 - |t - t_n| / h) / h over [t_n - h, t_n + h], where
-    i(t) = u + (i_k - u) exp(-(t - t_k) / tau) inside the sample and the previous command's response before
-    it; then it advances ``current_A`` to t_k + Ts. Steps whose average differs from u by less than
-    1e-9 of the current step (|i_k - u|) are returned as u (``settled_after``).
-    ``twin/plant/coil_current.c`` applies the same two formulas to these weights inside MuJoCo, from the
-    sample's ``hold(u)``; ``substep_currents`` is its reference.
+    ``current_A`` is the coil current at the present sample time t_k. ``hold(u)`` takes the command u held
+    over [t_k, t_k + Ts), advances ``current_A`` to t_k + Ts and returns the sample's hold; ``step_currents``
+    of the hold returns, for each of the ``substeps`` physics steps, the coil current averaged with the hat
+    weight (1 - |t - t_n| / h) / h over [t_n - h, t_n + h], where i(t) = u + (i_k - u) exp(-(t - t_k) / tau)
+    inside the sample and the previous command's response before it. Steps whose average differs from u by
+    less than 1e-9 of the current step (|i_k - u|) are left out, to be stepped at u (``settled_after``).
+    ``twin/plant/coil_current.c`` applies the same two formulas to these weights inside MuJoCo, from the same
+    hold; ``step_currents`` is its reference. ``twin/hardware/electronics.c`` forms the hold as ``hold`` does.
     """
 
     def __init__(self, time_constant_s: float, step_s: float, substeps: int) -> None:
@@ -159,8 +159,13 @@ class DriveLag:
         self.previous_command_A = u
         return u, i, before
 
-    def substep_currents(self, command_A: float) -> list[float]:
-        """Hat-averaged coil current (A) of each physics step of this sample, for the held command (A)."""
-        u, i, before = self.hold(command_A)
+    def step_currents(self, command_A: float, current_A: float, previous_command_A: float) -> list[float]:
+        """Hat-averaged coil current (A) of each physics step of a sample until it settles, for the sample's hold
+        (``hold``'s values: the command, the coil current at the sample's start, the previous command, A)."""
+        u, i, before = command_A, current_A, previous_command_A
         first = 0.5 * (before + u) + (i - before) * self.left + (i - u) * self.right
         return [first] + [u + (i - u) * w for w in self.decay[1:self.settled_after]]
+
+    def substep_currents(self, command_A: float) -> list[float]:
+        """``step_currents`` of this sample's ``hold(command_A)`` (A)."""
+        return self.step_currents(*self.hold(command_A))

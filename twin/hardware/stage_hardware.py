@@ -172,21 +172,22 @@ class StageHardware:
         i = ph.coil_current_A
         if i != 0.0:
             return ph.lorentz_force_N / i
-        return force_constant(ph.model, ph.head_position_m, 0.0)
+        return force_constant(ph.model, ph.head_position_m, 0.0, ph.actuator)
 
-    def _step_physics(self, current: float) -> None:
-        """The sample's physics steps for the held command ``current`` (A)."""
+    def _step_physics(self) -> None:
+        """The sample's physics steps for the drive lag's hold the electronics wrote to userdata."""
         if stepped_in_c():  # one mj_step: coil_current.c sets each step's current from the lag's weights
-            self._coil_steps.step_sample(*self.drive_lag.hold(current))
+            self._coil_steps.step_held()
         else:  # the reference: the same currents set from Python, one step at a time while they settle
             ph = self.physics
             model, data, ctrl, a = ph.model, ph.data, ph.ctrl, ph.actuator
-            steps = self.drive_lag.substep_currents(current)
+            held = self._coil_steps.held()
+            steps = self.drive_lag.step_currents(*held)
             for applied in steps:
                 ctrl[a] = applied
                 mujoco.mj_step(model, data)
             if len(steps) < self.substeps:
-                ctrl[a] = current
+                ctrl[a] = held[0]  # the command
                 mujoco.mj_step(model, data, self.substeps - len(steps))
 
     def advance(self) -> None:
@@ -219,14 +220,15 @@ class StageHardware:
         else:
             current, limited = self.drive.current(vd, d3, back_emf)
         self._head_force[0] = d5 + micro_N  # along x, held over the sample
+        self._coil_steps.hold(*self.drive_lag.hold(current))
         if self.table is not None:  # in the base's frame: a pseudo-gravity -a on every moving body
             self._gravity[0] = -self.table.next_accel()
         self._userdata[STATE_UPDATE] = 1.0  # the wires' force moves at the sample's first step, then holds
         if self._wires_hysteretic and not hysteresis_in_callback():  # stepped outside Twin.run's callbacks
             with wire_hysteresis_installed(compiled=False):
-                self._step_physics(current)
+                self._step_physics()
         else:
-            self._step_physics(current)
+            self._step_physics()
         ph.sync()
         self.drive_voltage_V, self.commanded_current_A = vd, current
         self.sample += 1

@@ -12,15 +12,18 @@ Where its inputs live (the layout is in ``coil_current.c``'s comment too):
   left, right, decay_1 .. decay_{substeps-1}], ``numeric_size(substeps)`` values; ``build_model`` reserves
   it): ``CoilCurrentSteps`` writes DriveLag's own numbers there once, into the model of one run (every
   ``StageHardware`` steps a copy of its model). In the model because a reset of the data must not lose them.
-- the sample, in ``mjData.userdata`` ([steps left, u, i, previous u], ``STATE_SIZE``): per-data state,
-  written by ``CoilCurrentSteps.step_sample`` before its ``mj_step`` and counted down by the callback. At 0
+- the sample, in ``mjData.userdata`` ([steps left, u, i, previous u], ``STATE_SIZE``): per-data state, the
+  hold (u, i, previous u) written by the electronics (``CoilCurrentSteps.hold`` from Python, or
+  ``twin/hardware/electronics.c``), the steps left by ``CoilCurrentSteps.step_held`` before its ``mj_step``,
+  and counted down by the callback. At 0
   steps left (the sample done, or the data reset) the callback leaves ``ctrl`` alone, so ``mj_forward``
   and every other model of the process are untouched. A MuJoCo reset of a bad state inside a sample
   (mjWARN_BADQACC and the like, a run the loop then reports diverged) therefore leaves the coil at 0 A, as
   the reset set it, for the rest of that sample, where the Python path goes on setting the lag's currents.
 
 There is no Python version of the callback: the reference (and the fallback without a C compiler) is
-``StageHardware`` setting the same currents, ``DriveLag.substep_currents``, one ``mj_step`` at a time. The tests
+``StageHardware`` setting the same currents from the same hold, ``DriveLag.step_currents``, one ``mj_step`` at a
+time. The tests
 pin the two paths to the same traces bit for bit. ``coil_current_installed()`` installs the callback for a
 ``with`` block like ``lorentz_gain_installed()``; ``stepped_in_c()`` says whether it is MuJoCo's control
 callback now, i.e. whether a sample may be one ``mj_step``.
@@ -74,14 +77,23 @@ class CoilCurrentSteps:
         self.model, self.data, self.substeps = model, data, substeps
         self._state = memoryview(data.userdata)  # fixed for the data's lifetime; cheaper to write than ndarray
 
-    def step_sample(self, command_A: float, current_A: float, previous_command_A: float) -> None:
-        """The sample's ``substeps`` physics steps in one ``mj_step``, each with its coil current set by the
-        callback, for the held command, the coil current at the sample's start and the previous command (A)."""
+    def hold(self, command_A: float, current_A: float, previous_command_A: float) -> None:
+        """The sample's hold (``DriveLag.hold``): the held command, the coil current at the sample's start and
+        the previous command (A)."""
         state = self._state
         state[STATE_COMMAND] = command_A
         state[STATE_CURRENT] = current_A
         state[STATE_PREVIOUS] = previous_command_A
-        state[STATE_STEPS_LEFT] = self.substeps
+
+    def held(self) -> tuple[float, float, float]:
+        """The hold the electronics wrote for this sample, as ``hold`` takes it (A)."""
+        state = self._state
+        return state[STATE_COMMAND], state[STATE_CURRENT], state[STATE_PREVIOUS]
+
+    def step_held(self) -> None:
+        """The sample's ``substeps`` physics steps in one ``mj_step``, each with its coil current set by the
+        callback from the hold in userdata."""
+        self._state[STATE_STEPS_LEFT] = self.substeps
         mujoco.mj_step(self.model, self.data, self.substeps)
 
 
