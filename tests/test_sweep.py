@@ -1,4 +1,5 @@
 """The fast path equals the straightforward one; sweeps in parallel equal the serial sweep."""
+import math
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import fields
 
@@ -62,6 +63,96 @@ def test_c_coil_current_run_is_bit_identical_to_the_python_stepped_run(twin, mon
     assert ref.to_json() == fast.to_json()  # metrics, events (saturations, faults, the trip), safety_trip
     if choices:
         assert {"fault_wire-snag", "fault_coil-open", "safety_trip"} <= {e.kind for e in fast.events}
+
+
+ELECTRONICS_RUNS = {  # e-coil on in each; every option and fault electronics.c computes, and its saturations
+    "default": ({}, {}),
+    "noise, offsets, tolerances, INL, DNL, d4": (
+        {**{f"disturbances.{d}.level": v for d, v in (("d1", 2e-4), ("d2", 1e-4), ("d3", 2e-5), ("d5", 1e-4),
+                                                    ("d6", 3e-4), ("d7", 1e-4), ("d4", 0.05))},
+         **{f"disturbances.{d}.offset": v for d, v in (("d1", 1e-3), ("d2", -2e-3), ("d3", 1e-3), ("d6", 0.01),
+                                                     ("d7", -1e-3))},
+         "summing.resistor_tolerance": 0.01, "dac.inl_lsb": 2.0, "dac.dnl_lsb": 0.5}, {}),
+    "dead band, 12-bit DAC2, 2e-5 s step": ({"drive.deadband_A": 0.02, "dac.dac2_bits": 12,
+                                             "mechanics.physics_timestep_s": 2e-5}, {}),
+    "every fault, a floor": ({"environment.floor_accel_rms_m_per_s2": 0.01},
+                             {"faults": ("supply-sag@0.02s:0.03s=0.5V", "wire-snag@0.05s:0.05s=5mN",
+                                         "dac1-stuck@0.08s:0.01s", "dac2-stuck@0.12s", "coil-open@0.16s",
+                                         "encoder-glitch@0.1s=3")}),
+    "the summer's rails, the drive's limit": ({"summing.r2_ohm": 10e3, "control.kp": 2000.0}, {"safety": False}),
+}
+
+
+@pytest.mark.parametrize("case", ELECTRONICS_RUNS)
+def test_c_electronics_run_is_bit_identical_to_the_python_electronics_run(twin, monkeypatch, case):
+    """electronics.c (one call per sample) equals, to the last bit, StageHardware's Python electronics, the run
+    a machine without a C compiler makes, with the same C callbacks: traces, events, faults and the trip."""
+    from twin.hardware import stage_hardware
+    if stage_hardware.compiled_electronics() is None:
+        pytest.skip("no C compiler: the twin runs the electronics in Python")
+    overrides, choices = ELECTRONICS_RUNS[case]
+    tw = twin.with_overrides(**overrides)
+    assert tw.hardware().compiled
+    fast = _outcome(tw, choices)
+    with monkeypatch.context() as patch:
+        patch.setattr(stage_hardware, "compiled_electronics", lambda: None)  # as without a compiler
+        assert not tw.hardware().compiled
+        ref = _outcome(tw, choices)
+    assert _same_trace(ref.trace, fast.trace)
+    assert str(ref) == str(fast)
+    if isinstance(fast, RunDiverged):
+        return
+    assert ref.to_json() == fast.to_json()  # metrics, events (saturations, faults, the trip), safety_trip
+    kinds = {e.kind for e in fast.events}
+    if "faults" in choices:
+        assert {f"fault_{k}" for k in ("supply-sag", "wire-snag", "coil-open")} | {"drive_limit"} <= kinds
+    if case.startswith("the summer"):
+        assert {"summer_rail", "drive_limit"} <= kinds
+    if "drive.deadband_A" in overrides:  # the back-EMF's Kf at a coil current of exactly 0 A: the table's
+        assert np.count_nonzero(fast.trace.current_command_A == 0.0) > 10
+
+
+def _outcome(tw, choices):
+    """A short run's result, or its divergence (with the trace up to it)."""
+    try:
+        return tw.run(Sine(amplitude=0.5e-3, frequency=5.0), duration=0.2, seed=4, ecoil=True, transient_s=0.0,
+                      **choices)
+    except RunDiverged as diverged:
+        return diverged
+
+
+@pytest.mark.parametrize("coil_in_c", [True, False])
+def test_c_electronics_equal_the_python_electronics_sample_by_sample(twin, coil_in_c):
+    """Codes beyond both DACs' ends, through the summer's rails and the drive's limits, with DNL and noise: each
+    sample's drive voltage, commanded and coil current, saturation and head position, and the events, are the
+    same doubles from electronics.c as from the Python electronics, the physics stepped by coil_current.c or
+    from Python."""
+    from twin.hardware.stage_hardware import StageHardware
+    from twin.plant.actuator import lorentz_gain_installed
+    if StageHardware(twin.params, twin.stepping_model, summer_r2_ohm=470e3).compiled is False:
+        pytest.skip("no C compiler: the twin runs the electronics in Python")
+    tw = twin.with_overrides(**{"summing.r2_ohm": 10e3, "dac.dnl_lsb": 0.5, "disturbances.d7.level": 1e-3})
+    runs, events = [], []
+    for compiled in (True, False):
+        hw = StageHardware(tw.params, tw.stepping_model, summer_r2_ohm=10e3, seed=2, compiled=compiled)
+        assert hw.compiled == compiled
+        seen = []
+        with lorentz_gain_installed(), coil_current_installed(compiled=coil_in_c):
+            for k in range(300):
+                hw.write_dacs(int(40000 * math.sin(k / 7.0)), int(40000 * math.cos(k / 5.0)))
+                hw.advance()
+                seen.append((hw.drive_voltage_V, hw.commanded_current_A, hw.coil_current_A, hw.saturated,
+                             hw.physics.head_position_m))
+        runs.append(seen)
+        events.append([e.to_json() for e in hw.events.events])
+    assert runs[0] == runs[1] and events[0] == events[1]
+    assert {"dac1_clip", "dac2_clip", "summer_rail", "drive_limit"} <= {e["kind"] for e in events[0]}
+
+
+def test_the_python_electronics_run_for_compiled_false_and_the_micro_coil(twin):
+    assert not twin.with_overrides(**{"micro_coil.enabled": True}).hardware().compiled
+    from twin import Twin
+    assert not Twin(compiled=False).hardware().compiled
 
 
 def test_a_mujoco_reset_inside_a_sample_is_the_same_divergence_on_both_paths(twin):

@@ -19,6 +19,12 @@ recorded as events (onset time and number of samples).
 Scheduled faults (``twin.hardware.faults``) act here, where they would on the stage: on the count and the
 read head's alarm line (``encoder_alarm``), the DAC outputs, the drive and the head; each is an event
 ``fault_<kind>`` while it acts.
+
+The electronics of a sample, from the DAC codes to the drive lag's hold and the head's force, run in one C call
+(``twin.hardware.compiled_electronics``, the same doubles) unless the hardware is built with ``compiled=False``
+or no C compiler is found; then ``_electronics`` (the Python reference) runs them. A run with the micro coil
+(``params.micro_coil``) runs the reference too: its drive draws from a generator of its own and its force
+constant is Python's (``twin.plant.micro_coil``), which the C would have to duplicate.
 """
 from __future__ import annotations
 
@@ -31,6 +37,10 @@ import numpy as np
 from controllers.errors import ConfigError
 from twin.plant.actuator import force_constant, model_table
 from twin.plant.coil_current import CoilCurrentSteps, stepped_in_c
+from twin.hardware.compiled_electronics import (IO_CLIP1, IO_CLIP2, IO_CODE1, IO_CODE2, IO_COIL_OPEN,
+                                                IO_COMMAND, IO_COMPLIANCE, IO_DRIVE_V, IO_LAG_CURRENT, IO_LIMITED,
+                                                IO_RAIL, IO_ROW, IO_SATURATED, IO_SNAG, CompiledElectronics,
+                                                compiled_electronics)
 from twin.hardware.electronics import CurrentDriveModel, Dac, DriveLag, SummingAmplifierModel
 from twin.hardware.encoder import EncoderModel
 from twin.hardware.environment import TableVibration
@@ -84,9 +94,10 @@ class StageHardware:
     """The simulated stage and electronics for one run (one seed)."""
 
     def __init__(self, params: TwinParams, model: mujoco.MjModel, *, summer_r2_ohm: float, seed: int = 0,
-                 faults: tuple[Fault, ...] = ()) -> None:
+                 faults: tuple[Fault, ...] = (), compiled: bool = True) -> None:
         """``summer_r2_ohm``: the summing amplifier's R2 as the board was built (ohm; R2 = A RF for the
-        controller's A), the hardware never reads a controller setting."""
+        controller's A), the hardware never reads a controller setting. ``compiled``: the electronics in C
+        when they can be (module docstring), else the Python reference."""
         self.params = params
         self.rng = np.random.default_rng(seed)
         ts = params.control.sample_time_s
@@ -136,7 +147,15 @@ class StageHardware:
         self.faults = FaultSchedule(tuple(faults), ts)
         self._faulty = bool(self.faults)  # fixed for the run: the per-sample checks read a bool, not __bool__
         self.encoder_alarm = False  # the read head's alarm line, as the card reads it with the count
-        self._noise: list[list[float]] = []
+        self._noise: list[list[float]] = []  # the reference's rows
+        function = compiled_electronics() if compiled and self.micro_coil is None else None
+        self.compiled = function is not None  # the electronics run in C
+        if self.compiled:
+            self._noise_chunk = np.zeros((_CHUNK, len(NOISE_COLUMNS)))  # electronics.c reads it in place
+            board = CompiledElectronics(function, self.physics, self._noise_chunk, dac1=self.dac1, dac2=self.dac2,
+                                        summer=self.summer, drive=self.drive, lag=lag)
+            self._board = board  # owns the arrays the C reads
+            self._sample_in_c, self._board_address, self._io = board.function, board.address, memoryview(board.io)
 
     @property
     def time_s(self) -> float:
@@ -145,7 +164,7 @@ class StageHardware:
     @property
     def coil_current_A(self) -> float:
         """The coil current at the present sample time (A)."""
-        return self.drive_lag.current_A
+        return self._io[IO_LAG_CURRENT] if self.compiled else self.drive_lag.current_A
 
     def read_encoder(self) -> int:
         """Encoder count at the present sample (``encoder_alarm`` is the alarm line at the same sample)."""
@@ -159,11 +178,14 @@ class StageHardware:
         """Set both analog outputs (held until the next write)."""
         self.codes = (code1, code2)
 
+    def _noise_draw(self) -> np.ndarray:
+        """The next ``_CHUNK`` rows of the noise columns (V, A, N as their disturbance)."""
+        return self._noise_offset + self._noise_level * self.rng.standard_normal((_CHUNK, len(NOISE_COLUMNS)))
+
     def _noise_row(self) -> list[float]:
         i = self.sample % _CHUNK
         if i == 0 or not self._noise:
-            draw = self._noise_offset + self._noise_level * self.rng.standard_normal((_CHUNK, len(NOISE_COLUMNS)))
-            self._noise = draw.tolist()  # rows of Python floats: cheap to unpack once per sample
+            self._noise = self._noise_draw().tolist()  # rows of Python floats: cheap to unpack once per sample
         return self._noise[i]
 
     def _force_constant(self) -> float:
@@ -190,14 +212,29 @@ class StageHardware:
                 ctrl[a] = held[0]  # the command
                 mujoco.mj_step(model, data, self.substeps - len(steps))
 
-    def advance(self) -> None:
-        """Run the electronics on the held codes and the physics for one controller sample."""
+    def _electronics_in_c(self, t: float) -> bool:
+        """``electronics.c`` on the held codes for the sample that starts at ``t`` (s); whether it saturated."""
+        io = self._io
+        i = self.sample % _CHUNK
+        if i == 0:
+            self._noise_chunk[:] = self._noise_draw()
+        io[IO_ROW] = i
+        io[IO_CODE1], io[IO_CODE2] = self.codes
+        if self._faulty:
+            faults = self.faults
+            io[IO_COMPLIANCE] = faults.compliance_voltage_V(t, self.params.drive.compliance_voltage_V)
+            io[IO_COIL_OPEN] = faults.coil_open(t)
+            io[IO_SNAG] = faults.head_force_N(t)
+        self._sample_in_c(self._board_address)
+        self.drive_voltage_V, self.commanded_current_A = io[IO_DRIVE_V], io[IO_COMMAND]
+        return io[IO_SATURATED] != 0.0
+
+    def _electronics(self, t: float) -> tuple[bool, bool, bool, bool]:
+        """The reference of ``electronics.c`` for the sample that starts at ``t`` (s): the drive voltage and
+        commanded current, the head's force and the drive lag's hold; (DAC1 clipped, DAC2 clipped, the summer at
+        a rail, the drive limited)."""
         d1, d2a, d2b, d3, d5, d6, d7 = self._noise_row()
-        t = self.sample * self.sample_time_s
         faulty, faults = self._faulty, self.faults
-        if faulty:
-            self.codes = faults.codes(self.codes, self._held_codes, t)
-            self._held_codes = self.codes
         code1, code2 = self.codes
         v1, clip1 = self.dac1.volts(code1)
         v2, clip2 = self.dac2.volts(code2)
@@ -220,7 +257,22 @@ class StageHardware:
         else:
             current, limited = self.drive.current(vd, d3, back_emf)
         self._head_force[0] = d5 + micro_N  # along x, held over the sample
+        self.drive_voltage_V, self.commanded_current_A = vd, current
         self._coil_steps.hold(*self.drive_lag.hold(current))
+        return clip1, clip2, rail, limited
+
+    def advance(self) -> None:
+        """Run the electronics on the held codes and the physics for one controller sample."""
+        t = self.sample * self.sample_time_s
+        faulty, faults = self._faulty, self.faults
+        if faulty:
+            self.codes = faults.codes(self.codes, self._held_codes, t)
+            self._held_codes = self.codes
+        if self.compiled:
+            saturated, limits = self._electronics_in_c(t), None
+        else:
+            limits = self._electronics(t)
+            saturated = limits[0] or limits[1] or limits[2] or limits[3]
         if self.table is not None:  # in the base's frame: a pseudo-gravity -a on every moving body
             self._gravity[0] = -self.table.next_accel()
         self._userdata[STATE_UPDATE] = 1.0  # the wires' force moves at the sample's first step, then holds
@@ -229,13 +281,17 @@ class StageHardware:
                 self._step_physics()
         else:
             self._step_physics()
+        ph = self.physics
         ph.sync()
-        self.drive_voltage_V, self.commanded_current_A = vd, current
         self.sample += 1
         overspeed = self.encoder.overspeed(ph.head_velocity_m_per_s)
-        self.saturated = clip1 or clip2 or rail or limited or overspeed
+        self.saturated = saturated or overspeed
         ev = self.events
         if self.saturated or ev.ongoing:  # else no episode starts or ends: the common sample marks nothing
+            if limits is None:
+                io = self._io
+                limits = io[IO_CLIP1] != 0.0, io[IO_CLIP2] != 0.0, io[IO_RAIL] != 0.0, io[IO_LIMITED] != 0.0
+            clip1, clip2, rail, limited = limits
             ev.mark("dac1_clip", clip1, t)
             ev.mark("dac2_clip", clip2, t)
             ev.mark("summer_rail", rail, t)

@@ -191,8 +191,9 @@ class StagePhysics:
         self.head_body = model.body("head").id
         self._intermediate_qpos = model.jnt_qposadr[model.joint("flexure_outer").id]
         jac = tendon_jacobian(model, self.tendon)
-        # (dof, coefficient) of the tendon's slide joints, whose qpos and qvel share the index
-        self._terms = [(int(i), float(jac[i])) for i in np.flatnonzero(jac)]
+        # (dof, coefficient) of the tendon's slide joints, whose qpos and qvel share the index (electronics.c
+        # reads the head's position and velocity from them too)
+        self.terms = [(int(i), float(jac[i])) for i in np.flatnonzero(jac)]
         # views into the MjData buffers, fixed for its lifetime: each attribute access would build a new one;
         # the read-outs below index memoryviews of them, a third of the cost of ndarray.item per value
         d = self.data
@@ -222,7 +223,7 @@ class StagePhysics:
     def _along_tendon(self, values: memoryview) -> float:
         """The tendon's coefficients applied to joint values (qpos or qvel)."""
         total = 0.0
-        for i, c in self._terms:
+        for i, c in self.terms:
             total += c * values[i]
         return total
 

@@ -127,9 +127,9 @@ class Twin:
 
     def __init__(self, params: TwinParams | None = None, *, toml: str | Path | None = None,
                  compiled: bool = True, **overrides: Any) -> None:
-        """``compiled=False`` runs the Python references of the C callbacks, the Lorentz gain, the coil current
-        and the wires' hysteresis of each physics step (the same results, bit for bit, up to the last sample of a
-        run that diverges inside MuJoCo; slower)."""
+        """``compiled=False`` runs the Python references of the C code, the Lorentz gain, the coil current and
+        the wires' hysteresis of each physics step and the electronics of each sample (the same results, bit for
+        bit, up to the last sample of a run that diverges inside MuJoCo; slower)."""
         self.compiled = compiled
         base = params if params is not None else (TwinParams.from_toml(toml) if toml else TwinParams.default())
         self.params = base.with_overrides(**overrides) if overrides else base
@@ -189,9 +189,11 @@ class Twin:
 
     def hardware(self, *, seed: int = 0, faults: tuple = ()) -> StageHardware:
         """Fresh simulated hardware with its scheduled ``faults``. The summing amplifier is built for the
-        controller's A: R2 = A RF (docs/design.md, D5) unless summing.r2_ohm fixes the resistor."""
+        controller's A: R2 = A RF (docs/design.md, D5) unless summing.r2_ohm fixes the resistor. Its electronics
+        run in C unless the twin is ``compiled=False``."""
         r2 = self.params.summing.built_r2_ohm(self.params.control.gain_A)
-        return StageHardware(self.params, self.stepping_model, summer_r2_ohm=r2, seed=seed, faults=faults)
+        return StageHardware(self.params, self.stepping_model, summer_r2_ohm=r2, seed=seed, faults=faults,
+                             compiled=self.compiled)
 
     @contextmanager
     def _callbacks(self) -> Iterator[None]:
