@@ -10,6 +10,7 @@ from controllers.errors import ConfigError
 from twin.plant import coil_current
 from twin.plant.actuator import compiled_lorentz_gain, lorentz_gain, lorentz_gain_installed
 from twin.plant.coil_current import compiled_coil_current, coil_current_installed
+from twin.hardware.compiled_electronics import compiled_electronics
 from twin.plant.mechanics import chain_frequencies_hz, derive_chain
 from twin.plant.model import StagePhysics, build_model, low_frequency_plant, modal_frequencies_hz
 from twin.params import Mechanics, TwinParams
@@ -311,7 +312,8 @@ def test_both_callbacks_refuse_a_model_that_is_not_the_twins(numeric, compiled):
 
 
 @pytest.mark.parametrize("compiled, runs_instead", [(compiled_lorentz_gain, "the Python Lorentz-gain callback"),
-                                                    (compiled_coil_current, "the coil current is set from Python")])
+                                                    (compiled_coil_current, "the coil current is set from Python"),
+                                                    (compiled_electronics, "the electronics run in Python")])
 def test_a_failed_compile_is_a_visible_warning_with_the_compilers_message(tmp_path, monkeypatch, compiled,
                                                                            runs_instead):
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))

@@ -3,9 +3,10 @@
 ``StageHardware.advance`` runs, per 1 ms sample, DAC1 and DAC2 (code -> V, the INL/DNL error of the code), the
 summing amplifier (V), the back-EMF (V) and the current drive (V -> A: transconductance, dead band, current
 limit, compliance), and forms the drive lag's hold, which ``twin/plant/coil_current.c`` turns into each physics
-step's coil current. In Python that is about 45 k instructions a sample, a quarter of MuJoCo's own steps;
+step's coil current. In Python that is about 15 k instructions a sample (MuJoCo's steps are 160 k);
 ``electronics.c`` does the same arithmetic, operation for operation (compiled without fused multiply-adds by
-``twin.plant.callbacks.compiled_callback``), in one ctypes call before the sample's ``mj_step``. The Python
+``twin.plant.callbacks.compiled_callback``), in one ctypes call before the sample's ``mj_step``: about 1.5 k
+instructions with the call. The Python
 code (``twin.hardware.electronics``, ``StageHardware._electronics``) stays the reference: ``Twin(compiled=False)``
 or ``StageHardware(compiled=False)`` runs it, and so does a machine without a C compiler; the tests pin the two
 to the same traces bit for bit.
@@ -69,7 +70,8 @@ SAMPLE_FUNCTION = ctypes.PYFUNCTYPE(None, ctypes.c_void_p)
 def compiled_electronics():
     """The C function (a ctypes function pointer), or None (with a warning saying why) when it cannot be built."""
     return compiled_callback(SOURCE, "twin_electronics_sample", SAMPLE_FUNCTION,
-                             "the electronics run in Python (the same doubles, about 15 us per sample slower)")
+                             "the electronics run in Python (the same doubles, about 13 k instructions per sample "
+                             "slower)")
 
 
 def _address(array: np.ndarray) -> int:
