@@ -5,7 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from conftest import LSB_V, TRANSCONDUCTANCE_A_PER_V, kf_reference, run_cli, static_reference_m
+from conftest import (LSB_V, TRANSCONDUCTANCE_A_PER_V, csv_force_constants, kf_reference, run_cli,
+                      static_reference_m)
 from controllers.errors import ConfigError
 from twin import RunDiverged, Sine, Staircase, Step
 from twin.sim.loop import Trace, metrics
@@ -194,7 +195,9 @@ def test_trace_signals_are_what_the_controller_and_the_plant_produced(twin):
 def test_ecoil_at_standstill_passes_g_inverse_of_the_encoder_counts_to_dac2(twin):
     """docs/design.md D3: at rest after the 5 mm step the e-coil's DAC2 code follows G^-1(y)'s mass term on the
     counts, m 10 nm / Ts^2 per count of second difference (0.85 mN), through the PI's Kp = 1 and the DAC2 code's
-    force LSB x T x Kf / A (20 V / 2^16 x 0.4217 A/V x 13.5 N/A / 47 = 37 uN): 23 codes per count."""
+    force LSB x T x Kf / A (20 V / 2^16 x 0.4217 A/V x Kf / 47): with the table's constants at 5 mm (push 11.8,
+    pull 14.6 N/A; the controller converts the e-coil's force, whose sign follows the second difference, by the
+    constant of its own sign) between 21.2 and 26.3 codes per count."""
     step = Step()
     settled = step.ramp_end_s + 0.5
     tr = twin.run(step, duration=1.5, ecoil=True, transient_s=settled).trace
@@ -202,5 +205,7 @@ def test_ecoil_at_standstill_passes_g_inverse_of_the_encoder_counts_to_dac2(twin
     counts = np.round(tr.measured_m[rest] / 10e-9)
     basis = np.column_stack([np.diff(counts, 2), np.diff(counts)[1:], np.ones(rest.sum() - 2)])
     per_second_difference = np.linalg.lstsq(basis, tr.dac2_code[rest][2:].astype(float), rcond=None)[0][0]
-    hand = 0.085 * 10e-9 / 1e-3 ** 2 / (LSB_V * TRANSCONDUCTANCE_A_PER_V * 13.5 / 47.0)
-    assert per_second_difference == pytest.approx(hand, rel=0.1)
+    x, push, pull = csv_force_constants()
+    kf_push, kf_pull = (float(np.interp(step.height, x, kf)) for kf in (push, pull))
+    codes = [0.085 * 10e-9 / 1e-3 ** 2 / (LSB_V * TRANSCONDUCTANCE_A_PER_V * kf / 47.0) for kf in (kf_pull, kf_push)]
+    assert 0.98 * codes[0] <= per_second_difference <= 1.02 * codes[1]  # 2 %: the lstsq fit of a few 100 counts

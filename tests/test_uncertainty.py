@@ -170,3 +170,12 @@ def test_the_report_counts_validation_targets_inside_their_intervals():
                               "elapsed_s": 1.0, "check": got}
     text = "\n".join(intervals.render(results))
     assert "1 of 2 targets inside" in text and text.count("**outside**") == 1 and text.count("| inside |") == 2
+
+
+def test_a_count_on_an_interval_end_is_inside_despite_floating_point():
+    """A step band of 5 counts, computed as 50.00000000057 nm (seen in a run), is the paper's 50 nm band; one
+    count less (40 nm) or a tenth of a count (49 nm) is outside."""
+    lo, hi = 5.000000000057042e-08, 1.199999999999899e-07
+    assert intervals.inside(50e-9, [lo, hi]) and intervals.inside(120e-9, [lo, hi])
+    assert not intervals.inside(49e-9, [lo, hi]) and not intervals.inside(40e-9, [lo, hi])
+    assert not intervals.inside(121e-9, [lo, hi])

@@ -31,6 +31,7 @@ METRICS = ("rmse_m", "maxe_m", "error_band_m", "resolution_m", "rmse_standstill_
 # one draw of EXPERIMENTS on 2 cores: --quick measured (19 draws in 812 s, 2026-12-17, the cores shared with a
 # low-priority job); full length estimated from the full reproduce they are most of (about 9 min, measured)
 SECONDS_PER_DRAW = {False: 480.0, True: 45.0}
+FLOAT_ENDS = 1e-9  # relative: floating-point noise of a count (1e-11 seen), far below a count (10 nm of 50)
 DEFAULT_DRAWS = 20  # the fewest (19) plus one: the 90 % interval is then [x_(1), x_(20)] with coverage 19/21
 
 
@@ -109,6 +110,14 @@ def attach(nominal: dict[str, ExperimentResult], draws: list[dict[str, Experimen
                 row[f"{key}_p90"] = uncertainty.interval(pooled) if pooled else row[f"{key}_p90_params"]
 
 
+def inside(value: float, p90: list[float]) -> bool:
+    """Whether ``value`` lies in the interval [lo, hi]; the ends are taken to the last few bits, because a step
+    band or a resolution is a number of encoder counts computed in floating point (50 nm came out as
+    50.00000000057 nm) and the paper's value sits exactly on such a count."""
+    lo, hi = p90
+    return value >= lo - FLOAT_ENDS * abs(lo) and value <= hi + FLOAT_ENDS * abs(hi)
+
+
 def compared(results: dict[str, Any]) -> list[dict[str, Any]]:
     """Every metric with a visible paper value and an interval: experiment, row, key, set, twin, paper,
     intervals, inside."""
@@ -124,7 +133,7 @@ def compared(results: dict[str, Any]) -> list[dict[str, Any]]:
                     continue
                 out.append({"experiment": name, "row": i, "key": key, "set": role(row) if role else None,
                             "twin": row[key], "paper": paper, "p90": p90, "p90_params": row[f"{key}_p90_params"],
-                            "p90_runs": row[f"{key}_p90_runs"], "inside": p90[0] <= paper <= p90[1]})
+                            "p90_runs": row[f"{key}_p90_runs"], "inside": inside(paper, p90)})
     return out
 
 
