@@ -6,6 +6,7 @@ plant's callbacks (``plant_force_constant``, ``lorentz_gain.c``) or the controll
 """
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -13,13 +14,12 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 
-def _plant_stiffness() -> float:
-    from twin.params import TwinParams
-    mech = TwinParams.default().mechanics  # the calibrated plant: flexures (measured) and wires
-    return mech.stiffness_N_per_m + mech.wire_stiffness_N_per_m
-
-
-STIFFNESS_N_PER_M = _plant_stiffness()  # the plant's static stiffness, head to ground
+# the shipped calibration, read with tomllib alone: neither this nor the CSV reference below imports the twin,
+# so that nothing of the code under test runs when pytest loads this file (mutmut's forced-fail check needs that)
+CALIBRATED = tomllib.loads((ROOT / "assets" / "calibrated.toml").read_text())
+FLEXURE_STIFFNESS_N_PER_M = 1652.5  # the flexure assembly: 1655 (Sec. 2.5) and 1650 N/m (Sec. 4.1), averaged
+# the plant's static stiffness, head to ground: the flexures and the coil's wires (calibrated)
+STIFFNESS_N_PER_M = FLEXURE_STIFFNESS_N_PER_M + CALIBRATED["mechanics"]["wire_stiffness_N_per_m"]
 LSB_V = 20.0 / 2 ** 16  # 16-bit DAC over +-10 V, Sec. 2.2
 TRANSCONDUCTANCE_A_PER_V, DRIVE_OFFSET_A = 0.4217, -0.005  # Sec. 3.1
 
@@ -49,12 +49,7 @@ def csv_force_constants(path: Path = ROOT / "assets" / "force_constant.csv") -> 
     return x, push, pull
 
 
-def _knee_A() -> float:
-    from twin.params import TwinParams
-    return TwinParams.default().coil.asymmetry_knee_A
-
-
-KNEE_A = _knee_A()  # the plant's asymmetry knee current (coil.asymmetry_knee_A)
+KNEE_A = CALIBRATED["coil"]["asymmetry_knee_A"]  # the plant's asymmetry knee current (A)
 
 
 def kf_reference(position_m: float, current_A: float, scale: float = 1.0) -> float:

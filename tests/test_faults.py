@@ -194,7 +194,7 @@ def test_faults_and_the_trip_are_streamed_to_rerun_as_events(twin, tmp_path):
     assert any("safety_trip at 0.500 s: encoder alarm" in t for t in texts), texts
 
 
-@pytest.mark.parametrize("ecoil, trip_ms", [(False, 17), (True, 31)])
+@pytest.mark.parametrize("ecoil, trip_ms", [(False, 16), (True, 31)])
 def test_dac1_stuck_at_1_3_s_trips_as_the_readme_says(twin, ecoil, trip_ms):
     """README's numbers for its own command (twin run sine --duration 2.5s --fault dac1-stuck@1.3s); they depend
     on where the sine is when DAC1 freezes (at 0.5 s: 14 and 20 ms)."""

@@ -188,7 +188,9 @@ def test_sigterm_to_reproduce_stops_its_workers_keeps_the_finished_experiment_an
     assert len(workers) == 2 and not [w for w in workers if _alive(w)] and eof_s < 30
 
 
-MC_KEPT = r"(\d+) of 12 stages finished \((\d+) of 12 runs\); "
+# 40 runs: the 39 after the first take seconds however fast the machine; with 12 a study finished before the signal
+MC_RUNS = 40
+MC_KEPT = rf"(\d+) of {MC_RUNS} stages finished \((\d+) of {MC_RUNS} runs\); "
 
 
 @pytestmark_linux
@@ -196,8 +198,8 @@ def test_sigterm_to_a_monte_carlo_study_stops_its_workers_keeps_its_finished_sta
     import re
     import signal
     status, err, workers, _, out = _start_and_signal(
-        tmp_path, ["experiment", "monte-carlo", "--runs", "12", "--workers", "2", "--json"], when="1/12 runs",
-        sig=signal.SIGTERM)
+        tmp_path, ["experiment", "monte-carlo", "--runs", str(MC_RUNS), "--workers", "2", "--json"],
+        when=f"1/{MC_RUNS} runs", sig=signal.SIGTERM)
     assert status == 143 and "Traceback" not in err, err
     kept = re.fullmatch("twin: terminated \\(SIGTERM\\): " + MC_KEPT + r"their results are above \(--out DIR writes "
                         r"them\)", err.splitlines()[-1])
@@ -214,8 +216,8 @@ def test_ctrl_c_in_a_monte_carlo_study_writes_the_finished_stages_as_the_full_st
     import re
     import signal
     status, err, workers, _, _ = _start_and_signal(
-        tmp_path, ["experiment", "monte-carlo", "--runs", "12", "--workers", "2", "--out", "mc"], when="1/12 runs",
-        sig=signal.SIGINT)
+        tmp_path, ["experiment", "monte-carlo", "--runs", str(MC_RUNS), "--workers", "2", "--out", "mc"],
+        when=f"1/{MC_RUNS} runs", sig=signal.SIGINT)
     assert status == 130 and "Traceback" not in err, err
     written = tmp_path / "mc" / "monte-carlo.json"
     kept = re.fullmatch("twin: interrupted: " + MC_KEPT + f"kept in {re.escape(str(written.relative_to(tmp_path)))}",
@@ -223,9 +225,10 @@ def test_ctrl_c_in_a_monte_carlo_study_writes_the_finished_stages_as_the_full_st
     assert kept, err
     partial = json.loads(written.read_text())
     n = int(kept.group(1))
-    assert 1 <= n < 12 and partial["runs"] == n and len(partial["units"]) == n
-    assert partial["interrupted"] == {"stages_requested": 12, "runs_finished": int(kept.group(2)), "runs_requested": 12}
-    full = json.loads(json.dumps(monte_carlo_study(Context(workers=1), runs=12).data))
+    assert 1 <= n < MC_RUNS and partial["runs"] == n and len(partial["units"]) == n
+    assert partial["interrupted"] == {"stages_requested": MC_RUNS, "runs_finished": int(kept.group(2)),
+                                      "runs_requested": MC_RUNS}
+    full = json.loads(json.dumps(monte_carlo_study(Context(workers=1), runs=MC_RUNS).data))
     by_unit = {u["unit"]: u for u in full["units"]}
     assert all(u == by_unit[u["unit"]] for u in partial["units"])
     assert (tmp_path / "mc" / "monte_carlo.png").stat().st_size > 10_000
