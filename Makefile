@@ -36,7 +36,7 @@ assets: venv
 	$(BIN)/twin assets build
 
 # mutation testing of controllers/, twin/hardware/, twin/plant/ and the loop's metrics ([tool.mutmut] in
-# pyproject.toml); about 20 minutes on 2 cores; `$(BIN)/mutmut results` lists the survivors afterwards
+# pyproject.toml); about 25 minutes on 2 cores; `$(BIN)/mutmut results` lists the survivors afterwards
 mutate: venv
 	$(BIN)/python -m pip install --quiet -e '.[test,mutate]'
 	rm -rf mutants
