@@ -251,12 +251,12 @@ def _add_tools(sub, commands) -> None:
     des.set_defaults(func=commands.cmd_design)
     rep = sub.add_parser("reproduce", help="run every experiment and write report.md, results.json and figures")
     rep.add_argument("--quick", action="store_true",
-                     help="shorter runs: about 35 s on 2 cores, against about 9 minutes for the full run (measured 2026-12-17 on a 2-vCPU machine)")
+                     help="shorter runs: about 35 s on 2 cores, against about 5 minutes for the full run (measured 2026-12-17 on a 2-vCPU machine)")
     rep.add_argument("--design", action="store_true",
                      help="add the design-claim studies (dac2-bits, single-dac, drive-deadband, micro-coil, "
                           "coil-heating), left out by default to keep the report affordable: they "
                           "add about 1.5 minutes with --quick (measured on 2 cores) and, at full length, an estimated "
-                          "25 minutes (the rest of the report's full-to-quick ratio, 16)")
+                          "14 minutes (the rest of the report's full-to-quick ratio, 9)")
     _add_folder_outputs(rep, "output folder (default out/quick or out/full), replaced when the new report is "
                              "complete; meanwhile it is built in DIR.partial")
     _add_workers(rep)
