@@ -28,10 +28,9 @@ from twin.studies import uncertainty
 
 EXPERIMENTS = ("table1", "step", "resolution", "gain-sweep", "random-path", "ablation", "phase-lag")
 METRICS = ("rmse_m", "maxe_m", "error_band_m", "resolution_m", "rmse_standstill_m", "rmse_transition_m")
-# one draw of EXPERIMENTS on 2 cores (2026-12-17): --quick measured at 43 s (19 draws in 812 s, the cores shared
-# with a low-priority job, which made the full report 539 s instead of its idle 298 s), so about 25 s idle; full
-# length estimated from the idle full report they are most of
-SECONDS_PER_DRAW = {False: 270.0, True: 25.0}
+# one draw of EXPERIMENTS on 2 idle cores (2026-12-17): --quick measured (20 draws in 408 s); full length
+# estimated from the idle full report (298 s) they are most of
+SECONDS_PER_DRAW = {False: 270.0, True: 20.0}
 FLOAT_ENDS = 1e-9  # relative: floating-point noise of a count (1e-11 seen), far below a count (10 nm of 50)
 DEFAULT_DRAWS = 20  # the fewest (19) plus one: the 90 % interval is then [x_(1), x_(20)] with coverage 19/21
 
