@@ -23,37 +23,23 @@ class SigtermState:
 def sigterm_as_interrupt() -> Iterator[SigtermState]:
     """Within: SIGTERM stops this process's pool workers (each takes SIGTERM's default action) and raises
     ``KeyboardInterrupt`` in the main thread, as Ctrl-C does, once (a second SIGTERM does not interrupt the
-    clean-up); Ctrl-C (SIGINT, where Python's default handler is in place) stops the workers the same way before
-    its ``KeyboardInterrupt``. Outside the main thread: nothing is installed."""
+    clean-up). Outside the main thread: nothing is installed."""
     state = SigtermState()
     if threading.current_thread() is not threading.main_thread():
         yield state
         return
 
-    def stop_workers() -> None:
-        for child in multiprocessing.active_children():  # the pools' workers (not the rerun server: Popen)
-            with contextlib.suppress(OSError):
-                child.terminate()
-
     def on_sigterm(signum: int, frame: Any) -> None:
         if state.received:
             return
         state.received = True
-        stop_workers()
-        raise KeyboardInterrupt
-
-    def on_sigint(signum: int, frame: Any) -> None:
-        # Ctrl-C stops the workers at once as SIGTERM does: their broken pipes wake a main thread that waits for a
-        # result even when the kernel gave the signal to another thread (seen: a study ran on to its end)
-        stop_workers()
+        for child in multiprocessing.active_children():  # the pools' workers (not the rerun server: Popen)
+            with contextlib.suppress(OSError):
+                child.terminate()
         raise KeyboardInterrupt
 
     previous = signal.signal(signal.SIGTERM, on_sigterm)
-    previous_int = signal.signal(signal.SIGINT, on_sigint) if signal.getsignal(signal.SIGINT) is \
-        signal.default_int_handler else None
     try:
         yield state
     finally:
         signal.signal(signal.SIGTERM, previous)
-        if previous_int is not None:
-            signal.signal(signal.SIGINT, previous_int)
