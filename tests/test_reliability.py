@@ -4,6 +4,7 @@ import contextlib
 import http.server
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -146,8 +147,11 @@ def _start_and_signal(tmp_path, args: list[str], *, when: str, sig: int) -> tupl
     """Start ``twin ARGS`` with its own pipes, wait until its two pool workers exist and ``when`` is on stderr,
     send ``sig`` to the main process alone; the exit status, stderr, the workers, the seconds until EOF and
     stdout."""
+    # SIGINT as a terminal gives it: a process inherits an ignored SIGINT (an earlier test's library in this pytest
+    # worker left it so), and Python then installs no KeyboardInterrupt for it: the study ran on to its end
     proc = subprocess.Popen([sys.executable, "-m", "twin", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, cwd=tmp_path, start_new_session=True)
+                            text=True, cwd=tmp_path, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     err: list[str] = []
     reader = threading.Thread(target=lambda: err.extend(proc.stderr), daemon=True)
     reader.start()
