@@ -82,7 +82,8 @@ def test_drive_lag_is_the_exact_first_order_response_and_hands_the_physics_its_h
     (1 - |t - t_n| / h) / h, here checked against a numerical quadrature of the analytic exponential."""
     tau, h, ts = 1.0 / (2 * math.pi * 5000.0), 1e-4, 1e-3
     lag = DriveLag(tau, h, 10)
-    first, second = lag.substep_currents(1.0), lag.substep_currents(-0.3)
+    first = lag.step_currents(*lag.hold(1.0))
+    second = lag.step_currents(*lag.hold(-0.3))
     i_end = 1.0 - math.exp(-ts / tau)
 
     def current(t):

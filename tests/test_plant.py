@@ -178,7 +178,7 @@ def test_compiled_callback_equals_the_python_one(twin):
 
 
 def _arm(physics, command, current, previous, steps):
-    """What CoilCurrentSteps.step_sample writes before its mj_step: the sample in the data's userdata."""
+    """What CoilCurrentSteps.hold and step_held write before the mj_step: the sample in the data's userdata."""
     state = physics.data.userdata
     state[coil_current.STATE_COMMAND], state[coil_current.STATE_CURRENT] = command, current
     state[coil_current.STATE_PREVIOUS], state[coil_current.STATE_STEPS_LEFT] = previous, steps
@@ -186,7 +186,7 @@ def _arm(physics, command, current, previous, steps):
 
 @pytest.mark.parametrize("tau", [1.0 / (2 * np.pi * 5000.0), 1e-3])  # the drive's lag; one that never settles
 def test_compiled_coil_current_sets_each_step_to_the_drive_lags_current(twin, tau):
-    """Step by step, coil_current.c sets ctrl to DriveLag.substep_currents' value (the Python reference), to the
+    """Step by step, coil_current.c sets ctrl to DriveLag.step_currents' value (the Python reference), to the
     last bit, then the command for the settled steps; after the sample's last step it leaves ctrl alone."""
     if compiled_coil_current() is None:
         pytest.skip("no C compiler: the twin sets the coil current from Python")
@@ -201,7 +201,7 @@ def test_compiled_coil_current_sets_each_step_to_the_drive_lags_current(twin, ta
     applied, expected = [], []
     with lorentz_gain_installed(), coil_current_installed():
         for command in (0.3, -0.2, -0.2, 0.05, 1.7):
-            currents = reference.substep_currents(command)
+            currents = reference.step_currents(*reference.hold(command))
             expected += currents + [command] * (steps - len(currents))
             _arm(physics, *lag.hold(command), steps)
             for _ in range(steps):

@@ -165,7 +165,3 @@ class DriveLag:
         u, i, before = command_A, current_A, previous_command_A
         first = 0.5 * (before + u) + (i - before) * self.left + (i - u) * self.right
         return [first] + [u + (i - u) * w for w in self.decay[1:self.settled_after]]
-
-    def substep_currents(self, command_A: float) -> list[float]:
-        """``step_currents`` of this sample's ``hold(command_A)`` (A)."""
-        return self.step_currents(*self.hold(command_A))

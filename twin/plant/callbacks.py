@@ -64,8 +64,8 @@ def compiled_callback(source: Path, symbol: str, signature: type, fallback: str)
                 return None
             lib_path.parent.mkdir(parents=True, exist_ok=True)
             tmp = lib_path.with_name(f"{lib_path.name}.{os.getpid()}.tmp")
-            done = subprocess.run([compiler, *CFLAGS, f"-I{include}", f"-I{HEADERS}", str(source), "-o", str(tmp), *link, "-lm"],
-                                  capture_output=True, text=True)
+            done = subprocess.run([compiler, *CFLAGS, f"-I{include}", f"-I{HEADERS}", str(source), "-o", str(tmp),
+                                   *link, "-lm"], capture_output=True, text=True)
             if done.returncode != 0:
                 warnings.warn(f"compiling {source.name} with {compiler} failed; {fallback}:\n{done.stderr.strip()}",
                               RuntimeWarning, stacklevel=3)

@@ -1,5 +1,5 @@
 /* The drive lag's coil current of each physics step as a C callback for mjcb_control: the same currents as
- * twin.hardware.electronics.DriveLag.substep_currents (the Python reference), from the weights DriveLag
+ * twin.hardware.electronics.DriveLag.step_currents (the Python reference), from the weights DriveLag
  * computed, with its two formulas written operation for operation; compiled at first use by
  * twin.plant.coil_current.compiled_coil_current() with -ffp-contract=off (no fused multiply-adds), so the
  * currents are the same doubles, which the tests check bit for bit.

@@ -12,17 +12,18 @@ controller carries the identified model (0.085 kg, 9.243 N s/m, 1691 N/m) and th
   above the paper's 0.085 kg, which Sec. 4.1 itself puts below the actual 0.089 kg (docs/design.md, D11);
 - on the ablation (Sec. 3.2, Fig. 6b): the push/pull asymmetry of the force-constant table (bisection on the
   RMSE without the force-to-current block);
-- on the rest of the fit set (Table 1's 1 Hz coil-only rows, the 50 / 10 nm resolution, the ablation, the
-  identification's fit %): the derivative filter N and the wires' Dahl hysteresis, on a grid, minimizing
-  the mean squared log-ratio twin / paper, first with the quick experiments; the grid points within
-  ``SHORTLIST`` of the lowest quick cost are measured again with the full-length ones, and on those costs each N
+- on the rest of the fit set (Table 1's 1 Hz coil-only rows, the 50 / 10 nm resolution as its phase mean
+  ``phase_mean_resolution_m``, the ablation, the identification's fit %): the derivative filter N and the wires'
+  Dahl hysteresis, on a grid, minimizing the mean squared log-ratio twin / paper, first with the quick
+  experiments; the grid points within ``SHORTLIST`` of the lowest quick cost and each N's best are measured
+  again with the full-length ones, and on those costs each N
   takes its best hysteresis, and of the N within ``COST_TIE`` of the lowest cost the one with the most phase
   margin at the paper's Kp 175 coil-only is kept (measured on the twin, ``analyze_loop``). The grid runs on the
   asymmetry bisected before it (N = 150, no hysteresis); the asymmetry is bisected again on the chosen values.
   ``calibration.json`` keeps the grid's and the shortlist's costs. Then the knee current of the smooth push/pull
   asymmetry (``fit_knee``, docs/design.md, D7): the largest of its grid that keeps the e-coil's 10 nm resolution;
-  then the floor's vibration through the isolation table (``fit_floor``): the level of its grid with the lowest
-  full-length fit cost.
+  then the floor's vibration through the isolation table (``fit_floor``): the quietest level of its grid within
+  ``COST_TIE`` of the lowest full-length fit cost.
 
 The validation set (Table 1's 5 and 10 Hz coil-only rows, the step band) is never looked at here until the
 end, where every target is measured once with the full-length experiments and written, fit and validation
@@ -144,12 +145,16 @@ def _table1_rows(ov: dict, rows: list[tuple[float, float]], quick: bool) -> list
     return out
 
 
+def resolution_target(ecoil: bool) -> str:
+    """The fit set's name of a resolution target (its phase mean)."""
+    return f"resolution {'coil+ecoil' if ecoil else 'coil'} (phase mean)"
+
+
 def fit_targets(ov: dict, quick: bool = True) -> list[tuple[str, float, float]]:
     """(target, twin, paper) of the fit set."""
     out = _table1_rows(ov, FIT_ROWS, quick)
     for row in resolution.EXPERIMENT(Context(quick=quick, overrides=ov)).data["rows"]:
-        out.append((f"resolution {'coil+ecoil' if row['ecoil'] else 'coil'} (phase mean)",
-                    row["phase_mean_resolution_m"], row["paper_resolution_m"]))
+        out.append((resolution_target(row["ecoil"]), row["phase_mean_resolution_m"], row["paper_resolution_m"]))
     for row in ablation.EXPERIMENT(Context(quick=quick, overrides=ov)).data["rows"]:
         tag = f"ablation force-to-current {'on' if row['force_to_current'] else 'off'}"
         out += [(tag + " RMSE", row["rmse_m"], row["paper_rmse_m"]), (tag + " MAXE", row["maxe_m"], row["paper_maxe_m"])]

@@ -67,7 +67,7 @@ UNKNOWNS = (
 # phases their ln-ratio is a step function of the unknowns (jumps of a quarter of ln 2 or ln 1.4), whose finite
 # difference is 0 or a jump over the step, never a slope; they stay out of J and of s^2 (a jump of 0.69 over a
 # step of 0.1 read as a slope of 6.9 pinned the half-gap to 1 % in the first estimate)
-DISCRETE_TARGETS = ("resolution coil (phase mean)", "resolution coil+ecoil (phase mean)")
+DISCRETE_TARGETS = tuple(calibration.resolution_target(ecoil) for ecoil in (False, True))
 # the bounds' stand-in prior: sd half the ln-width of [max(low, high / PRIOR_SPAN), high] (a zero low bound has
 # no logarithm); weak next to any target that sees the unknown
 PRIOR_SPAN = 100.0
