@@ -3,7 +3,9 @@
 (a) raw: ``models/stage.xml`` at the twin's physics timestep, the coil switched to a fixed gain (no callback),
     stepped in chunks of 10 steps (one controller sample) with a constant control; the full shipped model
     (meshes and all), as the issue defines it; ``lean_over_full_step``: the same stepping of the lean model
-    runs are stepped on (``Twin.stepping_model``) over the full one;
+    runs are stepped on (``Twin.stepping_model``) over the full one; ``loop_over_raw_untimed``: (b) over the same
+    raw stepping with MuJoCo's profiler clock stopped as a run stops it (``twin.plant.timers``: the bindings'
+    default clock is read about a hundred times a sample), the engine's limit with nothing the twin does not use;
 (b) loop: the full closed loop, electronic coil on, no Rerun (1 Hz, 0.5 mm sine);
 (c) rerun: the same, streamed to an .rrd file;
 (d) sweep: 8 closed-loop runs of the same length on 1 worker and on 2 workers;
@@ -51,6 +53,12 @@ def _median_time(fn, repeat: int) -> float:
         fn()
         times.append(time.perf_counter() - t0)
     return statistics.median(times)
+
+
+def raw_untimed(twin, sim_s: float) -> None:
+    from twin.plant.timers import profiler_timers_stopped
+    with profiler_timers_stopped():
+        raw_stepping(twin, sim_s)
 
 
 def raw_stepping(twin, sim_s: float, model: mujoco.MjModel | None = None) -> None:
@@ -233,14 +241,16 @@ def main() -> None:
     closed_loop(twin, 0.2)  # warm-up: imports, the compiled callback, caches
     ilc_trial(twin, 1.0)
     with_rerun(twin, 0.2)
-    raws, loops, reruns, leans = [], [], [], []
+    raws, untimed, loops, reruns, leans = [], [], [], [], []
     for _ in range(args.repeat):  # interleaved, so that the machine's load affects (a), (b), (c) alike
         raws.append(_median_time(lambda: raw_stepping(twin, SIM_S), 1))
+        untimed.append(_median_time(lambda: raw_untimed(twin, SIM_S), 1))
         leans.append(_median_time(lambda: raw_stepping(twin, SIM_S, twin.stepping_model), 1))
         loops.append(_median_time(lambda: closed_loop(twin, SIM_S), 1))
         reruns.append(_median_time(lambda: with_rerun(twin, SIM_S), 1))
     raw, loop, rerun = statistics.median(raws), statistics.median(loops), statistics.median(reruns)
     loop_over_raw = statistics.median(b / a for a, b in zip(raws, loops))
+    loop_over_untimed = statistics.median(b / a for a, b in zip(untimed, loops))
     rerun_over_loop = statistics.median(c / b for b, c in zip(loops, reruns))
     lean_over_full = statistics.median(b / a for a, b in zip(raws, leans))
     pairs = [(sweep_time(1), sweep_time(2)) for _ in range(args.repeat)]  # interleaved like (a)-(c)
@@ -264,7 +274,9 @@ def main() -> None:
         "us_per_sim_ms": loop / sim_ms * 1e6,
         "rerun_us_per_sim_ms": rerun / sim_ms * 1e6,
         "realtime_factor": SIM_S / loop,
+        "raw_untimed_us_per_sim_ms": statistics.median(untimed) / sim_ms * 1e6,
         "loop_over_raw": loop_over_raw,
+        "loop_over_raw_untimed": loop_over_untimed,
         "lean_over_full_step": lean_over_full,
         "rerun_over_loop": rerun_over_loop,
         "sweep_1_worker_s": sweep1,
@@ -288,7 +300,7 @@ def main() -> None:
         print_comparison(baseline, result, sys.stdout if not args.json else sys.stderr)
 
 
-TARGETS = {"loop_over_raw": "<= 1.2", "rerun_over_loop": "<= 1.05", "sweep_speedup_2_workers": ">= 1.9",
+TARGETS = {"loop_over_raw": "<= 1.2", "loop_over_raw_untimed": "-", "rerun_over_loop": "<= 1.05", "sweep_speedup_2_workers": ">= 1.9",
            "monte_carlo_over_raw": "<= 1.4", "monte_carlo_peak_pss_mb": "<= 400", "peak_memory_mb": "<= 100",
            "ilc_trial_over_pid": "<= 1.1", "dask_over_pool": "<= 1.15", "lean_over_full_step": "<= 0.8"}
 
@@ -296,6 +308,7 @@ TARGETS = {"loop_over_raw": "<= 1.2", "rerun_over_loop": "<= 1.05", "sweep_speed
 def print_table(result: dict) -> None:
     """The short table ``make bench`` prints: the issue's ratios with their targets, then where a sample goes."""
     rows = [("raw MuJoCo stepping", f"{result['raw_us_per_sim_ms']:.1f} us per simulated ms"),
+            ("  the same, profiler clock stopped", f"{result['raw_untimed_us_per_sim_ms']:.1f} us per simulated ms"),
             ("closed loop, e-coil on", f"{result['us_per_sim_ms']:.1f} us per simulated ms, "
                                        f"real-time factor {result['realtime_factor']:.1f}")]
     rows += [(key, f"{result[key]:.2f}   (target {target})") for key, target in TARGETS.items() if key in result]

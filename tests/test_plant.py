@@ -13,8 +13,10 @@ from twin.plant.coil_current import compiled_coil_current, coil_current_installe
 from twin.hardware.compiled_electronics import compiled_electronics
 from twin.plant.mechanics import chain_frequencies_hz, derive_chain
 from twin.plant.model import StagePhysics, build_model, low_frequency_plant, modal_frequencies_hz
+from twin.plant.timers import compiled_stopped_clock, profiler_timers_stopped
 from twin.params import Mechanics, TwinParams
 from twin.resources import mesh_dir, model_path
+from twin.sim.trajectories import Sine
 
 PAPER_MODES_HZ = [22.45, 117.47, 122.14, 203.5, 203.5]
 
@@ -313,7 +315,8 @@ def test_both_callbacks_refuse_a_model_that_is_not_the_twins(numeric, compiled):
 
 @pytest.mark.parametrize("compiled, runs_instead", [(compiled_lorentz_gain, "the Python Lorentz-gain callback"),
                                                     (compiled_coil_current, "the coil current is set from Python"),
-                                                    (compiled_electronics, "the electronics run in Python")])
+                                                    (compiled_electronics, "the electronics run in Python"),
+                                                    (compiled_stopped_clock, "profiler clock stays on")])
 def test_a_failed_compile_is_a_visible_warning_with_the_compilers_message(tmp_path, monkeypatch, compiled,
                                                                            runs_instead):
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
@@ -324,6 +327,30 @@ def test_a_failed_compile_is_a_visible_warning_with_the_compilers_message(tmp_pa
     with pytest.warns(RuntimeWarning, match="this compiler is broken") as seen:
         assert compiled.__wrapped__() is None
     assert runs_instead in str(seen[0].message)
+
+
+def test_a_run_stops_mujocos_profiler_clock_and_gives_the_default_back(twin):
+    """Inside a run the timers count each stage's calls and add 0 s; after it the bindings' own clock is back
+    (``get_mjcb_time()`` None, and a step's timed duration above 0), for whoever profiles MuJoCo next."""
+    if compiled_stopped_clock() is None:
+        pytest.skip("no C compiler here")
+    model = twin.stepping_model
+    data = mujoco.MjData(model)
+    step = mujoco.mjtTimer.mjTIMER_STEP
+    with profiler_timers_stopped():
+        assert mujoco.get_mjcb_time() is compiled_stopped_clock()
+        mujoco.mj_step(model, data, 50)
+    assert data.timer[step].number == 50 and data.timer[step].duration == 0.0
+    seen = []
+
+    class Clock:
+        def on_samples(self, trace, start, stop, events):
+            seen.append(mujoco.get_mjcb_time())
+    twin.run(Sine(amplitude=1e-4, frequency=5.0), duration=0.01, observers=(Clock(),))
+    assert seen == [compiled_stopped_clock()]
+    assert mujoco.get_mjcb_time() is None
+    mujoco.mj_step(model, data, 50)
+    assert data.timer[step].number == 100 and data.timer[step].duration > 0.0
 
 
 def _hand_system(mech):

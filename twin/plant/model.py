@@ -21,6 +21,7 @@ force, encoder-scale position) instead of raw indices, and MuJoCo's warnings rea
 """
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from dataclasses import dataclass
@@ -73,7 +74,8 @@ def build_model(params: TwinParams, table: ForceConstantTable, *, path: Path | N
     path = path if path is not None else resources.model_path()
     if not path.is_file():
         raise ConfigError(f"model file not found: {path}")
-    spec = mujoco.MjSpec.from_file(str(path))
+    stat = path.stat()
+    spec = _parsed_spec(str(path.resolve()), stat.st_mtime_ns, stat.st_size, visual).copy()
     mech = params.mechanics
     chain = derive_chain(mech)
     spec.option.timestep = mech.physics_timestep_s
@@ -95,12 +97,6 @@ def build_model(params: TwinParams, table: ForceConstantTable, *, path: Path | N
     tendon.stiffness[0] = chain.wire_stiffness_N_per_m  # a spring to ground at the home length 0
     if damper_compensated:
         head.mass = chain.head_mass_kg - chain.damping_N_s_per_m * mech.physics_timestep_s / 2.0
-    if not visual:
-        for geom in [g for g in spec.geoms if g.type == mujoco.mjtGeom.mjGEOM_MESH]:
-            spec.delete(geom)
-        for mesh in list(spec.meshes):
-            spec.delete(mesh)
-        spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT | mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
     coil = spec.actuator("coil")
     coil.gainprm[0] = next(i for i, n in enumerate(spec.numerics) if n.name == TABLE_NAME)  # read by the callback
     coil.gainprm[1] = params.coil.asymmetry_knee_A
@@ -122,6 +118,21 @@ def build_model(params: TwinParams, table: ForceConstantTable, *, path: Path | N
     wire.wire_numeric(model)[:] = [model.actuator_trnid[model.actuator("coil").id, 0], model.body("head").id,
                                    mech.wire_hysteresis_N, mech.wire_hysteresis_length_m]
     return model
+
+
+@functools.lru_cache(maxsize=8)
+def _parsed_spec(path: str, mtime_ns: int, size: int, visual: bool) -> mujoco.MjSpec:
+    """The model file parsed, without its meshes (and contact, constraint) unless ``visual``: one template per
+    file version (its modification time and size are in the key), which each build copies. Parsing and the
+    meshes' removal took 3 of a lean build's 4 ms, and a Monte Carlo study builds a model for every drawn stage."""
+    spec = mujoco.MjSpec.from_file(path)
+    if not visual:
+        for geom in [g for g in spec.geoms if g.type == mujoco.mjtGeom.mjGEOM_MESH]:
+            spec.delete(geom)
+        for mesh in list(spec.meshes):
+            spec.delete(mesh)
+        spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT | mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
+    return spec
 
 
 def tendon_jacobian(model: mujoco.MjModel, tendon: int = 0) -> np.ndarray:

@@ -40,6 +40,7 @@ from twin.plant.wire import wire_hysteresis_installed
 from twin.hardware.stage_hardware import Event, StageHardware
 from twin.sim.loop import LOST_TRACKING_M, Metrics, Observer, Trace, metrics, run_closed_loop
 from twin.plant.model import build_model, build_stepping_model
+from twin.plant.timers import profiler_timers_stopped
 from twin.params import TwinParams
 from twin.sim.scenario import Scenario, check_duration
 from twin.sim.trajectories import Trajectory
@@ -141,9 +142,14 @@ class Twin:
                                  else self.plant_table)
         if self.params.control.force_constant_scale != 1.0:  # a temperature compensation's Kf estimate
             self.controller_table = self.controller_table.scaled(self.params.control.force_constant_scale)
-        self.model: mujoco.MjModel = build_model(self.params, self.plant_table)  # physical, with meshes
         self.stepping_model: mujoco.MjModel = build_stepping_model(self.params, self.plant_table)
         self._variants: OrderedDict[tuple[tuple[str, Any], ...], Twin] = OrderedDict()
+
+    @functools.cached_property
+    def model(self) -> mujoco.MjModel:
+        """The physical model, with the meshes, as any MuJoCo tool shows it (the view, ``twin model``); built at
+        first use: runs step ``stepping_model``, and a Monte Carlo study's drawn stages need no other."""
+        return build_model(self.params, self.plant_table)
 
     def with_overrides(self, **overrides: Any) -> "Twin":
         return Twin(self.params.with_overrides(**overrides), compiled=self.compiled)
@@ -198,9 +204,9 @@ class Twin:
     @contextmanager
     def _callbacks(self) -> Iterator[None]:
         """MuJoCo's callbacks for a run: the Lorentz gain, the coil current and the wires' hysteresis of each
-        physics step."""
+        physics step, and the profiler's clock stopped (``twin.plant.timers``: no result reads it)."""
         with lorentz_gain_installed(compiled=self.compiled), coil_current_installed(compiled=self.compiled), \
-                wire_hysteresis_installed(compiled=self.compiled):
+                wire_hysteresis_installed(compiled=self.compiled), profiler_timers_stopped():
             yield
 
     def safety_monitor(self, config: StageControllerConfig) -> SafetyMonitor:
@@ -351,7 +357,7 @@ class Twin:
         holds the head (without the wires' hysteresis, which shifts it by up to F_s / k)."""
         p = self.params
         gain = p.disturbances.force_gain
-        return static_position_m(lambda x: gain * force_constant(self.model, x, current_A), current_A,
+        return static_position_m(lambda x: gain * force_constant(self.stepping_model, x, current_A), current_A,
                                  p.mechanics.stiffness_N_per_m + p.mechanics.wire_stiffness_N_per_m)
 
     def describe(self) -> list[tuple[str, Any, str]]:
