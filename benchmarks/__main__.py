@@ -7,7 +7,9 @@
     raw stepping with MuJoCo's profiler clock stopped as a run stops it (``twin.plant.timers``: the bindings'
     default clock is read about a hundred times a sample), the engine's limit with nothing the twin does not use;
 (b) loop: the full closed loop, electronic coil on, no Rerun (1 Hz, 0.5 mm sine);
-(c) rerun: the same, streamed to an .rrd file;
+(c) rerun: the same, streamed to an .rrd file; ``rerun_fixed_ms`` and ``rerun_us_per_sample``: (c) - (b) split
+    into what a recording costs once (its file sink, the static logs, the meshes, the final flush) and what each
+    sample adds, from the same timings at ``SHORT_S`` and ``SIM_S``;
 (d) sweep: 8 closed-loop runs of the same length on 1 worker and on 2 workers;
 (e) memory: peak resident memory of a 60 s run with its full trace, in a fresh process;
 (f) ilc_trial_over_pid: one ILC trial (its learning update included) over one PID run of the same length;
@@ -44,6 +46,7 @@ import time
 import mujoco
 
 SIM_S = 5.0  # s simulated per timing: long enough that a run's fixed costs do not dominate
+SHORT_S = 0.5  # s simulated by the short run that separates the stream's fixed cost from its cost per sample
 
 
 def _median_time(fn, repeat: int) -> float:
@@ -241,18 +244,24 @@ def main() -> None:
     closed_loop(twin, 0.2)  # warm-up: imports, the compiled callback, caches
     ilc_trial(twin, 1.0)
     with_rerun(twin, 0.2)
-    raws, untimed, loops, reruns, leans = [], [], [], [], []
+    raws, untimed, loops, reruns, leans, extra_short, extra_long = [], [], [], [], [], [], []
     for _ in range(args.repeat):  # interleaved, so that the machine's load affects (a), (b), (c) alike
         raws.append(_median_time(lambda: raw_stepping(twin, SIM_S), 1))
         untimed.append(_median_time(lambda: raw_untimed(twin, SIM_S), 1))
         leans.append(_median_time(lambda: raw_stepping(twin, SIM_S, twin.stepping_model), 1))
         loops.append(_median_time(lambda: closed_loop(twin, SIM_S), 1))
         reruns.append(_median_time(lambda: with_rerun(twin, SIM_S), 1))
+        extra_long.append(reruns[-1] - loops[-1])
+        extra_short.append(_median_time(lambda: with_rerun(twin, SHORT_S), 1)
+                           - _median_time(lambda: closed_loop(twin, SHORT_S), 1))
     raw, loop, rerun = statistics.median(raws), statistics.median(loops), statistics.median(reruns)
     loop_over_raw = statistics.median(b / a for a, b in zip(raws, loops))
     loop_over_untimed = statistics.median(b / a for a, b in zip(untimed, loops))
     rerun_over_loop = statistics.median(c / b for b, c in zip(loops, reruns))
     lean_over_full = statistics.median(b / a for a, b in zip(raws, leans))
+    samples = round((SIM_S - SHORT_S) / twin.params.control.sample_time_s)
+    rerun_per_sample = statistics.median(b - a for a, b in zip(extra_short, extra_long)) / samples
+    rerun_fixed = statistics.median(extra_long) - rerun_per_sample * round(SIM_S / twin.params.control.sample_time_s)
     pairs = [(sweep_time(1), sweep_time(2)) for _ in range(args.repeat)]  # interleaved like (a)-(c)
     sweep1, sweep2 = statistics.median(p[0] for p in pairs), statistics.median(p[1] for p in pairs)
     speedup = statistics.median(p[0] / p[1] for p in pairs)
@@ -279,6 +288,8 @@ def main() -> None:
         "loop_over_raw_untimed": loop_over_untimed,
         "lean_over_full_step": lean_over_full,
         "rerun_over_loop": rerun_over_loop,
+        "rerun_fixed_ms": rerun_fixed * 1e3,
+        "rerun_us_per_sample": rerun_per_sample * 1e6,
         "sweep_1_worker_s": sweep1,
         "sweep_2_workers_s": sweep2,
         "sweep_speedup_2_workers": speedup,
@@ -312,7 +323,9 @@ def print_table(result: dict) -> None:
             ("closed loop, e-coil on", f"{result['us_per_sim_ms']:.1f} us per simulated ms, "
                                        f"real-time factor {result['realtime_factor']:.1f}")]
     rows += [(key, f"{result[key]:.2f}   (target {target})") for key, target in TARGETS.items() if key in result]
-    rows += [("Monte Carlo, 3 s runs, 2 workers", f"{result['monte_carlo_runs_per_minute']:.0f} runs per minute"),
+    rows += [("the stream's cost", f"{result['rerun_fixed_ms']:.1f} ms a recording + "
+                                   f"{result['rerun_us_per_sample']:.2f} us a sample"),
+             ("Monte Carlo, 3 s runs, 2 workers", f"{result['monte_carlo_runs_per_minute']:.0f} runs per minute"),
              ("one sample of the loop, us", ", ".join(f"{k} {v:.1f}"
                                                       for k, v in result["loop_parts_us_per_sample"].items()))]
     width = max(len(r[0]) for r in rows)

@@ -179,3 +179,57 @@ def test_a_count_on_an_interval_end_is_inside_despite_floating_point():
     assert intervals.inside(50e-9, [lo, hi]) and intervals.inside(120e-9, [lo, hi])
     assert not intervals.inside(49e-9, [lo, hi]) and not intervals.inside(40e-9, [lo, hi])
     assert not intervals.inside(121e-9, [lo, hi])
+
+
+def test_draws_of_a_profiled_n_follow_its_likelihood_and_the_rest_its_conditional_normal():
+    """N's ln-likelihood linear in ln N through the nodes (which the monotone cubic reproduces exactly): the draws'
+    u = ln(N / 100) follow the truncated exponential a e^(-a u) on [0, ln 6], mean 1/a - L / (e^(aL) - 1) =
+    0.4487 at a = 2 (sd 0.40: 4000 draws put the mean within 4 se = 0.025); another unknown correlated 0.6 with
+    N in the normal moves with it by the normal's regression gain S_rN / S_NN (slope within 4 se). Bounds far
+    away, so that no rejection biases either."""
+    est = _estimate()
+    keys = tuple(est)
+    i = keys.index(uncertainty.PROFILED)
+    p = len(keys)
+    cov = 0.3 ** 2 * (np.full((p, p), 0.6) + 0.4 * np.eye(p))
+    nodes = np.log(uncertainty.PROFILE_NODES)
+    post = uncertainty.Posterior(keys, tuple(est.values()), (1e-12,) * p, (1e12,) * p, tuple(map(tuple, cov)),
+                                 profile=tuple(zip(nodes, -2.0 * (nodes - nodes[0]))))
+    draws = post.draws(4000, seed=9)
+    u = np.log([d[uncertainty.PROFILED] / 100.0 for d in draws])
+    big_l, a = math.log(6.0), 2.0
+    assert u.min() >= 0.0 and u.max() <= big_l + 1e-12
+    assert u.mean() == pytest.approx(1 / a - big_l / math.expm1(a * big_l), abs=0.025)
+    j = 1 if i == 0 else 0
+    other = np.log([d[keys[j]] for d in draws])
+    slope = np.polyfit(u, other, 1)[0]
+    resid_sd = math.sqrt(cov[j, j] - cov[j, i] ** 2 / cov[i, i])
+    assert slope == pytest.approx(cov[j, i] / cov[i, i], abs=4 * resid_sd / (u.std() * math.sqrt(len(u))))
+
+
+def test_simulation_based_check_of_a_profiled_n_on_a_linear_gaussian_stand_in():
+    """The linear stand-in of the check above, with N seen weakly (sd(ln N) 0.2-0.4, as on the shipped fit
+    set, where the profile's nodes 0.3-0.4 apart resolve it): its likelihood at the nodes (``profile``), N's 90 %
+    interval from them against each synthetic data set; N's true value inside at 0.90, within 3 binomial sd of
+    150 repeats (0.073)."""
+    rng = np.random.default_rng(5)
+    n, sigma = 18, 0.1
+    keys = [u.key for u in uncertainty.UNKNOWNS]
+    i = keys.index(uncertainty.PROFILED)
+    x = rng.normal(size=(n, len(keys)))
+    x[:, i] *= 0.07
+    centre = np.log([300.0 if k == uncertainty.PROFILED else v for k, v in _estimate().items()])
+    paper = x @ centre + rng.normal(scale=sigma, size=n)
+
+    def evaluate(v):
+        return [f"t{i}" for i in range(n)], x @ np.log([v[k] for k in keys]) - paper
+
+    values = dict(zip(keys, np.exp(np.linalg.lstsq(x, paper, rcond=None)[0])))
+    values[uncertainty.PROFILED] = float(np.clip(values[uncertainty.PROFILED], 150.0, 400.0))
+    rec = uncertainty.record(values, *uncertainty.jacobian(values, evaluate, log=lambda msg: None))
+    assert 0.2 <= rec["sd_log"][i] <= 0.4
+    rec["profile"] = uncertainty.profile(rec, evaluate, log=lambda msg: None)
+    got = uncertainty.simulation_check(rec, evaluate, repeats=150, seed=13, log=lambda msg: None)
+    assert got["expected_per_unknown"][uncertainty.PROFILED] == 0.90
+    rate = got["inside_per_unknown"][uncertainty.PROFILED] / got["repeats"]
+    assert abs(rate - 0.90) < 3 * math.sqrt(0.90 * 0.10 / got["repeats"])
