@@ -251,8 +251,8 @@ def _add_tools(sub, commands) -> None:
     des.set_defaults(func=commands.cmd_design)
     rep = sub.add_parser("reproduce", help="run every experiment and write report.md, results.json and figures")
     rep.add_argument("--quick", action="store_true",
-                     help="shorter runs: about 35 s on 2 cores, against about 5 minutes for the full run (measured "
-                          "2026-12-17 on a 2-vCPU machine)")
+                     help="shorter runs: about 22 s on 2 cores, against about 3 minutes for the full run (21.9 s and "
+                          "184 s, measured 2026-12-17 on an idle 2-vCPU machine)")
     rep.add_argument("--design", action="store_true",
                      help="add the design-claim studies (dac2-bits, single-dac, drive-deadband, micro-coil, "
                           "coil-heating), left out by default to keep the report affordable: they "
