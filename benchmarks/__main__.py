@@ -228,24 +228,11 @@ def peak_memory_mb() -> float:
     return float(out.stdout.strip().splitlines()[-1])
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.splitlines()[0])
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.add_argument("--repeat", type=int, default=5, help="repetitions per timing (median), default 5")
-    parser.add_argument("--mc-runs", type=int, default=40, help="runs of the timed Monte Carlo study, default 40")
-    parser.add_argument("--compare", metavar="BASELINE.json", help="a former --json output: print each key's change")
-    args = parser.parse_args()
-    baseline = None
-    if args.compare:
-        with open(args.compare) as f:
-            baseline = json.load(f)
-    from twin import Twin
-    twin = Twin()
-    closed_loop(twin, 0.2)  # warm-up: imports, the compiled callback, caches
-    ilc_trial(twin, 1.0)
-    with_rerun(twin, 0.2)
+def stepping_keys(twin, repeat: int) -> dict[str, float]:
+    """(a), (b), (c) timed in turn in each of ``repeat`` rounds, and their keys: each ratio the median of the
+    rounds' ratios, each time the median of the rounds."""
     raws, untimed, loops, reruns, leans, extra_short, extra_long = [], [], [], [], [], [], []
-    for _ in range(args.repeat):  # interleaved, so that the machine's load affects (a), (b), (c) alike
+    for _ in range(repeat):  # interleaved, so that the machine's load affects (a), (b), (c) alike
         raws.append(_median_time(lambda: raw_stepping(twin, SIM_S), 1))
         untimed.append(_median_time(lambda: raw_untimed(twin, SIM_S), 1))
         leans.append(_median_time(lambda: raw_stepping(twin, SIM_S, twin.stepping_model), 1))
@@ -262,6 +249,39 @@ def main() -> None:
     samples = round((SIM_S - SHORT_S) / twin.params.control.sample_time_s)
     rerun_per_sample = statistics.median(b - a for a, b in zip(extra_short, extra_long)) / samples
     rerun_fixed = statistics.median(extra_long) - rerun_per_sample * round(SIM_S / twin.params.control.sample_time_s)
+    us_per_sim_ms = 1e6 / (SIM_S * 1e3)
+    return {
+        "raw_us_per_sim_ms": raw * us_per_sim_ms,
+        "raw_untimed_us_per_sim_ms": statistics.median(untimed) * us_per_sim_ms,
+        "us_per_sim_ms": loop * us_per_sim_ms,
+        "rerun_us_per_sim_ms": rerun * us_per_sim_ms,
+        "realtime_factor": SIM_S / loop,
+        "loop_over_raw": loop_over_raw,
+        "loop_over_raw_untimed": loop_over_untimed,
+        "lean_over_full_step": lean_over_full,
+        "rerun_over_loop": rerun_over_loop,
+        "rerun_fixed_ms": rerun_fixed * 1e3,
+        "rerun_us_per_sample": rerun_per_sample * 1e6,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.splitlines()[0])
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--repeat", type=int, default=5, help="repetitions per timing (median), default 5")
+    parser.add_argument("--mc-runs", type=int, default=40, help="runs of the timed Monte Carlo study, default 40")
+    parser.add_argument("--compare", metavar="BASELINE.json", help="a former --json output: print each key's change")
+    args = parser.parse_args()
+    baseline = None
+    if args.compare:
+        with open(args.compare) as f:
+            baseline = json.load(f)
+    from twin import Twin
+    twin = Twin()
+    closed_loop(twin, 0.2)  # warm-up: imports, the compiled callback, caches
+    ilc_trial(twin, 1.0)
+    with_rerun(twin, 0.2)
+    stepping = stepping_keys(twin, args.repeat)
     pairs = [(sweep_time(1), sweep_time(2)) for _ in range(args.repeat)]  # interleaved like (a)-(c)
     sweep1, sweep2 = statistics.median(p[0] for p in pairs), statistics.median(p[1] for p in pairs)
     speedup = statistics.median(p[0] / p[1] for p in pairs)
@@ -275,21 +295,10 @@ def main() -> None:
     dask_over_pool = statistics.median(dask_ratios(args.repeat))
     studies = [monte_carlo_rate(args.mc_runs) for _ in range(max(1, args.repeat // 2))]
     mc_rate = statistics.median(s[0] for s in studies)
-    raw_per_sim_s = raw / SIM_S
-    sim_ms = SIM_S * 1e3
+    raw_per_sim_s = stepping["raw_us_per_sim_ms"] * 1e-3  # s per simulated s
     result = {
         "cores": os.cpu_count(),
-        "raw_us_per_sim_ms": raw / sim_ms * 1e6,
-        "us_per_sim_ms": loop / sim_ms * 1e6,
-        "rerun_us_per_sim_ms": rerun / sim_ms * 1e6,
-        "realtime_factor": SIM_S / loop,
-        "raw_untimed_us_per_sim_ms": statistics.median(untimed) / sim_ms * 1e6,
-        "loop_over_raw": loop_over_raw,
-        "loop_over_raw_untimed": loop_over_untimed,
-        "lean_over_full_step": lean_over_full,
-        "rerun_over_loop": rerun_over_loop,
-        "rerun_fixed_ms": rerun_fixed * 1e3,
-        "rerun_us_per_sample": rerun_per_sample * 1e6,
+        **stepping,
         "sweep_1_worker_s": sweep1,
         "sweep_2_workers_s": sweep2,
         "sweep_speedup_2_workers": speedup,
@@ -311,7 +320,7 @@ def main() -> None:
         print_comparison(baseline, result, sys.stdout if not args.json else sys.stderr)
 
 
-TARGETS = {"loop_over_raw": "<= 1.2", "loop_over_raw_untimed": "-", "rerun_over_loop": "<= 1.05", "sweep_speedup_2_workers": ">= 1.9",
+TARGETS = {"loop_over_raw": "<= 1.2", "rerun_over_loop": "<= 1.05", "sweep_speedup_2_workers": ">= 1.9",
            "monte_carlo_over_raw": "<= 1.4", "monte_carlo_peak_pss_mb": "<= 400", "peak_memory_mb": "<= 100",
            "ilc_trial_over_pid": "<= 1.1", "dask_over_pool": "<= 1.15", "lean_over_full_step": "<= 0.8"}
 
@@ -323,6 +332,8 @@ def print_table(result: dict) -> None:
             ("closed loop, e-coil on", f"{result['us_per_sim_ms']:.1f} us per simulated ms, "
                                        f"real-time factor {result['realtime_factor']:.1f}")]
     rows += [(key, f"{result[key]:.2f}   (target {target})") for key, target in TARGETS.items() if key in result]
+    rows += [("loop_over_raw_untimed", f"{result['loop_over_raw_untimed']:.2f}   (against raw stepping with the "
+                                       "profiler clock stopped too)")]
     rows += [("the stream's cost", f"{result['rerun_fixed_ms']:.1f} ms a recording + "
                                    f"{result['rerun_us_per_sample']:.2f} us a sample"),
              ("Monte Carlo, 3 s runs, 2 workers", f"{result['monte_carlo_runs_per_minute']:.0f} runs per minute"),

@@ -200,4 +200,6 @@ def uncertainty_pass(results: dict[str, Any], nominal: dict[str, ExperimentResul
     return {"available": True, "draws": n, "rejected_diverged": rejected,
             "method": "Laplace in ln(value)" + (f", {uncertainty.PROFILED} from its profile" if posterior.profile
                                                 else "") + ", truncated to the bounds, diverging loops rejected",
-            "keys": list(posterior.keys), "uniform": [{"key": k, "low": lo, "high": hi} for k, lo, hi in posterior.uniform], "elapsed_s": time.monotonic() - start, "check": check(results)}
+            "keys": list(posterior.keys),
+            "uniform": [{"key": k, "low": lo, "high": hi} for k, lo, hi in posterior.uniform],
+            "elapsed_s": time.monotonic() - start, "check": check(results)}
