@@ -5,7 +5,8 @@ and read it back (modal frequencies, low-frequency m, c, k) from the compiled mo
 current limit, the physics timestep and the force-constant table (numeric ``kf_table``), reserves the numeric
 ``drive_lag`` and the userdata the coil-current and wire callbacks read (``twin.plant.coil_current``,
 ``twin.plant.wire``), then compiles the physical model, with the meshes, as any MuJoCo tool shows it, and
-writes the wires' hysteresis into its numeric ``wire_dahl``. ``build_stepping_model`` compiles the model a
+writes the wires' hysteresis into its numeric ``wire_dahl``; the file is parsed once per version into a template
+that each build copies (``_parsed_spec``). ``build_stepping_model`` compiles the model a
 run steps: the same dynamics without the 19 visual meshes and with contact and constraint off (nothing in
 this model can touch), and with the air damper's half-step of ``implicitfast`` taken out of the head's mass:
 
