@@ -28,9 +28,9 @@ from twin.studies import uncertainty
 
 EXPERIMENTS = ("table1", "step", "resolution", "gain-sweep", "random-path", "ablation", "phase-lag")
 METRICS = ("rmse_m", "maxe_m", "error_band_m", "resolution_m", "rmse_standstill_m", "rmse_transition_m")
-# one draw of EXPERIMENTS on 2 idle cores (2026-12-17): --quick measured (20 draws in 408 s); full length
-# estimated from the idle full report (298 s) they are most of
-SECONDS_PER_DRAW = {False: 270.0, True: 20.0}
+# one draw of EXPERIMENTS on 2 idle cores (2026-12-17), measured: full length 20 draws in 4912 s, --quick 20 in
+# 408 s (before the profiler clock was stopped)
+SECONDS_PER_DRAW = {False: 246.0, True: 20.0}
 FLOAT_ENDS = 1e-9  # relative: floating-point noise of a count (1e-11 seen), far below a count (10 nm of 50)
 DEFAULT_DRAWS = 20  # the fewest (19) plus one: the 90 % interval is then [x_(1), x_(20)] with coverage 19/21
 
