@@ -353,6 +353,19 @@ def test_a_run_stops_mujocos_profiler_clock_and_gives_the_default_back(twin):
     assert data.timer[step].number == 100 and data.timer[step].duration > 0.0
 
 
+def test_the_stopped_profiler_clock_changes_no_result(twin, monkeypatch):
+    """A run with MuJoCo's default clock gives the same trace, to the last bit, as with the clock stopped: no
+    force, state or step reads it."""
+    import contextlib
+    import twin.sim.api as api
+    sine = Sine(amplitude=5e-4, frequency=5.0)
+    stopped = twin.run(sine, duration=0.05).trace
+    monkeypatch.setattr(api, "profiler_timers_stopped", contextlib.nullcontext)
+    ticking = twin.run(sine, duration=0.05).trace
+    for name, column in stopped.columns().items():
+        assert np.array_equal(column, ticking.columns()[name]), name
+
+
 def _hand_system(mech):
     """M, C, K of the axial chain in the joints (q_outer, q_inner), built by hand from the parameters: the head
     rides on both slides; flexure damping stiffness-proportional, 2 zeta / w2 (w2 = 117.47 Hz); the air damper

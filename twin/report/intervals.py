@@ -77,7 +77,7 @@ def run_draws(posterior: uncertainty.Posterior, n: int, *, quick: bool, seed: in
                                           f"uncertainty draw {d}/{n} {name}", enabled=progress_enabled))
                     results[name] = exp(context, **todo[name])
             except ConfigError as exc:
-                if "diverged" not in str(exc):
+                if not uncertainty.diverged(exc):
                     raise
                 rejected += 1
                 continue

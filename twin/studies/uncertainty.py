@@ -91,6 +91,16 @@ PROFILE_METHOD = ("; N's marginal from its likelihood at the profile's nodes (th
                   "given N), the others normal given N")
 
 
+def used_targets(names: Sequence[str]) -> np.ndarray:
+    """Which of the fit set's targets ``names`` the posterior uses: all but ``DISCRETE_TARGETS`` (a mask)."""
+    return np.array([name not in DISCRETE_TARGETS for name in names])
+
+
+def diverged(exc: ConfigError) -> bool:
+    """Whether an evaluation's error is a diverging loop (a stage at the loop's edge), not a mistake to report."""
+    return "diverged" in str(exc)
+
+
 def min_draws(coverage: float = COVERAGE) -> int:
     """The fewest exchangeable draws whose [min, max] covers a new one with probability >= ``coverage``:
     (n - 1) / (n + 1) >= coverage, n >= (1 + coverage) / (1 - coverage) (19 for 90 %)."""
@@ -268,7 +278,7 @@ def prior_sd() -> np.ndarray:
 def record(values: dict[str, float], names: list[str], r0: np.ndarray, jac: np.ndarray) -> dict:
     """The JSON record of the posterior (what calibration.json keeps under "uncertainty"); the targets of
     ``DISCRETE_TARGETS`` are kept in it but not used."""
-    used = np.array([name not in DISCRETE_TARGETS for name in names])
+    used = used_targets(names)
     cov, s2 = laplace(r0[used], jac[used], prior_sd())
     sd = np.sqrt(np.diag(cov))
     return {"method": "Laplace (Gauss-Newton) in ln(value) from a forward-difference Jacobian of the quick fit "
@@ -304,7 +314,7 @@ def profile(rec: dict, evaluate: Callable[[dict[str, float]], tuple[list[str], n
             try:
                 r = list(map(float, evaluate(values)[1]))
             except ConfigError as exc:  # the loop's edge: this N has likelihood 0
-                if "diverged" not in str(exc):
+                if not diverged(exc):
                     raise
                 r = None
         at.append(values)
@@ -321,7 +331,7 @@ def profile_of(rec: dict, data: np.ndarray | float = 0.0, s2: float | None = Non
     prof = rec.get("profile")
     if not prof:
         return ()
-    used = np.array([name not in DISCRETE_TARGETS for name in rec["targets"]])
+    used = used_targets(rec["targets"])
     jac = np.array(rec["jacobian_log"])[used]
     others = np.delete(jac, rec["keys"].index(PROFILED), axis=1)
     ll = profile_log_likelihood([None if r is None else np.asarray(r)[used] for r in prof["residuals_log"]],
@@ -331,8 +341,8 @@ def profile_of(rec: dict, data: np.ndarray | float = 0.0, s2: float | None = Non
 
 def estimate(folder: Path | None = None, *, log: Callable[[str], None] = print) -> dict:
     """Estimate the posterior at calibration.json's values in ``folder`` (default: the data folder) and store
-    it there under "uncertainty"; returns the record. About 12 quick fit-set evaluations: 7 for the Jacobian, 5
-    for N's profile (8-15 min on 2 cores)."""
+    it there under "uncertainty"; returns the record. 12 quick fit-set evaluations: 7 for the Jacobian, 5 for
+    N's profile (about 6.5 s each on 2 cores, 2026-12-17)."""
     path = Path(folder or resources.assets_dir()) / "calibration.json"
     if not path.is_file():
         raise ConfigError(f"{path} does not exist: run `twin calibrate` first")
@@ -381,7 +391,7 @@ def simulation_check(rec: dict, evaluate: Callable[[dict[str, float]], tuple[lis
     like the paper's)."""
     post = posterior(rec)
     profiled = post.keys.index(PROFILED) if post.profile else None
-    used = np.array([name not in DISCRETE_TARGETS for name in rec["targets"]])
+    used = used_targets(rec["targets"])
     jac, r_cal = np.array(rec["jacobian_log"])[used], np.array(rec["residuals_log"])[used]
     rng = np.random.default_rng(seed)
     z = float(stats.norm.ppf(0.5 + COVERAGE / 2))
@@ -391,7 +401,7 @@ def simulation_check(rec: dict, evaluate: Callable[[dict[str, float]], tuple[lis
         try:
             r_true = evaluate(true)[1][used]  # ln twin(true) - ln paper; the paper's values cancel below
         except ConfigError as exc:  # a stage whose loop diverges is no stage like the paper's: drawn again
-            if "diverged" not in str(exc):
+            if not diverged(exc):
                 raise
             rejected += 1
             continue
