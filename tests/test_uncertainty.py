@@ -1,7 +1,7 @@
 """The calibration's uncertainty (twin.studies.uncertainty) and the report's intervals (twin.report.intervals):
 the order-statistic interval's coverage, the Laplace covariance against closed-form regression, a
-simulation-based check on a linear-Gaussian stand-in (where the Laplace posterior is exact), the bounds, an older
-calibration file, and the report's refusals."""
+simulation-based check on a quadratic stand-in, the bounds, an older calibration file, and the report's
+refusals. The surrogate and its sampler have their own tests (tests/test_surrogate.py)."""
 import json
 import math
 
@@ -57,31 +57,61 @@ def _estimate():
     return {u.key: math.sqrt(u.high * max(u.low, u.high / 100)) for u in uncertainty.UNKNOWNS}
 
 
-def test_simulation_based_check_on_a_linear_gaussian_stand_in():
-    """The calibration's code path (``jacobian``, ``record``, ``simulation_check``) on a stand-in stage whose ln
-    targets are linear in the unknowns' ln values with a Gaussian misfit, where the Laplace posterior is exact:
-    synthetic true stages drawn from the posterior, their data generated, the Laplace step repeated; the true
-    values fall inside their 90 % intervals at the rate the Student t with n - p degrees of freedom gives (the
-    normal quantile with an estimated scale: P(|t_12| < 1.645) = 0.874), within 3 binomial sd."""
-    rng = np.random.default_rng(7)
-    n, sigma = 18, 0.1
+def _quadratic_stand_in(seed: int, n: int = 16, sigma: float = 0.1, rough: float = 0.03):
+    """A stand-in stage: ln targets quadratic in the unknowns' ln values plus a roughness of amplitude ``rough``
+    far finer than any step (as the twin's DAC1 dither and encoder counts are), the "paper" one draw of it with a
+    Gaussian misfit, and its least-squares calibration."""
+    from scipy.optimize import least_squares
+    rng = np.random.default_rng(seed)
     keys = [u.key for u in uncertainty.UNKNOWNS]
     p = len(keys)
-    x = rng.normal(size=(n, p))
+    a, b, w = 0.5 * rng.normal(size=(n, p)), 0.3 * rng.normal(size=(n, p)), rng.normal(size=(n, p))
     centre = np.log(list(_estimate().values()))
-    paper = x @ centre + rng.normal(scale=sigma, size=n)  # the "paper's" ln values
-    fit = np.linalg.lstsq(x, paper, rcond=None)[0]  # the stand-in's calibration: the least-squares minimum
+
+    def f(x):
+        return a @ (x - centre) + b @ np.square(x - centre) + rough * np.sin(997.0 * (w @ x))
+
+    paper = f(centre) + rng.normal(scale=sigma, size=n)
 
     def evaluate(v):
-        return [f"t{i}" for i in range(n)], x @ np.log([v[k] for k in keys]) - paper
+        return [f"t{i}" for i in range(n)], f(np.log([v[k] for k in keys])) - paper
 
-    values = dict(zip(keys, np.exp(fit)))
+    fit = least_squares(lambda x: f(x) - paper, centre).x
+    return dict(zip(keys, np.exp(fit))), evaluate
+
+
+def test_simulation_based_check_on_a_quadratic_stand_in():
+    """The calibration's code path (``posterior_record``: Jacobian, profile, design, surrogate, samples; then
+    ``simulation_check``) on a stand-in stage whose ln targets are quadratic in the unknowns' ln values with a
+    fine roughness and a Gaussian misfit: synthetic true stages drawn from the posterior, their data generated,
+    the surrogate's posterior sampled again; the true values fall inside their 90 % intervals at 0.90 within 3
+    binomial sd of the 360 checks (0.047)."""
+    values, evaluate = _quadratic_stand_in(5)
+    rec = uncertainty.posterior_record(values, evaluate, log=lambda msg: None, points=5000)
+    assert rec["ess"] > 1000
+    got = uncertainty.simulation_check(rec, evaluate, repeats=60, seed=3, log=lambda msg: None, points=5000)
+    assert got["checks"] == 360 and got["expected_rate"] == 0.90
+    assert abs(got["rate"] - 0.90) < 3 * got["binomial_sd"]
+
+
+def test_a_record_without_a_surrogate_is_refused_by_the_check_with_what_to_run():
+    values, evaluate = _quadratic_stand_in(5)
     rec = uncertainty.record(values, *uncertainty.jacobian(values, evaluate, log=lambda msg: None))
-    assert np.array(rec["jacobian_log"]) == pytest.approx(x, abs=1e-9)  # forward differences of a linear map
-    got = uncertainty.simulation_check(rec, evaluate, repeats=150, seed=11, log=lambda msg: None)
-    rate = 2 * stats.t.cdf(stats.norm.ppf(0.95), n - p) - 1
-    assert got["expected_rate"] == pytest.approx(rate)
-    assert abs(got["rate"] - rate) < 3 * math.sqrt(rate * (1 - rate) / got["checks"])
+    with pytest.raises(ConfigError, match="--uncertainty-only"):
+        uncertainty.simulation_check(rec, evaluate, repeats=2, seed=0, log=lambda msg: None)
+
+
+def test_draws_of_a_sampled_posterior_are_its_rows_without_replacement():
+    est = _estimate()
+    keys = tuple(est)
+    rows = tuple(tuple(math.log(v) + 0.01 * j for v in est.values()) for j in range(30))
+    post = uncertainty.Posterior(keys, tuple(est.values()), (1e-12,) * len(keys), (1e12,) * len(keys),
+                                 tuple(map(tuple, np.eye(len(keys)))), samples_log=rows,
+                                 samples_sigma=tuple(0.1 + 0.01 * j for j in range(30)))
+    draws = post.draws(30, seed=1)
+    shift = [math.log(d[keys[0]]) - math.log(est[keys[0]]) for d in draws]
+    assert sorted(shift) == pytest.approx([0.01 * j for j in range(30)])
+    assert [d[uncertainty.MISFIT] for d in draws] == pytest.approx([0.1 + x for x in shift])  # each row's own
 
 
 def test_draws_respect_the_bounds_and_keep_the_correlation():
@@ -146,6 +176,20 @@ def test_attach_pools_the_code_phases_of_every_draw():
     assert row["error_band_m_p90"] == [0.5, 19.0]
 
 
+def test_the_misfit_scatters_a_draw_by_its_lognormal():
+    """2000 draws of a metric fixed at 1 with sigma 0.1: the misfit's and the pooled interval are the lognormal's
+    exp(+-1.645 x 0.1) (the 5 % quantile's se over 2000 draws is 0.005 in ln: within 4 of it), the parameters'
+    interval is the point itself."""
+    def result(value):
+        return ExperimentResult("step", {"rows": [{"error_band_m": value, "paper_error_band_m": 1.0}]})
+    nominal = result(1.0)
+    intervals.attach({"step": nominal}, [{"step": result(1.0)} for _ in range(2000)], misfit=[0.1] * 2000, seed=4)
+    row = nominal.data["rows"][0]
+    assert row["error_band_m_p90_params"] == [1.0, 1.0]
+    for key in ("error_band_m_p90_misfit", "error_band_m_p90"):
+        assert np.log(row[key]) == pytest.approx([-0.1645, 0.1645], abs=0.02)
+
+
 def test_reproduce_refuses_too_few_draws_before_running(tmp_path):
     from twin.report.writer import reproduce
     with pytest.raises(ConfigError, match="at least 19"):
@@ -205,31 +249,3 @@ def test_draws_of_a_profiled_n_follow_its_likelihood_and_the_rest_its_conditiona
     slope = np.polyfit(u, other, 1)[0]
     resid_sd = math.sqrt(cov[j, j] - cov[j, i] ** 2 / cov[i, i])
     assert slope == pytest.approx(cov[j, i] / cov[i, i], abs=4 * resid_sd / (u.std() * math.sqrt(len(u))))
-
-
-def test_simulation_based_check_of_a_profiled_n_on_a_linear_gaussian_stand_in():
-    """The linear stand-in of the check above, with N seen weakly (sd(ln N) 0.2-0.4, as on the shipped fit
-    set, where the profile's nodes 0.3-0.4 apart resolve it): its likelihood at the nodes (``profile``), N's 90 %
-    interval from them against each synthetic data set; N's true value inside at 0.90, within 3 binomial sd of
-    150 repeats (0.073)."""
-    rng = np.random.default_rng(5)
-    n, sigma = 18, 0.1
-    keys = [u.key for u in uncertainty.UNKNOWNS]
-    i = keys.index(uncertainty.PROFILED)
-    x = rng.normal(size=(n, len(keys)))
-    x[:, i] *= 0.07
-    centre = np.log([300.0 if k == uncertainty.PROFILED else v for k, v in _estimate().items()])
-    paper = x @ centre + rng.normal(scale=sigma, size=n)
-
-    def evaluate(v):
-        return [f"t{i}" for i in range(n)], x @ np.log([v[k] for k in keys]) - paper
-
-    values = dict(zip(keys, np.exp(np.linalg.lstsq(x, paper, rcond=None)[0])))
-    values[uncertainty.PROFILED] = float(np.clip(values[uncertainty.PROFILED], 150.0, 400.0))
-    rec = uncertainty.record(values, *uncertainty.jacobian(values, evaluate, log=lambda msg: None))
-    assert 0.2 <= rec["sd_log"][i] <= 0.4
-    rec["profile"] = uncertainty.profile(rec, evaluate, log=lambda msg: None)
-    got = uncertainty.simulation_check(rec, evaluate, repeats=150, seed=13, log=lambda msg: None)
-    assert got["expected_per_unknown"][uncertainty.PROFILED] == 0.90
-    rate = got["inside_per_unknown"][uncertainty.PROFILED] / got["repeats"]
-    assert abs(rate - 0.90) < 3 * math.sqrt(0.90 * 0.10 / got["repeats"])

@@ -1,35 +1,38 @@
-"""How well the fit set determines the calibrated unknowns, and the 90 % intervals that follows from it.
+"""How well the fit set determines the calibrated unknowns, and the 90 % intervals that follow from it.
 
-The posterior is a Laplace (Gauss-Newton) approximation in ln(value) space: the fit set's log-ratio residuals
-r = ln(twin / paper) (dimensionless) of the quick experiments (``calibration.fit_targets(quick=True)``) at the
-calibrated values and one forward step of each unknown give the Jacobian J (per unit of ln value); the residual
-scale is the fit set's own, s^2 = RSS / (n - p); the covariance of ln(values) is (J^T J / s^2 + P)^-1, where P is
-the precision of a weak Gaussian stand-in for the bounds (so an unknown the fit set does not see stays finite),
-and draws outside the bounds are rejected (a truncated normal). Why this and not MCMC or a grid posterior: a
-quick fit-set evaluation takes about 6.5 s on 2 cores (2026-12-17), so an MCMC's thousands of evaluations
-are hours and a six-dimensional grid more; p + 1 = 7 evaluations, and 5 more along N (below), is what a
-re-run affords, and the grids in calibration.json cover two of the six unknowns only. Why forward
-steps of 0.1-0.4 in ln(value): the residuals are quantization-limited and partly discrete (a MAXE moves by an
-encoder count, 1-3 % of the fit set's MAXE; the resolution by a height of its grid, 40 %), so a step must move
-the smooth targets by several counts to be a slope and not the quantization's noise; about one grid step of
-the calibration (N 150 -> 200 is 0.29, hysteresis 0.25 -> 0.5 mN is 0.69) is the most the fit set's curvature
-allows (docs/design.md, Calibration protocol: uncertainty).
+Everything is in ln(value) space of the unknowns and in the fit set's log-ratio residuals r = ln(twin / paper)
+(dimensionless) of the quick experiments (``calibration.fit_targets(quick=True)``). The posterior is built in
+three steps, each on the evaluations of the one before:
 
-N, the derivative filter, is the one unknown whose fit-set cost is far from the Laplace's parabola: at full
-length 0.0142, 0.0164, 0.0244 and 0.0653 at N = 300, 200, 150 and 100 (calibration.json's shortlist), a
-likelihood ratio against N = 300 of 0.28 at 200 and 0.003 at 150, where the Gaussian of sd(ln N) 0.63 that
-the forward step upwards gave puts 0.55; the loop's edge is below, and nothing stops it above. So N's marginal
-is its likelihood evaluated at ``PROFILE_NODES`` (the calibration's grid and above it to the bound), each node
-with the other unknowns at their Laplace mean given that N (their Gauss-Newton best for it: a profile to
-first order; a synthetic data set of the simulation check moves them by the step its change of data asks,
-``profile_log_likelihood``), interpolated in ln N by a monotone cubic (PCHIP) through the nodes'
-ln-likelihoods; the other unknowns
-are drawn from the Laplace normal conditional on the drawn N, which keeps their correlation with it. A node
-whose loop diverges has likelihood 0.
+1. **Laplace** (Gauss-Newton): r at the calibrated values and one forward step of each unknown give the
+   Jacobian J; the residual scale is the fit set's own, s^2 = RSS / (n - p); the covariance is
+   (J^T J / s^2 + P)^-1, P the precision of a weak Gaussian stand-in for the bounds. Forward steps of 0.1-0.4
+   in ln(value): the residuals are quantization-limited (a MAXE moves by an encoder count, 1-3 % of the fit
+   set's MAXE), so a step must move the smooth targets by several counts to be a slope and not the
+   quantization's noise (docs/design.md, Calibration protocol: uncertainty).
+2. **N's profile**: the fit set's cost in the derivative filter N is far from a parabola (at full length
+   0.0142, 0.0164, 0.0244, 0.0653 at N = 300, 200, 150, 100), so N's likelihood is evaluated at
+   ``PROFILE_NODES`` with the others at their Laplace mean given N, and interpolated by a monotone cubic (PCHIP)
+   in ln N; a node whose loop diverges has likelihood 0.
+3. **The surrogate's posterior** (``twin.studies.surrogate``), the one the draws and the check use: a quadratic
+   in ln(values) per target, fitted to the evaluations of 1 and 2, ``DESIGN_DRAWS`` draws of their posterior
+   widened (``tempered``) and ``ROUNDS`` of ``ROUND_DRAWS`` draws of the surrogate's own posterior, each round
+   fitted again, so the last evaluations lie where the posterior is. Its likelihood carries the surrogate's own
+   error per target and the misfit scale marginalized; it is sampled by importance sampling and
+   ``SAMPLES_STORED`` equally weighted rows are kept. Why: the Laplace's simulation check failed (0.78 of its
+   expected 0.87 over 40 synthetic stages): the wires' stiffness and damping act on the 1 Hz rows through a
+   V (the error grows with the plant/model mismatch either way), of which a forward step sees one arm, and the
+   unknowns lie on a thin ridge (N against the damping and the stiffness), which one slope per unknown cannot
+   follow. Why not MCMC on the twin: a quick fit-set evaluation takes about 3.5 s on 2 cores (2026-12-18), so
+   an MCMC's thousands of evaluations are hours; 108 evaluations are six minutes.
+
+The paper's data enter in the quick fit set's terms (``data_of``): the calibration fits the full-length
+experiments, so the likelihood is taken at the offset r_quick - r_full that the calibrated values show.
 
 ``estimate`` stores the posterior under "uncertainty" in calibration.json (``twin calibrate --uncertainty-only``
 re-runs it on the file's values); ``load`` returns it, or None for an older file; ``interval`` is the
-distribution-free 90 % interval of exchangeable draws (order statistics), which needs at least ``min_draws()``.
+distribution-free 90 % interval of exchangeable draws (order statistics), which needs at least ``min_draws()``;
+``simulation_check`` draws synthetic true stages from it and counts how often the intervals hold them.
 """
 from __future__ import annotations
 
@@ -47,12 +50,15 @@ from scipy import interpolate, stats
 from controllers.errors import ConfigError
 from twin import resources
 from twin.params import TwinParams
-from twin.studies import calibration
+from twin.studies import calibration, surrogate
 
 COVERAGE = 0.90
 HALF_GAP = "half_gap_fraction"  # the force table's push/pull half-gap: a table file (D7), not a parameter key
 KNEE = "coil.asymmetry_knee_A"
 FLOOR = "environment.floor_accel_rms_m_per_s2"
+# a draw's misfit scale sigma (ln): not a parameter of the twin but of how the paper's numbers scatter about
+# it, which the prediction intervals carry (twin.report.intervals)
+MISFIT = "misfit_sd_log"
 
 
 @dataclass(frozen=True)
@@ -87,8 +93,21 @@ PRIOR_SPAN = 100.0
 PROFILED = "control.derivative_filter_per_s"  # N (module docstring)
 PROFILE_NODES = (*calibration.N_GRID, 400.0, 600.0)  # 1/s: the calibration's N grid, then up to its bound
 PROFILE_FINE = 2001  # points in ln N of the interpolated likelihood, for the draws' inverse CDF
-PROFILE_METHOD = ("; N's marginal from its likelihood at the profile's nodes (the others at their Laplace mean "
-                  "given N), the others normal given N")
+# the surrogate's design (module docstring): draws of the Laplace-and-profile posterior tempered by DESIGN_TEMPER
+# (its variance times 4, N's ln-likelihood over 4: twice as wide, so the quadratic is fitted beyond where the
+# posterior lies), then ROUNDS of ROUND_DRAWS draws of the surrogate's own posterior, each fitted again
+DESIGN_DRAWS = 64  # a full quadratic in 6 unknowns has 28 terms: more than twice as many points
+DESIGN_TEMPER = 4.0
+ROUNDS = 2
+ROUND_DRAWS = 16
+# an evaluation whose used targets' RSS exceeds this (a typical target 0.35 off in ln, 40 %; the calibrated
+# values' is 0.16) lies where no draw goes, and would bend the quadratic where one does: not fitted
+FIT_RSS = 2.0
+SAMPLES_STORED = 1000  # equally weighted rows of the posterior kept in calibration.json for the draws
+METHOD = ("a quadratic surrogate of the quick fit set's ln(twin / paper) over ln(values), fitted to the Laplace's "
+          "and the profile's evaluations and a sequential design; its posterior (its own leave-one-out error per "
+          "target, the misfit scale marginalized, flat in ln(value) within the bounds and the fitted points' "
+          "support) by importance sampling")
 
 
 def used_targets(names: Sequence[str]) -> np.ndarray:
@@ -144,12 +163,31 @@ class Posterior:
     uniform: tuple[tuple[str, float, float], ...] = ()
     # (ln N, ln likelihood) at the profile's nodes (module docstring); () for a record without them: N normal too
     profile: tuple[tuple[float, float], ...] = ()
+    # equally weighted rows of ln(values) of the surrogate's posterior, and each row's misfit scale sigma (drawn
+    # from its posterior given the row and the paper's data); () for a record without them
+    samples_log: tuple[tuple[float, ...], ...] = ()
+    samples_sigma: tuple[float, ...] = ()
+
+    @property
+    def method(self) -> str:
+        """How the draws are made, in a phrase for the report."""
+        if self.samples_log:
+            return "the quadratic surrogate's posterior of the quick fit set in ln(value), importance-sampled"
+        return ("Laplace in ln(value)" + (f", {PROFILED} from its profile" if self.profile else "")
+                + ", truncated to the bounds")
 
     def draws(self, n: int, seed: int) -> list[dict[str, float]]:
-        """``n`` draws (key -> value): N from its profile (when there is one) and the rest from the normal in ln
-        space given N, those outside the bounds rejected, each with its ``uniform`` unknowns' values."""
+        """``n`` draws (key -> value), each with its ``uniform`` unknowns' values: rows of ``samples_log`` (without
+        replacement while there are enough) with their misfit scale under ``MISFIT``, or else N from its profile (when there is one) and the rest from
+        the normal in ln space given N, those outside the bounds rejected."""
         rng = np.random.default_rng(seed)
-        out = self._normal_draws(n, rng)
+        if self.samples_log:
+            rows = rng.choice(len(self.samples_log), size=n, replace=n > len(self.samples_log))
+            out = [dict(zip(self.keys, map(float, np.exp(self.samples_log[i])))) for i in rows]
+            for d, i in zip(out, rows if self.samples_sigma else ()):
+                d[MISFIT] = float(self.samples_sigma[i])
+        else:
+            out = self._normal_draws(n, rng)
         for key, low, high in self.uniform:
             for d, v in zip(out, rng.uniform(low, high, size=len(out))):
                 d[key] = float(v)
@@ -213,19 +251,10 @@ def profile_interval(nodes_log: Sequence[float], log_likelihood: Sequence[float]
     return float(lo), float(hi)
 
 
-def profile_log_likelihood(residuals: Sequence[Sequence[float] | None], data: np.ndarray | float, s2: float,
-                           others: np.ndarray) -> list[float]:
-    """Each node's -|r - (I - P) data|^2 / (2 s^2): its residuals ``r`` (at the other unknowns' best for the
-    paper's data, ``profile``) against ``data`` in ln(data / paper) (0: the paper's own), the other unknowns
-    moved by the Gauss-Newton step that the change of data asks of them (P projects on the columns ``others``
-    of the Jacobian), so that the profile follows a data set the others explain differently, e.g. a synthetic
-    stage's, from the same evaluations; exact for residuals linear in ln(values). -inf for a node whose loop
+def profile_log_likelihood(residuals: Sequence[Sequence[float] | None], s2: float) -> list[float]:
+    """Each node's -|r|^2 / (2 s^2) for its residuals ``r`` (ln(twin / paper)); -inf for a node whose loop
     diverged (None)."""
-    basis = np.linalg.qr(others)[0]
-    unexplained = np.asarray(data, dtype=float) * np.ones(len(basis))
-    unexplained = unexplained - basis @ (basis.T @ unexplained)
-    return [-math.inf if r is None else -float(np.sum(np.square(np.asarray(r) - unexplained))) / (2.0 * s2)
-            for r in residuals]
+    return [-math.inf if r is None else -float(np.sum(np.square(r))) / (2.0 * s2) for r in residuals]
 
 
 def calibrated_values(report: dict) -> dict[str, float]:
@@ -237,9 +266,9 @@ def calibrated_values(report: dict) -> dict[str, float]:
 
 
 def overrides(values: dict[str, float], tmp: Path) -> dict:
-    """Parameter overrides for unknowns ``values`` (the half-gap as a force table written into ``tmp``) on top of
-    what the calibration holds."""
-    ov = {**calibration.HELD, **{k: v for k, v in values.items() if k != HALF_GAP}}
+    """Parameter overrides for unknowns ``values`` (the half-gap as a force table written into ``tmp``; a draw's
+    ``MISFIT`` is no parameter) on top of what the calibration holds."""
+    ov = {**calibration.HELD, **{k: v for k, v in values.items() if k not in (HALF_GAP, MISFIT)}}
     if HALF_GAP in values:
         ov["coil.force_table"] = calibration.table_path(values[HALF_GAP], tmp)
     return ov
@@ -324,36 +353,135 @@ def profile(rec: dict, evaluate: Callable[[dict[str, float]], tuple[list[str], n
     return {"key": PROFILED, "nodes": nodes, "at": at, "residuals_log": residuals_log}
 
 
-def profile_of(rec: dict, data: np.ndarray | float = 0.0, s2: float | None = None
-               ) -> tuple[tuple[float, float], ...]:
-    """(ln N, ln likelihood) of ``rec``'s profile nodes against ``data`` (the paper's: 0) with the residual
-    variance ``s2`` (the record's by default), over the targets the posterior uses; () without a profile."""
+def profile_of(rec: dict) -> tuple[tuple[float, float], ...]:
+    """(ln N, ln likelihood) of ``rec``'s profile nodes with the record's residual variance, over the targets the
+    posterior uses; () without a profile."""
     prof = rec.get("profile")
     if not prof:
         return ()
     used = used_targets(rec["targets"])
-    jac = np.array(rec["jacobian_log"])[used]
-    others = np.delete(jac, rec["keys"].index(PROFILED), axis=1)
     ll = profile_log_likelihood([None if r is None else np.asarray(r)[used] for r in prof["residuals_log"]],
-                                data, rec["residual_sd_log"] ** 2 if s2 is None else s2, others)
+                                rec["residual_sd_log"] ** 2)
     return tuple(zip(map(math.log, prof["nodes"]), ll))
+
+
+def tempered(post: Posterior, factor: float) -> Posterior:
+    """``post`` widened: its covariance times ``factor``, its profile's ln-likelihood over ``factor``."""
+    return replace(post, cov_log=tuple(tuple(factor * c for c in row) for row in post.cov_log),
+                   profile=tuple((x, ll / factor) for x, ll in post.profile), samples_log=(), samples_sigma=())
+
+
+def evaluated(points: Sequence[dict[str, float]], evaluate: Callable[[dict[str, float]], tuple[list[str], np.ndarray]],
+              log: Callable[[str], None], label: str) -> list[tuple[dict[str, float], list[float]]]:
+    """(values, residuals) of each of ``points`` by ``evaluate``, those whose loop diverged left out, with
+    progress and ETA on ``log``."""
+    out, start = [], time.monotonic()
+    for count, values in enumerate(points, start=1):
+        try:
+            out.append((values, list(map(float, evaluate(values)[1]))))
+        except ConfigError as exc:  # the loop's edge: no stage like the paper's, no point of the surrogate
+            if not diverged(exc):
+                raise
+        elapsed = time.monotonic() - start
+        log(f"[{elapsed:6.1f} s] {label} {count}/{len(points)} ({count - len(out)} diverged); ETA "
+            f"{elapsed / count * (len(points) - count):.0f} s")
+    return out
+
+
+def design(rec: dict, evaluate: Callable[[dict[str, float]], tuple[list[str], np.ndarray]],
+           log: Callable[[str], None], seed: int, *, points: int = surrogate.PROPOSAL_POINTS) -> dict:
+    """The surrogate's evaluations (module docstring): the Jacobian's 7 and the profile's nodes from ``rec``,
+    ``DESIGN_DRAWS`` of the tempered Laplace-and-profile posterior, then ``ROUNDS`` of ``ROUND_DRAWS`` of the
+    surrogate's posterior fitted to all before them; as {"values_log", "residuals_log", "from_posterior"}."""
+    keys, est = rec["keys"], np.log(rec["estimate"])
+    r0, jac = np.array(rec["residuals_log"]), np.array(rec["jacobian_log"])
+    x = [est] + [est + step * np.eye(len(keys))[i] for i, step in enumerate(rec["step_log"])]
+    r = [r0] + [r0 + step * jac[:, i] for i, step in enumerate(rec["step_log"])]
+    prof = rec.get("profile") or {"at": [], "residuals_log": []}
+    for at, res in zip(prof["at"], prof["residuals_log"]):
+        if res is not None and at[PROFILED] != rec["estimate"][keys.index(PROFILED)]:
+            x.append(np.log([at[k] for k in keys]))
+            r.append(np.asarray(res))
+    from_post = [False] * len(x)
+    rng = np.random.default_rng(seed)
+    stages = [("design", tempered(posterior(rec), DESIGN_TEMPER).draws(DESIGN_DRAWS, seed))]
+    for round_ in range(ROUNDS + 1):
+        label, draws = stages[-1]
+        for values, res in evaluated(draws, evaluate, log, label):
+            x.append(np.log([values[k] for k in keys]))
+            r.append(np.asarray(res))
+            from_post.append(round_ > 0)
+        if round_ < ROUNDS:
+            found = {"values_log": x, "residuals_log": r, "from_posterior": from_post}
+            rows = surrogate.sample(surrogate_of({**rec, "design": found}), np.array(rec["data_log"]), rng,
+                                    points=points).resample(ROUND_DRAWS, rng)
+            stages.append((f"round {round_ + 1}", [dict(zip(keys, map(float, np.exp(row)))) for row in rows]))
+    return {"values_log": np.array(x).tolist(), "residuals_log": np.array(r).tolist(), "from_posterior": from_post}
+
+
+def data_of(rec: dict, full_length: dict[str, float] | None) -> np.ndarray:
+    """The paper's data in the quick fit set's terms, over the targets the posterior uses: r_quick - r_full at the
+    calibrated values (ln), where ``full_length`` maps each target to its full-length ln(twin / paper). The
+    calibration fits the full-length experiments and the posterior's evaluations are quick ones; the two differ
+    by a count of a MAXE over 4 code phases against 64 (the 1 mm MAXE by 0.08, the rest by 0.02 or less), so the
+    surrogate's likelihood of the paper is taken at the offset the calibrated values show, constant about them
+    (a first-order multi-fidelity correction). Without ``full_length`` (or a target missing from it): 0."""
+    used = used_targets(rec["targets"])
+    if not full_length or any(name not in full_length for name in rec["targets"]):
+        return np.zeros(int(used.sum()))
+    offset = np.array(rec["residuals_log"]) - np.array([full_length[name] for name in rec["targets"]])
+    return offset[used]
+
+
+def full_length_residuals(report: dict) -> dict[str, float]:
+    """Each fit-set target's full-length ln(twin / paper) at the calibrated values, from a calibration.json
+    ``report`` (empty for a file without them)."""
+    return {t["target"]: math.log(t["ratio"]) for t in report.get("fit_targets", ())}
+
+
+def surrogate_of(rec: dict) -> surrogate.Surrogate:
+    """The ``Surrogate`` of ``rec``'s design over the targets the posterior uses: the evaluations within
+    ``FIT_RSS`` fitted, its error from those drawn from a surrogate's posterior (all, before there are any)."""
+    d, used = rec["design"], used_targets(rec["targets"])
+    x, r = np.array(d["values_log"], dtype=float), np.array(d["residuals_log"], dtype=float)[:, used]
+    keep = np.square(r).sum(axis=1) <= FIT_RSS
+    from_post = np.array(d["from_posterior"], dtype=bool)[keep]
+    with np.errstate(divide="ignore"):  # a zero low bound is -inf in ln
+        low = np.log(np.array(rec["low"], dtype=float))
+    return surrogate.fit(x[keep], r[keep], np.log(rec["estimate"]), low, np.log(rec["high"]),
+                         from_post if from_post.any() else np.ones(len(from_post), dtype=bool))
+
+
+def posterior_record(values: dict[str, float], evaluate: Callable[[dict[str, float]], tuple[list[str], np.ndarray]],
+                     log: Callable[[str], None], *, full_length: dict[str, float] | None = None, seed: int = 0,
+                     points: int = surrogate.PROPOSAL_POINTS) -> dict:
+    """The posterior's record at the calibrated ``values`` with ``evaluate`` (the fit set's names and residuals
+    at unknowns' values): the Laplace (``jacobian``, ``record``), N's ``profile``, the surrogate's ``design``
+    and ``SAMPLES_STORED`` rows of its posterior (``points`` proposal points a stage) given ``data_of`` the
+    ``full_length`` residuals at ``values`` (target -> ln(twin / paper); None: the quick ones stand for them)."""
+    rec = record(values, *jacobian(values, evaluate, log))
+    rec["data_log"] = data_of(rec, full_length).tolist()
+    rec["profile"] = profile(rec, evaluate, log)
+    rec["design"] = design(rec, evaluate, log, seed, points=points)
+    rng = np.random.default_rng(seed)
+    samples = surrogate.sample(surrogate_of(rec), np.array(rec["data_log"]), rng, points=points)
+    rec["samples_log"] = np.round(samples.resample(SAMPLES_STORED, rng), 6).tolist()
+    rec["ess"] = samples.ess
+    rec["method"] = METHOD
+    return rec
 
 
 def estimate(folder: Path | None = None, *, log: Callable[[str], None] = print) -> dict:
     """Estimate the posterior at calibration.json's values in ``folder`` (default: the data folder) and store
-    it there under "uncertainty"; returns the record. 12 quick fit-set evaluations: 7 for the Jacobian, 5 for
-    N's profile (about 6.5 s each on 2 cores, 2026-12-17)."""
+    it there under "uncertainty"; returns the record. 108 quick fit-set evaluations: 7 for the Jacobian, 5 for
+    N's profile, 96 for the surrogate (about 3.5 s each on 2 cores, 2026-12-18)."""
     path = Path(folder or resources.assets_dir()) / "calibration.json"
     if not path.is_file():
         raise ConfigError(f"{path} does not exist: run `twin calibrate` first")
     report = json.loads(path.read_text())
-    values = calibrated_values(report)
     with tempfile.TemporaryDirectory(prefix="twin-uncertainty-") as tmp:
-        evaluate = lambda v: residuals(overrides(v, Path(tmp)))  # noqa: E731
-        names, r0, jac = jacobian(values, evaluate, log)
-        rec = record(values, names, r0, jac)
-        rec["profile"] = profile(rec, evaluate, log)
-        rec["method"] += PROFILE_METHOD
+        rec = posterior_record(calibrated_values(report), lambda v: residuals(overrides(v, Path(tmp))), log,
+                               full_length=full_length_residuals(report))
     report["uncertainty"] = rec
     part = path.with_suffix(".json.tmp")
     part.write_text(json.dumps(report, indent=1) + "\n")
@@ -363,9 +491,10 @@ def estimate(folder: Path | None = None, *, log: Callable[[str], None] = print) 
 
 
 def summary(rec: dict) -> str:
-    """The posterior's sd (as a factor on the value) and its correlations above 0.3, as text."""
+    """The Laplace's sd (as a factor on the value), N's profile interval, and, with a surrogate, each unknown's
+    90 % interval from its posterior's samples and their correlations above 0.3, as text."""
     lines = [f"residual sd {rec['residual_sd_log']:.3f} (ln), {rec['n_targets']} targets, {rec['n_unknowns']} "
-             "unknowns"]
+             "unknowns; the Laplace:"]
     for key, value, sd in zip(rec["keys"], rec["estimate"], rec["sd_log"]):
         lines.append(f"{key:36s} {value:10.4g}  sd(ln) {sd:.3f} (x/ {math.exp(sd):.3f})")
     nodes = profile_of(rec)
@@ -374,62 +503,65 @@ def summary(rec: dict) -> str:
         lines.append(f"{PROFILED} from its profile at {len(nodes)} nodes: 90 % in [{math.exp(lo):.4g}, "
                      f"{math.exp(hi):.4g}]")
     corr = rec["correlation"]
+    if "samples_log" in rec:
+        x = np.array(rec["samples_log"])
+        error_sd = np.sqrt(surrogate_of(rec).error_var)
+        lines.append(f"the surrogate's posterior ({len(rec['design']['values_log'])} evaluations, its error sd "
+                     f"{np.median(error_sd):.3f} median over the targets, max {error_sd.max():.3f}; importance "
+                     f"weights' ESS {rec['ess']:.0f}):")
+        for key, col in zip(rec["keys"], x.T):
+            lo, mid, hi = np.exp(np.quantile(col, [0.05, 0.5, 0.95]))
+            lines.append(f"{key:36s} median {mid:10.4g}  90 % in [{lo:.4g}, {hi:.4g}]")
+        corr = np.corrcoef(x.T)
     lines += [f"corr {a} / {b}: {corr[i][j]:+.2f}" for i, a in enumerate(rec["keys"]) for j, b in
               enumerate(rec["keys"]) if i < j and abs(corr[i][j]) > 0.3]
     return "\n".join(lines)
 
 
 def simulation_check(rec: dict, evaluate: Callable[[dict[str, float]], tuple[list[str], np.ndarray]],
-                     repeats: int, seed: int, log: Callable[[str], None] = print) -> dict:
+                     repeats: int, seed: int, log: Callable[[str], None] = print, *,
+                     points: int = surrogate.PROPOSAL_POINTS) -> dict:
     """The simulation-based check of the posterior ``rec``: ``repeats`` times, a synthetic "true stage" drawn
-    from it, its fit-set data generated by ``evaluate`` (the twin: one fit-set evaluation) plus a misfit of the
-    fit set's own scale s, the calibration's Laplace step repeated on those data (one Gauss-Newton step from
-    the calibrated values with the stored Jacobian, s^2 again from the residuals), and whether each true value
-    lies in its 90 % interval. Expected rate: P(|t_(n-p)| < z_0.95), the normal interval with an estimated
-    scale; for a profiled N, its interval from the profile's nodes against the synthetic data (their residuals
-    stored: no evaluation more), 0.90. A true stage whose loop diverges in ``evaluate`` is drawn again (no stage
-    like the paper's)."""
-    post = posterior(rec)
-    profiled = post.keys.index(PROFILED) if post.profile else None
-    used = used_targets(rec["targets"])
-    jac, r_cal = np.array(rec["jacobian_log"])[used], np.array(rec["residuals_log"])[used]
+    from it (its unknowns a stored row, its misfit scale that row's draw of the scale's posterior given it and
+    the paper's data, ``MISFIT``), its fit-set data generated by ``evaluate`` (the twin: one
+    fit-set evaluation) plus a Gaussian misfit of that scale, the surrogate's posterior given those data
+    sampled as for the paper's, and whether each true value lies in its 90 % interval; expected 0.90 for each
+    unknown. The scale is drawn and not set to the Laplace's s (0.125, the misfit at the calibrated values,
+    which are not the quick fit set's best): a synthetic stage noisier than the paper's data has a posterior
+    wider than the one its truth was drawn from, and covers more often than 0.90 (0.96 over 60 stages). A true
+    stage whose loop diverges in ``evaluate`` is drawn again (no stage like the paper's). A record without a
+    surrogate (before 2026-12-18) is a ConfigError.
+    """
+    if "design" not in rec:
+        raise ConfigError("the stored uncertainty has no surrogate: run `twin calibrate --uncertainty-only` again")
+    post, sur, used = posterior(rec), surrogate_of(rec), used_targets(rec["targets"])
     rng = np.random.default_rng(seed)
-    z = float(stats.norm.ppf(0.5 + COVERAGE / 2))
     inside = np.zeros(len(post.keys), dtype=int)
     i, rejected, start = 0, 0, time.monotonic()
     for true in post.draws(4 * repeats, seed):
         try:
-            r_true = evaluate(true)[1][used]  # ln twin(true) - ln paper; the paper's values cancel below
-        except ConfigError as exc:  # a stage whose loop diverges is no stage like the paper's: drawn again
+            r_true = evaluate(true)[1][used]  # ln twin(true) - ln paper; the paper's values cancel
+        except ConfigError as exc:
             if not diverged(exc):
                 raise
             rejected += 1
             continue
         i += 1
-        data = r_true + rng.normal(scale=rec["residual_sd_log"], size=len(r_true))  # ln(synthetic / paper)
-        rho = r_cal - data
-        step = -np.linalg.lstsq(jac, rho, rcond=None)[0]
-        cov, s2 = laplace(rho + jac @ step, jac, np.array(rec["prior_sd_log"]))
-        fit = np.log(post.estimate) + step
         truth = np.log([true[k] for k in post.keys])
-        hit = np.abs(truth - fit) <= z * np.sqrt(np.diag(cov))
-        if profiled is not None:  # N's interval from its profile's nodes against the synthetic data
-            lo, hi = profile_interval(*zip(*profile_of(rec, data, s2)))
-            hit[profiled] = lo <= truth[profiled] <= hi
-        inside += hit
+        data = r_true + rng.normal(scale=true[MISFIT], size=len(r_true))  # ln(synthetic / paper)
+        lo, hi = surrogate.sample(sur, data, rng, points=points).interval(COVERAGE)
+        inside += (lo <= truth) & (truth <= hi)
         log(f"[{time.monotonic() - start:6.1f} s] repeat {i}/{repeats}: {inside.sum()} of {i * len(post.keys)} "
             f"true values inside; ETA {(time.monotonic() - start) / i * (repeats - i):.0f} s")
         if i == repeats:
             break
     else:
         raise ConfigError(f"{rejected} of {4 * repeats} true stages diverged")
-    n, p = jac.shape
-    # the normal intervals' rate with an estimated scale; a profiled N's is its likelihood interval's nominal
-    expected = [COVERAGE if k == profiled else float(2 * stats.t.cdf(z, n - p) - 1) for k in range(p)]
-    return {"repeats": repeats, "rejected_diverged": rejected, "checks": repeats * p, "inside": int(inside.sum()),
-            "rate": float(inside.sum() / (repeats * p)), "expected_rate": float(np.mean(expected)),
-            "inside_per_unknown": dict(zip(post.keys, map(int, inside))),
-            "expected_per_unknown": dict(zip(post.keys, expected))}
+    checks = repeats * len(post.keys)
+    return {"repeats": repeats, "rejected_diverged": rejected, "checks": checks, "inside": int(inside.sum()),
+            "rate": float(inside.sum() / checks), "expected_rate": COVERAGE,
+            "binomial_sd": math.sqrt(COVERAGE * (1 - COVERAGE) / checks),
+            "inside_per_unknown": dict(zip(post.keys, map(int, inside)))}
 
 
 def check_stored(folder: Path | None, repeats: int, *, seed: int = 0, log: Callable[[str], None] = print) -> dict:
@@ -444,9 +576,14 @@ def check_stored(folder: Path | None, repeats: int, *, seed: int = 0, log: Calla
 
 
 def posterior(rec: dict) -> Posterior:
-    """The ``Posterior`` of a stored record (N's profile with it when the record has one)."""
+    """The ``Posterior`` of a stored record (N's profile and the surrogate's samples with it when the record has
+    them)."""
+    samples = np.array(rec.get("samples_log", ()), dtype=float)
+    sigma = (surrogate.scale_draws(surrogate_of(rec), samples, np.array(rec["data_log"]), np.random.default_rng(0))
+             if len(samples) else ())
     return Posterior(tuple(rec["keys"]), tuple(rec["estimate"]), tuple(rec["low"]), tuple(rec["high"]),
-                     tuple(tuple(row) for row in rec["cov_log"]), profile=profile_of(rec))
+                     tuple(tuple(row) for row in rec["cov_log"]), profile=profile_of(rec),
+                     samples_log=tuple(map(tuple, samples)), samples_sigma=tuple(map(float, sigma)))
 
 
 def load(folder: Path | None = None) -> Posterior | None:
