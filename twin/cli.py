@@ -346,8 +346,8 @@ CALIBRATE_HELP = ("Calibrate, once and globally, what the paper leaves open: the
                   "largest that keeps the e-coil's 10 nm resolution), the floor's vibration through the isolation "
                   "table (the quietest level the full-length fit set cannot tell from the best); then measure the "
                   "validation set "
-                  "(Table 1's 5 and 10 Hz coil-only rows, the step band), and the unknowns' uncertainty (a Laplace "
-                  "posterior from the fit set, stored in calibration.json). Writes force_constant.csv, calibrated.toml "
+                  "(Table 1's 5 and 10 Hz coil-only rows, the step band), and the unknowns' uncertainty (the "
+                  "posterior of a quadratic surrogate of the quick fit set, stored in calibration.json). Writes force_constant.csv, calibrated.toml "
                   "and calibration.json; about 30 minutes on 2 cores (docs/design.md, Calibration protocol).")
 
 
