@@ -251,13 +251,13 @@ def _add_tools(sub, commands) -> None:
     des.set_defaults(func=commands.cmd_design)
     rep = sub.add_parser("reproduce", help="run every experiment and write report.md, results.json and figures")
     rep.add_argument("--quick", action="store_true",
-                     help="shorter runs: about 22 s on 2 cores, against about 3 minutes for the full run (21.9 s and "
-                          "184 s, measured 2026-12-17 on an idle 2-vCPU machine)")
+                     help="shorter runs: about 22 s on 2 cores, against about 3 minutes for the full run (21.9 s "
+                          "measured 2026-12-17, 176 s 2026-12-18, on an idle 2-vCPU machine)")
     rep.add_argument("--design", action="store_true",
                      help="add the design-claim studies (dac2-bits, single-dac, drive-deadband, micro-coil, "
                           "coil-heating), left out by default to keep the report affordable: they "
-                          "add about 1.5 minutes with --quick (measured on 2 cores) and, at full length, an estimated "
-                          "14 minutes (the rest of the report's full-to-quick ratio, 9)")
+                          "add about 1.5 minutes with --quick and 2 minutes at full length (the full report 290 s "
+                          "with them against 176 s without, measured 2026-12-18 on 2 cores)")
     _add_folder_outputs(rep, "output folder (default out/quick or out/full), replaced when the new report is "
                              "complete; meanwhile it is built in DIR.partial")
     _add_workers(rep)
@@ -348,7 +348,8 @@ CALIBRATE_HELP = ("Calibrate, once and globally, what the paper leaves open: the
                   "validation set "
                   "(Table 1's 5 and 10 Hz coil-only rows, the step band), and the unknowns' uncertainty (the "
                   "posterior of a quadratic surrogate of the quick fit set, stored in calibration.json). Writes force_constant.csv, calibrated.toml "
-                  "and calibration.json; about 30 minutes on 2 cores (docs/design.md, Calibration protocol).")
+                  "and calibration.json; about 24 minutes on 2 cores: 19 for the calibration, 5 for the uncertainty "
+                  "(measured 2026-12-18; docs/design.md, Calibration protocol).")
 
 
 def build_parser() -> argparse.ArgumentParser:
