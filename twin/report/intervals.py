@@ -1,11 +1,14 @@
 """The report's 90 % prediction intervals: for each metric (m) of every row the report compares or predicts,
-``K_p90`` = [lo, hi] of what a single measurement like the paper's would show, with its two sources apart:
-``K_p90_params`` (the calibration's uncertainty: the metric over draws of the calibrated unknowns) and
+``K_p90`` = [lo, hi] of what a single measurement like the paper's would show, with its three sources apart:
+``K_p90_params`` (the calibration's uncertainty: the metric over draws of the calibrated unknowns),
 ``K_p90_runs`` (the run-to-run spread at the calibrated values: the DAC1 code phases, which a single run samples
-once). ``K_p90`` pools every draw's code phases (the mixture of both); a metric that is not taken over code
-phases (one run per row: random path, ablation, phase lag, the resolution's heights) has only its parameter
-interval, and ``K_p90_runs`` null. Every interval is distribution-free (``uncertainty.interval``). Then the
-validation set's coverage (targets inside their ``K_p90``) and sharpness (median width / the twin's value).
+once) and ``K_p90_misfit`` (how far the paper's numbers lie from the twin's: the likelihood's misfit, exp(eps)
+with each draw's sigma, at the calibrated values). ``K_p90`` pools every draw's code phases, each times its
+draw's exp(eps) (the mixture of all three); a metric that is not taken over code phases (one run per row:
+random path, ablation, phase lag, the resolution's heights) has its parameter interval times the misfit, and
+``K_p90_runs`` null; a posterior without a misfit (an older calibration) leaves it out. Every interval is
+distribution-free (``uncertainty.interval``). Then the validation set's coverage (targets inside their
+``K_p90``) and sharpness (median width / the twin's value).
 """
 from __future__ import annotations
 
