@@ -1,6 +1,6 @@
 """The calibration's uncertainty (twin.studies.uncertainty) and the report's intervals (twin.report.intervals):
 the order-statistic interval's coverage, the Laplace covariance against closed-form regression, a
-simulation-based check on a quadratic stand-in, the bounds, an older calibration file, and the report's
+simulation-based check on a quadratic stand-in and on the twin at reduced size, the bounds, an older calibration file, and the report's
 refusals. The surrogate and its sampler have their own tests (tests/test_surrogate.py)."""
 import json
 import math
@@ -92,6 +92,16 @@ def test_simulation_based_check_on_a_quadratic_stand_in():
     got = uncertainty.simulation_check(rec, evaluate, repeats=60, seed=3, log=lambda msg: None, points=5000)
     assert got["checks"] == 360 and got["expected_rate"] == 0.90
     assert abs(got["rate"] - 0.90) < 3 * got["binomial_sd"]
+
+
+def test_simulation_based_check_on_the_twin_at_reduced_size():
+    """The shipped posterior's check with the twin itself (``check_stored``): 4 true stages drawn from it, their
+    quick fit set run by the twin, the surrogate's posterior sampled again. 24 checks at a nominal 0.90 have a
+    binomial sd of 0.061; the rate must not fall 3 sd below (0.72): intervals too narrow for the twin's own
+    data would (the Laplace's covered 0.69 over 15 stages). An excess cannot be told from 1.0 at this size."""
+    got = uncertainty.check_stored(None, repeats=4, log=lambda msg: None)
+    assert got["checks"] == 24 and got["rejected_diverged"] <= 4
+    assert got["rate"] >= 0.90 - 3 * got["binomial_sd"]
 
 
 def test_a_record_without_a_surrogate_is_refused_by_the_check_with_what_to_run():
