@@ -1,7 +1,9 @@
 """The calibration's uncertainty (twin.studies.uncertainty) and the report's intervals (twin.report.intervals):
 the order-statistic interval's coverage, the Laplace covariance against closed-form regression, a
-simulation-based check on a quadratic stand-in and on the twin at reduced size, the bounds, an older calibration file, and the report's
-refusals. The surrogate and its sampler have their own tests (tests/test_surrogate.py)."""
+simulation-based check on a quadratic stand-in and on the twin at reduced size, the bounds, an older
+calibration file, and the report's refusals. The surrogate and its sampler have their own tests
+(tests/test_surrogate.py).
+"""
 import json
 import math
 

@@ -347,8 +347,9 @@ CALIBRATE_HELP = ("Calibrate, once and globally, what the paper leaves open: the
                   "table (the quietest level the full-length fit set cannot tell from the best); then measure the "
                   "validation set "
                   "(Table 1's 5 and 10 Hz coil-only rows, the step band), and the unknowns' uncertainty (the "
-                  "posterior of a quadratic surrogate of the quick fit set, stored in calibration.json). Writes force_constant.csv, calibrated.toml "
-                  "and calibration.json; about 24 minutes on 2 cores: 19 for the calibration, 5 for the uncertainty "
+                  "posterior of a quadratic surrogate of the quick fit set, stored in calibration.json). Writes "
+                  "force_constant.csv, calibrated.toml and calibration.json; about 24 minutes on 2 cores: 19 for "
+                  "the calibration, 5 for the uncertainty "
                   "(measured 2026-12-18; docs/design.md, Calibration protocol).")
 
 

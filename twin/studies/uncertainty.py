@@ -177,9 +177,10 @@ class Posterior:
                 + ", truncated to the bounds")
 
     def draws(self, n: int, seed: int) -> list[dict[str, float]]:
-        """``n`` draws (key -> value), each with its ``uniform`` unknowns' values: rows of ``samples_log`` (without
-        replacement while there are enough) with their misfit scale under ``MISFIT``, or else N from its profile (when there is one) and the rest from
-        the normal in ln space given N, those outside the bounds rejected."""
+        """``n`` draws (key -> value), each with its ``uniform`` unknowns' values: rows of ``samples_log``
+        (without replacement while there are enough) with their misfit scale under ``MISFIT``, or else N from
+        its profile (when there is one) and the rest from the normal in ln space given N, those outside the
+        bounds rejected."""
         rng = np.random.default_rng(seed)
         if self.samples_log:
             rows = rng.choice(len(self.samples_log), size=n, replace=n > len(self.samples_log))
