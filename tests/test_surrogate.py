@@ -71,3 +71,19 @@ def test_resampling_keeps_each_point_about_n_times_its_weight():
     samples = surrogate.Samples(x, np.array([0.5, 0.25, 0.25, 0.0]), 8 / 3)
     rows = samples.resample(8, np.random.default_rng(0))[:, 0]
     assert sorted(rows.tolist()) == [0.0] * 4 + [1.0] * 2 + [2.0] * 2
+
+
+def test_the_misfit_scale_is_drawn_from_its_chi_square_posterior():
+    """Residuals e of n targets, no surrogate error, a flat prior in ln sigma: RSS / sigma^2 is chi-square with n
+    degrees of freedom, so sigma's median is sqrt(RSS / chi2_n median); the draws are points of SIGMA_GRID, so
+    their median lies within one grid step (0.16 in ln) of it."""
+    rng = np.random.default_rng(6)
+    n = 16
+    e = rng.normal(scale=0.07, size=n)
+    x = np.linspace(-1.0, 1.0, 25)[:, None]
+    sur = surrogate.fit(x, np.zeros((len(x), n)), np.zeros(1), np.full(1, -np.inf), np.full(1, np.inf),
+                        np.ones(len(x), bool))
+    sigma = surrogate.scale_draws(sur, np.zeros((4000, 1)), e, rng)
+    step = math.log(surrogate.SIGMA_GRID[1] / surrogate.SIGMA_GRID[0])
+    exact = math.sqrt(np.sum(e ** 2) / stats.chi2.median(n))
+    assert abs(math.log(np.median(sigma)) - math.log(exact)) <= step

@@ -9,7 +9,6 @@ import math
 
 import numpy as np
 import pytest
-from scipy import stats
 
 from controllers.errors import ConfigError
 from twin.experiments.result import ExperimentResult

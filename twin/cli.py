@@ -317,7 +317,7 @@ def _add_files(sub, commands) -> None:
                      help="only (re-)estimate the calibrated unknowns' uncertainty on calibration.json's values and "
                           "store it there: 108 quick fit-set evaluations (7 for the Laplace's Jacobian, 5 for the "
                           "derivative filter's profile, 96 for the quadratic surrogate whose posterior the draws "
-                          "use), about 3.5 s each on 2 cores, 6-7 min, measured 2026-12-18; a full calibrate ends "
+                          "use), about 3.5 s each on 2 cores, 5-6 min, measured 2026-12-18; a full calibrate ends "
                           "with it")
     cal.add_argument("--check-uncertainty", type=int, metavar="R", default=None,
                      help="only check the stored uncertainty by simulation: R synthetic stages drawn from it, their "

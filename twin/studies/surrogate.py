@@ -15,8 +15,8 @@ ellipsoid the fitted points span (their mean and covariance, out to the farthest
 trusted where it was not fitted.
 
 Why importance sampling and not MCMC: the surrogate costs microseconds a point in bulk, so 40 000 points of a
-multivariate t (5 degrees of freedom) proposal, adapted twice to the weighted points' mean and covariance, cost
-about a second, need no burn-in and give their own diagnostic, the weights' effective sample size
+multivariate t (5 degrees of freedom) proposal, adapted at least twice to the weighted points' mean and
+covariance, cost about a second, need no burn-in and give their own diagnostic, the weights' effective sample size
 (``Samples.ess``); a chain on the same target needs its autocorrelation checked instead.
 """
 from __future__ import annotations
@@ -78,17 +78,21 @@ class Surrogate:
         reach = np.einsum("ij,jk,ik->i", d, self.support_inv_cov, d)
         return np.all((x >= self.low) & (x <= self.high), axis=1) & (reach <= self.support_reach)
 
+    def log_likelihood_by_scale(self, x: np.ndarray, data: np.ndarray) -> np.ndarray:
+        """ln of the likelihood of ``data`` at the rows of ``x`` (m) for each misfit scale of ``SIGMA_GRID``: m x
+        len(SIGMA_GRID)."""
+        e2 = np.square(np.asarray(data) - self.predict(x))
+        var = self.error_var[None, :] + np.square(SIGMA_GRID)[:, None]  # (sigma, target)
+        return -0.5 * (np.einsum("mt,st->ms", e2, 1.0 / var) + np.log(var).sum(axis=1)[None, :])
+
     def log_posterior(self, x: np.ndarray, data: np.ndarray) -> np.ndarray:
         """ln of the (unnormalized) posterior at the rows of ``x`` given ``data``: the likelihood with the misfit
         scale marginalized, -inf outside the bounds or the support."""
         x = np.atleast_2d(x)
-        e2 = np.square(np.asarray(data) - self.predict(x))
-        var = self.error_var[None, :] + np.square(SIGMA_GRID)[:, None]  # (sigma, target)
-        ll = -0.5 * (np.einsum("mt,st->ms", e2, 1.0 / var) + np.log(var).sum(axis=1)[None, :])
+        ll = self.log_likelihood_by_scale(x, data)
         top = ll.max(axis=1)
         out = top + np.log(np.exp(ll - top[:, None]).sum(axis=1))
         return np.where(self.inside(x), out, -np.inf)
-
 
 def fit(points_log: np.ndarray, residuals: np.ndarray, center: np.ndarray, low: np.ndarray, high: np.ndarray,
         error_from: np.ndarray) -> Surrogate:
@@ -163,9 +167,7 @@ def sample(surrogate: Surrogate, data: np.ndarray, rng: np.random.Generator, *,
 def scale_draws(surrogate: Surrogate, x: np.ndarray, data: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """The misfit scale sigma drawn from its posterior given each row of ``x`` and ``data`` (on ``SIGMA_GRID``,
     flat in ln sigma): with the unknowns, a draw of the whole posterior, as a synthetic stage's misfit needs."""
-    e2 = np.square(np.asarray(data) - surrogate.predict(x))
-    var = surrogate.error_var[None, :] + np.square(SIGMA_GRID)[:, None]
-    ll = -0.5 * (np.einsum("mt,st->ms", e2, 1.0 / var) + np.log(var).sum(axis=1)[None, :])
+    ll = surrogate.log_likelihood_by_scale(x, data)
     p = np.exp(ll - ll.max(axis=1, keepdims=True))
     cdf = np.cumsum(p / p.sum(axis=1, keepdims=True), axis=1)
     return SIGMA_GRID[np.minimum((cdf < rng.uniform(size=(len(cdf), 1))).sum(axis=1), len(SIGMA_GRID) - 1)]

@@ -24,7 +24,7 @@ three steps, each on the evaluations of the one before:
    V (the error grows with the plant/model mismatch either way), of which a forward step sees one arm, and the
    unknowns lie on a thin ridge (N against the damping and the stiffness), which one slope per unknown cannot
    follow. Why not MCMC on the twin: a quick fit-set evaluation takes about 3.5 s on 2 cores (2026-12-18), so
-   an MCMC's thousands of evaluations are hours; 108 evaluations are six minutes.
+   an MCMC's thousands of evaluations are hours; 108 evaluations are 5-6 minutes.
 
 The paper's data enter in the quick fit set's terms (``data_of``): the calibration fits the full-length
 experiments, so the likelihood is taken at the offset r_quick - r_full that the calibrated values show.
@@ -45,7 +45,7 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
-from scipy import interpolate, stats
+from scipy import interpolate
 
 from controllers.errors import ConfigError
 from twin import resources
